@@ -1,0 +1,56 @@
+"""shrs: spherical-harmonic surfaces from triangle meshes.
+
+Fit a real spherical-harmonic series to a mesh's radial function, measure the fit,
+rebuild and remesh the surface, and close its holes. The numerics run in a Rust core
+(``shrs._core``) on every core, with the GIL released.
+
+Conventions: real orthonormal SH, index ``j = l² + l + m``, no Condon–Shortley phase.
+"""
+
+from __future__ import annotations
+
+from . import _core
+from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
+from ._io import load, save_mesh
+from ._sweep import SweepResult, sweep
+from .demo import demo_mesh, run_demo
+from .errors import (
+    InternalError,
+    MemoryLimitError,
+    MeshError,
+    MeshFileError,
+    NotStarShapedError,
+    OutputExistsError,
+    ParameterError,
+    ShrsError,
+    SolveError,
+    StarShapeWarning,
+)
+
+__version__ = "0.1.0"
+
+
+def set_num_threads(threads: int) -> None:
+    """Use ``threads`` worker threads for all shrs work (0: one per core).
+
+    The default comes from the ``SHRS_NUM_THREADS`` environment variable, else the core count.
+    """
+    _core.set_num_threads(int(threads))
+
+
+def get_num_threads() -> int:
+    """The number of worker threads shrs uses."""
+    return _core.get_num_threads()
+
+
+def demo(outdir=None, **options):
+    """Run the built-in example (see :func:`shrs.demo.run_demo`) and return its report."""
+    return run_demo(outdir, **options)
+
+
+__all__ = [
+    "SHFit", "SweepResult", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
+    "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
+    "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
+    "MemoryLimitError", "OutputExistsError", "InternalError", "StarShapeWarning",
+]

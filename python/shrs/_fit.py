@@ -1,0 +1,606 @@
+"""Fitting, evaluating, remeshing and inpainting: the Python face of the Rust core."""
+
+from __future__ import annotations
+
+import json
+import numbers
+import os
+import time
+import warnings
+from pathlib import Path
+from typing import Any, Optional, Sequence, Union
+
+import numpy as np
+
+from . import _core
+from ._io import PathLike, atomic_path, load
+from .errors import (
+    MeshError,
+    NotStarShapedError,
+    ParameterError,
+    SolveError,
+    StarShapeWarning,
+)
+
+REGULARISERS = ("laplace-beltrami", "identity", "none")
+STAR_CHECKS = ("warn", "error", "ignore")
+#: Flipped-area share above which a mesh counts as "not star-shaped" for warnings.
+STAR_TOLERANCE = 0.01
+_FORMAT_VERSION = 1
+
+
+# ---------------------------------------------------------------------------------------
+# argument checking
+
+
+def check_lmax(lmax: Any) -> int:
+    """Return ``lmax`` as an int, or raise :class:`ParameterError`."""
+    if isinstance(lmax, bool) or not isinstance(lmax, numbers.Integral):
+        if isinstance(lmax, float) and lmax.is_integer():
+            lmax = int(lmax)
+        else:
+            raise ParameterError(f"lmax must be a non-negative integer, got {lmax!r}")
+    lmax = int(lmax)
+    if lmax < 0:
+        raise ParameterError(f"lmax must be >= 0, got {lmax}")
+    if lmax > _core.MAX_LMAX:
+        raise ParameterError(f"lmax {lmax} is above the supported maximum {_core.MAX_LMAX}")
+    return lmax
+
+
+def check_nu(nu: Any) -> float:
+    """Return ``nu`` as a float, or raise :class:`ParameterError`."""
+    if isinstance(nu, bool) or not isinstance(nu, numbers.Real):
+        raise ParameterError(f"nu must be a number >= 0, got {nu!r}")
+    nu = float(nu)
+    if not np.isfinite(nu) or nu < 0:
+        raise ParameterError(f"nu must be finite and >= 0, got {nu}")
+    return nu
+
+
+def check_regulariser(regulariser: Any) -> str:
+    """Return the regulariser's name, or raise :class:`ParameterError`."""
+    if regulariser not in REGULARISERS:
+        raise ParameterError(f"unknown regulariser {regulariser!r}; use one of {', '.join(REGULARISERS)}")
+    return regulariser
+
+
+def check_subdivisions(subdivisions: Any) -> int:
+    """Return an icosphere level as an int, or raise :class:`ParameterError`."""
+    if isinstance(subdivisions, bool) or not isinstance(subdivisions, numbers.Integral):
+        raise ParameterError(f"subdivisions must be a non-negative integer, got {subdivisions!r}")
+    subdivisions = int(subdivisions)
+    if subdivisions < 0:
+        raise ParameterError(f"subdivisions must be >= 0, got {subdivisions}")
+    if subdivisions > _core.MAX_ICOSPHERE_SUBDIVISIONS:
+        raise ParameterError(
+            f"subdivisions {subdivisions} is too high; the maximum is {_core.MAX_ICOSPHERE_SUBDIVISIONS}"
+        )
+    return subdivisions
+
+
+def _float_array(values: Any, name: str, ndim: int) -> np.ndarray:
+    try:
+        array = np.ascontiguousarray(values, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise ParameterError(f"{name} must be numeric: {exc}") from exc
+    if array.ndim != ndim:
+        raise ParameterError(f"{name} must be {ndim}-dimensional, got shape {array.shape}")
+    return array
+
+
+def _mesh_arrays(mesh: Any):
+    """(vertices (n, 3) float64, faces (m, 3) int64 or None, source) from any accepted input."""
+    import trimesh
+
+    source = mesh
+    if isinstance(mesh, (str, os.PathLike)):
+        mesh = load(mesh)
+    if isinstance(mesh, trimesh.Trimesh):
+        vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+        faces = np.asarray(mesh.faces)
+        if faces.size == 0:
+            faces = None
+        else:
+            if faces.ndim != 2 or faces.shape[1] != 3:
+                raise MeshError(f"faces must be triangles with shape (m, 3), got {faces.shape}")
+            faces = np.ascontiguousarray(faces, dtype=np.int64)
+        if vertices.ndim != 2 or vertices.shape[1:] != (3,):
+            raise MeshError(f"vertices must have shape (n, 3), got {vertices.shape}")
+        _core.validate_mesh(vertices, faces if faces is not None else np.zeros((0, 3), np.int64))
+        return vertices, faces, mesh
+    try:
+        points = np.ascontiguousarray(mesh, dtype=np.float64)
+    except (TypeError, ValueError) as exc:
+        raise MeshError(
+            f"expected a trimesh.Trimesh, a mesh file path or an (n, 3) array of points, got {type(source).__name__}"
+        ) from exc
+    if points.ndim != 2 or points.shape[1:] != (3,):
+        raise MeshError(f"points must have shape (n, 3), got {points.shape}")
+    _core.validate_mesh(points, np.zeros((0, 3), np.int64))
+    return points, None, None
+
+
+def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray]) -> np.ndarray:
+    if isinstance(centre, str):
+        if centre == "centroid":
+            return vertices.mean(axis=0)
+        if centre == "area":
+            if faces is None:
+                raise ParameterError('centre="area" needs a mesh with faces; use "centroid" for a point set')
+            return np.asarray(_core.area_centroid(vertices, faces))
+        raise ParameterError(f'unknown centre {centre!r}; use "centroid", "area" or a (3,) point')
+    point = _float_array(centre, "centre", 1)
+    if point.shape != (3,) or not np.all(np.isfinite(point)):
+        raise ParameterError(f"centre must be a finite (3,) point, got {centre!r}")
+    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    if np.any(point < lo) or np.any(point > hi):
+        warnings.warn(
+            f"the centre {point.tolist()} lies outside the mesh's bounding box; "
+            "the radial function then folds over most of the surface",
+            StarShapeWarning,
+            stacklevel=3,
+        )
+    return point
+
+
+def _weights(weights: Any, vertices: np.ndarray, faces: Optional[np.ndarray]):
+    """(weights array or None, a short description)."""
+    if weights is None:
+        return None, "none"
+    if isinstance(weights, str):
+        if weights != "area":
+            raise ParameterError(f'unknown weights {weights!r}; use None, "area" or an (n,) array')
+        if faces is None:
+            raise ParameterError('weights="area" needs a mesh with faces')
+        areas = np.asarray(_core.vertex_areas(vertices, faces))
+        # Normalised to mean 1 so ν means the same as unweighted.
+        mean = areas.mean()
+        if not mean > 0:
+            raise MeshError("the mesh has zero total area, so area weights are undefined")
+        return areas / mean, "area"
+    array = _float_array(weights, "weights", 1)
+    if array.shape != (len(vertices),):
+        raise ParameterError(f"weights must have shape ({len(vertices)},), got {array.shape}")
+    return array, "custom"
+
+
+# ---------------------------------------------------------------------------------------
+# the fit
+
+
+class SHFit:
+    """A real spherical-harmonic fit of a surface's radial function ``r(θ, φ)``.
+
+    Attributes
+    ----------
+    coefficients : (k,) float ndarray
+        Coefficients indexed ``j = l² + l + m``, ``k = (lmax + 1)²``; orthonormal real SH
+        without the Condon–Shortley phase.
+    lmax : int
+        Highest degree.
+    nu : float
+        Regularisation weight ν.
+    regulariser : str
+        ``"laplace-beltrami"``, ``"identity"`` or ``"none"``.
+    centre : (3,) float ndarray
+        The centre the radii are measured from.
+    residuals : (n,) float ndarray
+        ``|fitted r − r|`` per input vertex.
+    signed_residuals : (n,) float ndarray
+        ``r − fitted r`` per input vertex.
+    msd, xsd : float
+        Mean and maximum of ``residuals``.
+    theta, phi, radii : (n,) float ndarray
+        The input vertices' spherical coordinates about ``centre``.
+    faces : (m, 3) int ndarray or None
+        The input mesh's faces, for :meth:`reconstruct`.
+    weights : str
+        ``"none"``, ``"area"`` or ``"custom"``.
+    condition_estimate : float
+        A cheap lower bound on the condition number of the regularised normal matrix.
+    radial_fold_fraction, radial_fold_area_fraction : float
+        Share of input faces (by count, by area) that turn their back on the centre; 0 for
+        a star-shaped mesh, NaN for a point set.
+    solver : str
+        The route that solved the system.
+    method : str
+        ``"radial"``.
+    seconds : float
+        Wall time of the fit.
+    metadata : dict
+        The input mesh's metadata, if any.
+    """
+
+    _ARRAYS = ("coefficients", "centre", "residuals", "signed_residuals", "theta", "phi", "radii")
+    _SCALARS = (
+        "lmax", "nu", "regulariser", "msd", "xsd", "weights", "condition_estimate",
+        "radial_fold_fraction", "radial_fold_area_fraction", "solver", "method", "seconds",
+    )
+
+    def __init__(self, **fields: Any):
+        for name in self._ARRAYS + self._SCALARS + ("faces", "metadata"):
+            setattr(self, name, fields.get(name))
+        if self.metadata is None:
+            self.metadata = {}
+
+    def __repr__(self) -> str:
+        return (
+            f"SHFit(lmax={self.lmax}, nu={self.nu:g}, regulariser={self.regulariser!r}, "
+            f"n={len(self.radii)}, msd={self.msd:.6g}, xsd={self.xsd:.6g})"
+        )
+
+    @property
+    def n_coefficients(self) -> int:
+        """``k = (lmax + 1)²``."""
+        return (self.lmax + 1) ** 2
+
+    def evaluate(self, theta: Any, phi: Any) -> np.ndarray:
+        """Fitted radius at directions ``(θ, φ)``.
+
+        Parameters
+        ----------
+        theta, phi : array_like of float
+            Polar angle from +z and azimuth from +x, in radians; broadcast together.
+
+        Returns
+        -------
+        ndarray of float
+            Radii with the broadcast shape of ``theta`` and ``phi``.
+        """
+        t, p = np.broadcast_arrays(np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64))
+        shape = t.shape
+        t = np.ascontiguousarray(t.ravel())
+        p = np.ascontiguousarray(p.ravel())
+        coefficients = np.ascontiguousarray(self.coefficients.reshape(-1, 1))
+        return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
+
+    def surface_points(self, directions: Any) -> np.ndarray:
+        """Points ``centre + r(u)·u`` on the fitted surface along (V, 3) directions ``u``."""
+        d = _float_array(directions, "directions", 2)
+        return _core.radial_surface(np.ascontiguousarray(self.coefficients), self.lmax, self.centre, d)
+
+    @property
+    def fitted_radii(self) -> np.ndarray:
+        """(n,) fitted radius at each input vertex."""
+        return self.radii - self.signed_residuals
+
+    def reconstruct(self):
+        """The input mesh rebuilt from the fitted radii, on its own faces (the paper's Figure 4).
+
+        Returns
+        -------
+        trimesh.Trimesh
+            Same vertex order and faces as the input; ``vertex_attributes["residual"]``
+            holds the per-vertex residual. For a point set the mesh has no faces.
+        """
+        import trimesh
+
+        st = np.sin(self.theta)
+        directions = np.column_stack([st * np.cos(self.phi), st * np.sin(self.phi), np.cos(self.theta)])
+        vertices = self.centre + self.fitted_radii[:, None] * directions
+        faces = self.faces if self.faces is not None else np.zeros((0, 3), dtype=np.int64)
+        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        mesh.vertex_attributes["residual"] = self.residuals.copy()
+        return mesh
+
+    def remesh(self, sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,
+               n_lon: Optional[int] = None):
+        """Evaluate the fitted surface on a regular sphere mesh (the paper's Figures 6 and 7).
+
+        Parameters
+        ----------
+        sphere : {"icosphere", "uv"}
+            The sampling mesh.
+        subdivisions : int, default 4
+            Icosphere level: ``10·4^s + 2`` vertices.
+        n_lat, n_lon : int, optional
+            UV sphere rings and points per ring (default 64 and 128).
+
+        Returns
+        -------
+        trimesh.Trimesh
+            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius.
+        """
+        import trimesh
+
+        directions, faces = sphere_mesh(sphere, subdivisions=subdivisions, n_lat=n_lat, n_lon=n_lon)
+        vertices = self.surface_points(directions)
+        radius = np.linalg.norm(vertices - self.centre, axis=1)
+        signed = np.einsum("ij,ij->i", vertices - self.centre, directions)
+        if np.any(signed <= 0):
+            warnings.warn(
+                f"{int(np.sum(signed <= 0))} remeshed vertices have fitted radius <= 0: the surface folds "
+                "through the centre there; raise nu or lower lmax",
+                StarShapeWarning,
+                stacklevel=2,
+            )
+        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        mesh.vertex_attributes["radius"] = radius
+        mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
+        return mesh
+
+    # -- persistence ----------------------------------------------------------------
+
+    def save(self, path: PathLike, force: bool = True) -> Path:
+        """Write the fit to an ``.npz`` file atomically; :meth:`load` reads it back exactly.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            Output file; ``.npz`` is appended if missing.
+        force : bool, default True
+            Replace an existing file.
+        """
+        target = Path(path)
+        if target.suffix != ".npz":
+            target = target.with_name(target.name + ".npz")
+        payload = {name: np.asarray(getattr(self, name)) for name in self._ARRAYS}
+        payload["faces"] = self.faces if self.faces is not None else np.zeros((0, 3), dtype=np.int64)
+        payload["has_faces"] = np.asarray(self.faces is not None)
+        payload["format_version"] = np.asarray(_FORMAT_VERSION)
+        for name in self._SCALARS:
+            payload[name] = np.asarray(getattr(self, name))
+        payload["metadata_json"] = np.asarray(json.dumps(self.metadata, default=str))
+        with atomic_path(target, force=force) as tmp:
+            with open(tmp, "wb") as handle:
+                np.savez_compressed(handle, **payload)
+        return target
+
+    @classmethod
+    def load(cls, path: PathLike) -> "SHFit":
+        """Read a fit written by :meth:`save`."""
+        from .errors import MeshFileError
+
+        try:
+            with np.load(path, allow_pickle=False) as data:
+                version = int(data["format_version"])
+                if version > _FORMAT_VERSION:
+                    raise MeshFileError(f"{path}: written by a newer shrs (format {version})")
+                fields = {name: np.array(data[name]) for name in cls._ARRAYS}
+                for name in cls._SCALARS:
+                    value = data[name].item()
+                    fields[name] = value
+                fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
+                fields["metadata"] = json.loads(str(data["metadata_json"]))
+        except (OSError, KeyError, ValueError) as exc:
+            raise MeshFileError(f"{path}: not a shrs fit file ({exc})") from exc
+        fields["lmax"] = int(fields["lmax"])
+        return cls(**fields)
+
+
+def fit(
+    mesh: Any,
+    lmax: int,
+    nu: float = 0.0,
+    regulariser: str = "laplace-beltrami",
+    centre: Union[str, Sequence[float]] = "centroid",
+    weights: Any = None,
+    star_check: str = "warn",
+) -> SHFit:
+    """Fit real spherical harmonics up to degree ``lmax`` to a surface's radial function.
+
+    Solves ``(AᵀWA + νR) x = AᵀWb`` with ``A_ij = Y_j(θ_i, φ_i)`` and ``b_i = r_i``.
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh, str, os.PathLike or (n, 3) array_like of float
+        The surface: a mesh, a mesh file, or points.
+    lmax : int
+        Highest degree, ``>= 0``; ``k = (lmax + 1)²`` coefficients.
+    nu : float, default 0.0
+        Regularisation weight ``ν >= 0``; 0 is ordinary least squares. It applies to the
+        orthonormal basis and the mesh's own units, as in the paper.
+    regulariser : {"laplace-beltrami", "identity", "none"}
+        ``R = diag(l²(l+1)²)``, ``R = I``, or no penalty.
+    centre : {"centroid", "area"} or (3,) array_like of float
+        The vertex mean (as the paper), the area-weighted surface centroid, or a point.
+    weights : None, "area" or (n,) array_like of float
+        Per-vertex weights ``W``: none, barycentric vertex areas (normalised to mean 1),
+        or your own (``>= 0``).
+    star_check : {"warn", "error", "ignore"}
+        What to do when more than 1% of the mesh's area faces away from the centre.
+
+    Returns
+    -------
+    SHFit
+
+    Raises
+    ------
+    MeshError
+        Empty, non-finite or malformed input, or a vertex at the centre.
+    ParameterError
+        A parameter out of range.
+    SolveError
+        The points do not determine the coefficients (raise ν or lower ``lmax``).
+    MemoryLimitError
+        The normal matrix would not fit in memory.
+    """
+    lmax = check_lmax(lmax)
+    nu = check_nu(nu)
+    regulariser = check_regulariser(regulariser)
+    if star_check not in STAR_CHECKS:
+        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
+    vertices, faces, source_mesh = _mesh_arrays(mesh)
+    point_weights, weights_kind = _weights(weights, vertices, faces)
+    _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
+    centre_point = _centre(centre, vertices, faces)
+    start = time.perf_counter()
+    radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
+    fold_fraction, fold_area = (float("nan"), float("nan"))
+    if faces is not None:
+        fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
+        _check_star(fold_fraction, fold_area, star_check)
+    result = _core.fit_directions(
+        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
+    )
+    seconds = time.perf_counter() - start
+    signed = result["residuals"][:, 0]
+    metadata = dict(getattr(source_mesh, "metadata", {}) or {})
+    return SHFit(
+        coefficients=result["coefficients"][:, 0].copy(),
+        lmax=lmax,
+        nu=nu,
+        regulariser=regulariser,
+        centre=np.asarray(centre_point, dtype=np.float64),
+        residuals=np.abs(signed),
+        signed_residuals=signed.copy(),
+        msd=float(result["msd"]),
+        xsd=float(result["xsd"]),
+        theta=theta,
+        phi=phi,
+        radii=radii,
+        faces=faces,
+        weights=weights_kind,
+        condition_estimate=float(result["condition_estimate"]),
+        radial_fold_fraction=float(fold_fraction),
+        radial_fold_area_fraction=float(fold_area),
+        solver="normal-equations",
+        method="radial",
+        seconds=seconds,
+        metadata=metadata,
+    )
+
+
+def _check_star(fold_fraction: float, fold_area: float, star_check: str) -> None:
+    if star_check == "ignore" or fold_area <= STAR_TOLERANCE:
+        return
+    message = (
+        f"the mesh is not star-shaped about its centre: {100 * fold_fraction:.2f}% of its faces "
+        f"({100 * fold_area:.2f}% of its area) face away from the centre, so rays from the centre "
+        "cross the surface more than once there and the radial fit folds"
+    )
+    if star_check == "error":
+        raise NotStarShapedError(message + '; pass star_check="warn" to fit anyway')
+    warnings.warn(message, StarShapeWarning, stacklevel=3)
+
+
+# ---------------------------------------------------------------------------------------
+# spheres, basis, workflows
+
+
+def icosphere(subdivisions: int):
+    """A unit icosphere: an icosahedron subdivided ``subdivisions`` times.
+
+    Parameters
+    ----------
+    subdivisions : int
+        Level ``s >= 0``.
+
+    Returns
+    -------
+    vertices : (10·4^s + 2, 3) float ndarray
+        Unit vectors.
+    faces : (20·4^s, 3) int ndarray
+        Counter-clockwise seen from outside (outward normals).
+    """
+    return _core.icosphere(check_subdivisions(subdivisions))
+
+
+def uv_sphere(n_lat: int, n_lon: int):
+    """A unit UV sphere with ``n_lat`` rings of ``n_lon`` points plus two poles.
+
+    Parameters
+    ----------
+    n_lat : int
+        Rings of latitude, ``>= 1``.
+    n_lon : int
+        Points per ring, ``>= 3``.
+
+    Returns
+    -------
+    vertices : (n_lat·n_lon + 2, 3) float ndarray
+    faces : (2·n_lat·n_lon, 3) int ndarray
+        Outward winding, no degenerate triangles.
+    """
+    for name, value, low in (("n_lat", n_lat, 1), ("n_lon", n_lon, 3)):
+        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
+            raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
+    return _core.uv_sphere(int(n_lat), int(n_lon))
+
+
+def sphere_mesh(sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,
+                n_lon: Optional[int] = None):
+    """(vertices, faces) of the named sampling sphere; see :meth:`SHFit.remesh`."""
+    if sphere == "icosphere":
+        return icosphere(subdivisions)
+    if sphere == "uv":
+        return uv_sphere(64 if n_lat is None else n_lat, 128 if n_lon is None else n_lon)
+    raise ParameterError(f'unknown sphere {sphere!r}; use "icosphere" or "uv"')
+
+
+def real_sh(theta: Any, phi: Any, lmax: int) -> np.ndarray:
+    """The real orthonormal SH basis matrix.
+
+    Parameters
+    ----------
+    theta, phi : (n,) array_like of float
+        Polar angle and azimuth in radians.
+    lmax : int
+        Highest degree.
+
+    Returns
+    -------
+    (n, (lmax + 1)²) float ndarray
+        ``A[i, l² + l + m] = Y_lm(θ_i, φ_i)``.
+    """
+    lmax = check_lmax(lmax)
+    t = _float_array(theta, "theta", 1)
+    p = _float_array(phi, "phi", 1)
+    if t.shape != p.shape:
+        raise ParameterError(f"theta and phi must have the same shape, got {t.shape} and {p.shape}")
+    return _core.real_sh(t, p, lmax)
+
+
+def remesh(mesh: Any, lmax: int, nu: float = 0.0, sphere: str = "icosphere", subdivisions: int = 4,
+           n_lat: Optional[int] = None, n_lon: Optional[int] = None, **fit_options: Any):
+    """Fit ``mesh`` and evaluate the fit on a regular sphere mesh.
+
+    Parameters
+    ----------
+    mesh, lmax, nu
+        As for :func:`fit`.
+    sphere, subdivisions, n_lat, n_lon
+        As for :meth:`SHFit.remesh`.
+    **fit_options
+        Passed to :func:`fit` (``regulariser``, ``centre``, ``weights``, ``star_check``).
+
+    Returns
+    -------
+    trimesh.Trimesh
+    """
+    return fit(mesh, lmax, nu, **fit_options).remesh(sphere, subdivisions=subdivisions, n_lat=n_lat, n_lon=n_lon)
+
+
+def auto_subdivisions(n_vertices: int, cap: int = 7) -> int:
+    """The smallest icosphere level with at least ``n_vertices`` vertices (at most ``cap``)."""
+    level = 0
+    while 10 * 4**level + 2 < n_vertices and level < cap:
+        level += 1
+    return level
+
+
+def inpaint(mesh: Any, lmax: int, nu: float, subdivisions: Optional[int] = None, **options: Any):
+    """Close a mesh's holes by remeshing its fit onto an icosphere (the paper's §4.4).
+
+    Parameters
+    ----------
+    mesh, lmax, nu
+        As for :func:`fit`. Some ν > 0 keeps the filled regions from ballooning.
+    subdivisions : int, optional
+        Icosphere level; by default the smallest with at least as many vertices as the input
+        (up to level 7).
+    **options
+        Passed to :func:`fit`.
+
+    Returns
+    -------
+    trimesh.Trimesh
+        A watertight genus-0 mesh.
+    """
+    result = fit(mesh, lmax, nu, **options)
+    level = auto_subdivisions(len(result.radii)) if subdivisions is None else subdivisions
+    out = result.remesh("icosphere", subdivisions=level)
+    if not out.is_watertight:
+        raise SolveError("the inpainted mesh is not watertight; this should not happen, please report it")
+    return out

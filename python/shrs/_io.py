@@ -1,0 +1,159 @@
+"""Mesh files in and out: loading through trimesh, and atomic writes."""
+
+from __future__ import annotations
+
+import contextlib
+import os
+import tempfile
+from pathlib import Path
+from typing import Iterator, Union
+
+import numpy as np
+
+from .errors import MeshError, MeshFileError, OutputExistsError
+
+PathLike = Union[str, "os.PathLike[str]"]
+
+#: File extensions :func:`load` reads (through trimesh).
+MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
+
+
+def load(path: PathLike, merge_vertices: bool = False):
+    """Load a triangle mesh from an OBJ, PLY, OFF, STL or glTF file.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The mesh file. Its extension picks the format.
+    merge_vertices : bool, default False
+        Merge vertices at identical positions. By default nothing is changed: vertices
+        and faces keep their order and count (trimesh's ``process=False``).
+
+    Returns
+    -------
+    trimesh.Trimesh
+        The mesh, with ``metadata["file_path"]`` set.
+
+    Raises
+    ------
+    MeshFileError
+        If the file is missing, unreadable, of an unknown type, or holds no triangles.
+    MeshError
+        If it holds non-triangular faces or invalid indices.
+    """
+    import trimesh
+
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFileError(
+            f"{p}: unknown mesh file type {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
+        )
+    if not p.exists():
+        raise MeshFileError(f"{p}: no such file")
+    if not p.is_file():
+        raise MeshFileError(f"{p}: not a regular file")
+    try:
+        with open(p, "rb") as handle:
+            handle.read(1)
+    except OSError as exc:
+        raise MeshFileError(f"{p}: cannot read it ({exc.strerror or exc})") from exc
+    try:
+        loaded = trimesh.load(str(p), process=False, force="mesh")
+    except Exception as exc:  # trimesh raises many types for corrupt files
+        raise MeshFileError(f"{p}: not a readable {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") from exc
+    if not isinstance(loaded, trimesh.Trimesh):
+        raise MeshFileError(f"{p}: holds no triangle mesh")
+    if len(loaded.vertices) == 0:
+        raise MeshFileError(f"{p}: holds no vertices (empty, truncated or not a mesh)")
+    faces = np.asarray(loaded.faces)
+    if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
+        raise MeshError(f"{p}: faces must be triangles, got shape {faces.shape}")
+    if merge_vertices:
+        loaded.merge_vertices()
+    loaded.metadata["file_path"] = str(p.resolve())
+    return loaded
+
+
+@contextlib.contextmanager
+def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Iterator[Path]:
+    """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``.
+
+    A run killed at any moment leaves either the old file or the complete new one. On an
+    error the temporary file is removed and ``path`` is untouched.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The final output path.
+    force : bool, default False
+        Replace an existing file. Without it an existing output is refused.
+    protect : tuple of paths
+        Inputs that must never be overwritten, whatever ``force`` says.
+    """
+    target = Path(path)
+    for other in protect:
+        if other is not None and _same_file(target, Path(other)):
+            raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
+    if target.exists() and not force:
+        raise OutputExistsError(f"{target}: already exists; pass --force (force=True) to replace it")
+    directory = target.parent if str(target.parent) else Path(".")
+    if not directory.is_dir():
+        raise MeshFileError(f"{directory}: output folder does not exist")
+    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=directory)
+    os.close(fd)
+    tmp = Path(tmp_name)
+    try:
+        yield tmp
+        with open(tmp, "rb+") as handle:
+            os.fsync(handle.fileno())
+        os.replace(tmp, target)
+        _fsync_directory(directory)
+    except BaseException:
+        with contextlib.suppress(FileNotFoundError):
+            tmp.unlink()
+        raise
+
+
+def _same_file(a: Path, b: Path) -> bool:
+    try:
+        return a.exists() and b.exists() and os.path.samefile(a, b)
+    except OSError:
+        return False
+
+
+def _fsync_directory(directory: Path) -> None:
+    with contextlib.suppress(OSError):
+        fd = os.open(directory, os.O_RDONLY)
+        try:
+            os.fsync(fd)
+        finally:
+            os.close(fd)
+
+
+def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) -> Path:
+    """Write a mesh atomically; the extension picks the format (PLY, OBJ, OFF, STL, GLB).
+
+    Parameters
+    ----------
+    mesh : trimesh.Trimesh
+        The mesh to write.
+    path : str or os.PathLike
+        The output file.
+    force : bool, default False
+        Replace an existing file.
+    protect : tuple of paths
+        Inputs never to overwrite.
+
+    Returns
+    -------
+    pathlib.Path
+        The written path.
+    """
+    target = Path(path)
+    suffix = target.suffix.lower()
+    if suffix not in MESH_SUFFIXES:
+        raise MeshFileError(f"{target}: unknown mesh file type {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    with atomic_path(target, force=force, protect=protect) as tmp:
+        mesh.export(str(tmp), file_type=suffix[1:])
+    return target

@@ -1,0 +1,282 @@
+"""The ``shrs`` command.
+
+Every failure prints one line, ``shrs: error: …``, and exits with the code of its error
+class (see :data:`shrs.errors.EXIT_CODES`; 2 is a usage error, 130 an interrupt). ``--debug``
+shows the traceback instead.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+from typing import List, Optional
+
+from .errors import EXIT_CODES, ParameterError, ShrsError, StarShapeWarning
+
+
+def _sphere_spec(text: str) -> dict:
+    """Parse ``icosphere:S`` or ``uv:NLATxNLON``."""
+    kind, _, rest = text.partition(":")
+    try:
+        if kind == "icosphere":
+            return {"sphere": "icosphere", "subdivisions": int(rest) if rest else 4}
+        if kind == "uv":
+            n_lat, _, n_lon = rest.lower().partition("x")
+            return {"sphere": "uv", "n_lat": int(n_lat), "n_lon": int(n_lon)}
+    except ValueError:
+        pass
+    raise argparse.ArgumentTypeError(f"{text!r}: use icosphere:S (e.g. icosphere:4) or uv:NLATxNLON (e.g. uv:64x128)")
+
+
+def _centre(text: str):
+    if text in ("centroid", "area"):
+        return text
+    try:
+        values = [float(v) for v in text.split(",")]
+    except ValueError:
+        values = []
+    if len(values) != 3:
+        raise argparse.ArgumentTypeError(f"{text!r}: use centroid, area or X,Y,Z")
+    return values
+
+
+def _nonnegative_int(text: str) -> int:
+    try:
+        value = int(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
+    return value
+
+
+def _float(text: str) -> float:
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+
+
+def _parser() -> argparse.ArgumentParser:
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument("--debug", action="store_true", help="show the full traceback on errors")
+    fit_opts = argparse.ArgumentParser(add_help=False)
+    fit_opts.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
+    fit_opts.add_argument("--nu", type=_float, default=0.0, help="regularisation weight nu >= 0 (default 0: least squares)")
+    fit_opts.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
+    fit_opts.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
+    fit_opts.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
+    fit_opts.add_argument("--star-check", choices=["warn", "error", "ignore"], default="warn",
+                          help="when the mesh is far from star-shaped: warn (default), error, ignore")
+    fit_opts.add_argument("--merge-vertices", action="store_true", help="merge duplicate vertices when loading")
+    out_opts = argparse.ArgumentParser(add_help=False)
+    out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
+
+    parser = argparse.ArgumentParser(
+        prog="shrs",
+        description="Spherical-harmonic surfaces from triangle meshes: fit, measure, remesh, fill holes.",
+        epilog="Exit codes: 0 ok, 2 usage, 3 mesh or file, 4 parameter, 5 solve, 6 memory, "
+               "7 output exists, 70 internal, 130 interrupted.",
+    )
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    sub.required = True
+
+    p = sub.add_parser("fit", parents=[common, fit_opts, out_opts], help="fit a mesh and print msd, xsd and timing")
+    p.add_argument("mesh", help="input mesh (OBJ, PLY, OFF, STL)")
+    p.add_argument("-o", "--output", help="write the fit to this .npz file")
+    p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+
+    p = sub.add_parser("remesh", parents=[common, fit_opts, out_opts], help="fit a mesh and evaluate it on a regular sphere mesh")
+    p.add_argument("mesh", help="input mesh")
+    p.add_argument("out", help="output mesh (extension picks the format)")
+    p.add_argument("--sphere", type=_sphere_spec, default={"sphere": "icosphere", "subdivisions": 4},
+                   help="icosphere:S (default icosphere:4) or uv:NLATxNLON")
+
+    p = sub.add_parser("inpaint", parents=[common, fit_opts, out_opts], help="close a mesh's holes by remeshing its fit")
+    p.add_argument("mesh", help="input mesh")
+    p.add_argument("out", help="output mesh, watertight")
+    p.add_argument("--subdivisions", type=_nonnegative_int, default=None,
+                   help="icosphere level (default: enough vertices to match the input, at most 7)")
+
+    p = sub.add_parser("sweep", parents=[common], help="msd and xsd over a grid of lmax x nu (the paper's Tables 1-2)")
+    p.add_argument("mesh", help="input mesh")
+    p.add_argument("--lmax", default="10,20,40,60", help="comma-separated degrees (default 10,20,40,60)")
+    p.add_argument("--nu", default="0,5e-5,1e-4,2e-4,5e-4,1e-3", help="comma-separated nu values")
+    p.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
+    p.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
+    p.add_argument("--weights", choices=["none", "area"], default="none")
+    p.add_argument("--csv", help="write the grid as CSV here")
+    p.add_argument("--plot", help="write msd/xsd heat maps (PNG) here")
+    p.add_argument("--force", action="store_true", help="replace existing outputs")
+
+    p = sub.add_parser("demo", parents=[common], help="run the main job on a mesh shrs generates itself")
+    p.add_argument("outdir", nargs="?", default="shrs-demo", help="output folder (default ./shrs-demo)")
+    return parser
+
+
+def _fit_kwargs(args) -> dict:
+    return {
+        "nu": args.nu,
+        "regulariser": args.regulariser,
+        "centre": args.centre,
+        "weights": None if args.weights == "none" else args.weights,
+        "star_check": args.star_check,
+    }
+
+
+def _load(args):
+    from ._io import load
+
+    return load(args.mesh, merge_vertices=getattr(args, "merge_vertices", False))
+
+
+def _cmd_fit(args) -> int:
+    from ._fit import fit
+
+    start = time.perf_counter()
+    result = fit(_load(args), args.lmax, **_fit_kwargs(args))
+    if args.output:
+        from ._io import atomic_path  # noqa: F401  (save is atomic itself)
+
+        target = Path(args.output)
+        if target.exists() and not args.force:
+            from .errors import OutputExistsError
+
+            raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
+        result.save(target, force=True)
+    seconds = time.perf_counter() - start
+    report = {
+        "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
+        "nu": result.nu, "regulariser": result.regulariser, "msd": result.msd, "xsd": result.xsd,
+        "radial_fold_fraction": result.radial_fold_fraction, "solver": result.solver, "method": result.method,
+        "fit_seconds": result.seconds, "seconds": seconds, "output": args.output,
+    }
+    if args.json:
+        print(json.dumps(report))
+    else:
+        print(f"n {report['n']}  k {report['k']}  msd {result.msd:.6g}  xsd {result.xsd:.6g}  "
+              f"time {seconds:.3f} s (fit {result.seconds:.3f} s)")
+    return 0
+
+
+def _protect(args):
+    return (args.mesh,)
+
+
+def _cmd_remesh(args) -> int:
+    from ._fit import fit
+    from ._io import save_mesh
+
+    _check_output(args)
+    result = fit(_load(args), args.lmax, **_fit_kwargs(args))
+    spec = dict(args.sphere)
+    out = result.remesh(spec.pop("sphere"), **spec)
+    save_mesh(out, args.out, force=args.force, protect=_protect(args))
+    print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, "
+          f"watertight={out.is_watertight}; fit msd {result.msd:.6g} xsd {result.xsd:.6g}")
+    return 0
+
+
+def _cmd_inpaint(args) -> int:
+    from ._fit import inpaint
+    from ._io import save_mesh
+
+    _check_output(args)
+    out = inpaint(_load(args), args.lmax, subdivisions=args.subdivisions, **_fit_kwargs(args))
+    save_mesh(out, args.out, force=args.force, protect=_protect(args))
+    print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, watertight={out.is_watertight}")
+    return 0
+
+
+def _check_output(args) -> None:
+    """Refuse a bad output before the (possibly long) fit, not after it."""
+    from ._io import MESH_SUFFIXES, _same_file
+    from .errors import MeshFileError, OutputExistsError
+
+    target = Path(args.out)
+    if target.suffix.lower() not in MESH_SUFFIXES:
+        raise MeshFileError(f"{target}: unknown mesh file type {target.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    if _same_file(target, Path(args.mesh)):
+        raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
+    if target.exists() and not args.force:
+        raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
+
+
+def _cmd_sweep(args) -> int:
+    from ._sweep import sweep
+
+    for path in (args.csv, args.plot):
+        if path and Path(path).exists() and not args.force:
+            from .errors import OutputExistsError
+
+            raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
+    result = sweep(_load(args), lmax=args.lmax, nu=args.nu, regulariser=args.regulariser, centre=args.centre,
+                   weights=None if args.weights == "none" else args.weights)
+    text = result.to_csv(args.csv, force=True) if args.csv else result.to_csv()
+    sys.stdout.write(text)
+    if args.plot:
+        result.plot(args.plot, force=True)
+    return 0
+
+
+def _cmd_demo(args) -> int:
+    from .demo import run_demo
+
+    run_demo(args.outdir)
+    return 0
+
+
+COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "demo": _cmd_demo}
+
+
+def _exit_code(error: BaseException) -> int:
+    for cls, code in EXIT_CODES.items():
+        if isinstance(error, cls):
+            return code
+    return 1
+
+
+def main(argv: Optional[List[str]] = None) -> int:
+    """Run the CLI; returns the exit code (also used as the console script)."""
+    parser = _parser()
+    args = parser.parse_args(argv)
+    debug = getattr(args, "debug", False)
+
+    def show_warning(message, category, filename, lineno, file=None, line=None):
+        print(f"shrs: warning: {message}", file=sys.stderr)
+
+    warnings.showwarning = show_warning
+    try:
+        code = COMMANDS[args.command](args)
+    except KeyboardInterrupt:
+        if debug:
+            raise
+        print("shrs: error: interrupted", file=sys.stderr)
+        code = 130
+    except ShrsError as error:
+        if debug:
+            raise
+        print(f"shrs: error: {error}", file=sys.stderr)
+        code = _exit_code(error)
+    except (OSError, MemoryError) as error:
+        if debug:
+            raise
+        print(f"shrs: error: {error}", file=sys.stderr)
+        code = 6 if isinstance(error, MemoryError) else 3
+    except Exception as error:  # a bug: one line, and how to see more
+        if debug:
+            raise
+        print(f"shrs: error: internal error ({type(error).__name__}: {error}); rerun with --debug and report it",
+              file=sys.stderr)
+        code = 70
+    return code
+
+
+def entry() -> None:
+    sys.exit(main())
+
+
+if __name__ == "__main__":
+    entry()

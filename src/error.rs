@@ -1,0 +1,187 @@
+//! The crate's single error type.
+//!
+//! Every fallible public function returns [`Result<T>`]. Each variant carries the data a
+//! user needs to fix the problem (the bad index, the counts, the bytes asked for), and its
+//! message names the fix. [`ShrsError::kind`] groups variants into the classes that the
+//! Python package maps onto its exception hierarchy and the CLI onto exit codes.
+
+use std::fmt;
+
+/// Result alias used throughout the crate.
+pub type Result<T> = std::result::Result<T, ShrsError>;
+
+/// The class of an error, used to pick a Python exception and a CLI exit code.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum ErrorKind {
+    /// The mesh or point set itself is unusable (empty, non-finite, bad faces, ...).
+    Mesh,
+    /// A parameter is out of range or of the wrong kind.
+    Parameter,
+    /// The linear system could not be solved, or gave non-finite numbers.
+    Solve,
+    /// The work would need more memory than is available or allowed.
+    Memory,
+    /// The user interrupted the computation.
+    Interrupted,
+    /// A bug in shrs.
+    Internal,
+}
+
+/// Everything that can go wrong in shrs.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[non_exhaustive]
+pub enum ShrsError {
+    /// A parameter is out of its valid range.
+    #[error("invalid {name}: {reason}")]
+    InvalidParameter {
+        /// The parameter's name as the user spells it.
+        name: &'static str,
+        /// What is wrong and what would be accepted.
+        reason: String,
+    },
+    /// The input has no points at all.
+    #[error("the {what} is empty: it has no vertices; pass a mesh with at least one vertex")]
+    EmptyInput {
+        /// What was empty ("mesh", "point set", ...).
+        what: &'static str,
+    },
+    /// Two arrays that must have the same length do not.
+    #[error("{what} has length {got}, but it must have one entry per point ({expected})")]
+    LengthMismatch {
+        /// Which array.
+        what: &'static str,
+        /// Its length.
+        got: usize,
+        /// The number of points.
+        expected: usize,
+    },
+    /// A coordinate, weight or other input value is NaN or infinite.
+    #[error("{what} has a non-finite value (NaN or inf) at index {index}; remove or repair it before fitting")]
+    NonFiniteInput {
+        /// Which input array.
+        what: &'static str,
+        /// The first offending index.
+        index: usize,
+    },
+    /// A weight is negative.
+    #[error("weight {index} is negative ({value}); weights must be >= 0")]
+    NegativeWeight {
+        /// The first offending index.
+        index: usize,
+        /// Its value.
+        value: f64,
+    },
+    /// A face refers to a vertex that does not exist.
+    #[error("face {face} refers to vertex {vertex}, but the mesh has only {n_vertices} vertices (valid indices are 0..{n_vertices})")]
+    FaceIndexOutOfRange {
+        /// The face's index.
+        face: usize,
+        /// The bad vertex index as given.
+        vertex: i64,
+        /// The number of vertices.
+        n_vertices: usize,
+    },
+    /// A vertex sits at the centre, so it has no direction.
+    #[error("vertex {index} lies at the centre (distance {radius:e}), so its direction is undefined; choose another centre or remove the vertex")]
+    VertexAtCentre {
+        /// The vertex's index.
+        index: usize,
+        /// Its distance from the centre.
+        radius: f64,
+    },
+    /// Not enough points carry weight to determine the coefficients without regularisation.
+    #[error("{n} points cannot determine {k} coefficients (lmax {lmax}) without regularisation; raise nu above 0 or lower lmax to at most {max_lmax}")]
+    Underdetermined {
+        /// Points with positive weight.
+        n: usize,
+        /// Coefficients asked for.
+        k: usize,
+        /// The degree asked for.
+        lmax: usize,
+        /// The largest degree these points can determine.
+        max_lmax: usize,
+    },
+    /// The Cholesky factorisation met a pivot that is not positive.
+    #[error("the normal matrix is not positive definite: Cholesky failed at pivot {pivot} of {k} (degree l = {degree}); the points do not determine the coefficients: raise nu or lower lmax")]
+    NotPositiveDefinite {
+        /// The failing pivot (coefficient index j).
+        pivot: usize,
+        /// The degree l of that coefficient.
+        degree: usize,
+        /// The number of coefficients.
+        k: usize,
+    },
+    /// A computed result contains NaN or inf.
+    #[error("the {what} has a non-finite value at index {index}: the system is too ill-conditioned; raise nu or lower lmax")]
+    NonFiniteResult {
+        /// Which result.
+        what: &'static str,
+        /// The first offending index.
+        index: usize,
+    },
+    /// The work would need more memory than allowed.
+    #[error("{what} needs about {} but only {} is available ({limit_source}); lower the size, or set SHRS_MAX_MEMORY if the limit is wrong", ByteSize(*.requested), ByteSize(*.available))]
+    MemoryLimit {
+        /// What needed the memory.
+        what: &'static str,
+        /// Bytes needed.
+        requested: u64,
+        /// Bytes available or allowed.
+        available: u64,
+        /// Where the limit came from.
+        limit_source: &'static str,
+    },
+    /// An iterative or long computation was interrupted on request.
+    #[error("interrupted")]
+    Interrupted,
+    /// A bug: an invariant inside shrs did not hold.
+    #[error("internal error in shrs: {0}; please report it with the input that caused it")]
+    Internal(String),
+}
+
+impl ShrsError {
+    /// The class of this error.
+    pub fn kind(&self) -> ErrorKind {
+        use ShrsError::*;
+        match self {
+            InvalidParameter { .. } => ErrorKind::Parameter,
+            EmptyInput { .. }
+            | LengthMismatch { .. }
+            | NonFiniteInput { .. }
+            | NegativeWeight { .. }
+            | FaceIndexOutOfRange { .. }
+            | VertexAtCentre { .. } => ErrorKind::Mesh,
+            Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } => {
+                ErrorKind::Solve
+            }
+            MemoryLimit { .. } => ErrorKind::Memory,
+            Interrupted => ErrorKind::Interrupted,
+            Internal(_) => ErrorKind::Internal,
+        }
+    }
+
+    pub(crate) fn param(name: &'static str, reason: impl Into<String>) -> Self {
+        ShrsError::InvalidParameter { name, reason: reason.into() }
+    }
+}
+
+/// A byte count printed with a binary unit.
+#[derive(Debug, Clone, Copy)]
+pub struct ByteSize(pub u64);
+
+impl fmt::Display for ByteSize {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        const UNITS: [&str; 6] = ["B", "KiB", "MiB", "GiB", "TiB", "PiB"];
+        let mut value = self.0 as f64;
+        let mut unit = 0;
+        while value >= 1024.0 && unit + 1 < UNITS.len() {
+            value /= 1024.0;
+            unit += 1;
+        }
+        if unit == 0 {
+            write!(f, "{} B", self.0)
+        } else {
+            write!(f, "{value:.1} {}", UNITS[unit])
+        }
+    }
+}

@@ -1,0 +1,530 @@
+//! Least-squares fits of real SH series by the regularised normal equations.
+//!
+//! For points with directions `(θ_i, φ_i)`, values `b_i` (one or more components) and
+//! weights `w_i`, a fit solves `(AᵀWA + νR) x = AᵀWb` where `A_ij = Y_j(θ_i, φ_i)` and
+//! `R` is the regulariser's diagonal. `AᵀWA` is assembled block by block, so the `n × k`
+//! matrix `A` never exists in full, and factorised by a blocked parallel Cholesky (faer).
+
+use faer::linalg::matmul::triangular::{self, BlockStructure};
+use faer::{Accum, Mat, MatRef, Side};
+use rayon::prelude::*;
+
+use crate::error::{Result, ShrsError};
+use crate::memory;
+use crate::parallel;
+use crate::sh::{self, Legendre};
+
+/// The Tikhonov penalty `R = ΓᵀΓ`, a diagonal over the coefficients.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Regulariser {
+    /// No penalty: ordinary least squares whatever ν is.
+    None,
+    /// `Γ = I`: every coefficient penalised equally (ridge regression).
+    Identity,
+    /// `R = diag(l²(l+1)²)`, the squared Laplace–Beltrami eigenvalues: penalises roughness,
+    /// never the constant term.
+    LaplaceBeltrami,
+}
+
+impl Regulariser {
+    /// The diagonal entry of `R` for degree `l`.
+    #[inline]
+    pub fn penalty(self, l: usize) -> f64 {
+        match self {
+            Regulariser::None => 0.0,
+            Regulariser::Identity => 1.0,
+            Regulariser::LaplaceBeltrami => {
+                let l = l as f64;
+                l * l * (l + 1.0) * (l + 1.0)
+            }
+        }
+    }
+
+    /// Parse the names the Python API and the CLI use.
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "none" => Ok(Regulariser::None),
+            "identity" => Ok(Regulariser::Identity),
+            "laplace-beltrami" => Ok(Regulariser::LaplaceBeltrami),
+            other => Err(ShrsError::param(
+                "regulariser",
+                format!("{other:?} is unknown; use \"laplace-beltrami\", \"identity\" or \"none\""),
+            )),
+        }
+    }
+
+    /// The name [`Regulariser::from_name`] accepts.
+    pub fn name(self) -> &'static str {
+        match self {
+            Regulariser::None => "none",
+            Regulariser::Identity => "identity",
+            Regulariser::LaplaceBeltrami => "laplace-beltrami",
+        }
+    }
+}
+
+/// Sample data for a fit: directions, values and optional weights.
+#[derive(Debug, Clone, Copy)]
+pub struct Samples<'a> {
+    /// Polar angles, one per point.
+    pub theta: &'a [f64],
+    /// Azimuths, one per point.
+    pub phi: &'a [f64],
+    /// Values, row-major `n × ncomp` (radii: `ncomp = 1`; Cartesian fits: 3).
+    pub values: &'a [f64],
+    /// Components per point.
+    pub ncomp: usize,
+    /// Per-point weights `w_i ≥ 0`, or `None` for all ones.
+    pub weights: Option<&'a [f64]>,
+}
+
+impl<'a> Samples<'a> {
+    /// Unweighted single-component samples.
+    pub fn radial(theta: &'a [f64], phi: &'a [f64], radii: &'a [f64]) -> Self {
+        Samples { theta, phi, values: radii, ncomp: 1, weights: None }
+    }
+
+    /// The number of points.
+    pub fn len(&self) -> usize {
+        self.theta.len()
+    }
+
+    /// Whether there are no points.
+    pub fn is_empty(&self) -> bool {
+        self.theta.is_empty()
+    }
+
+    /// Check lengths, finiteness and weights; return the number of points with weight > 0.
+    pub fn validate(&self) -> Result<usize> {
+        let n = self.len();
+        if n == 0 {
+            return Err(ShrsError::EmptyInput { what: "point set" });
+        }
+        if self.ncomp == 0 {
+            return Err(ShrsError::param("ncomp", "must be at least 1"));
+        }
+        if self.phi.len() != n {
+            return Err(ShrsError::LengthMismatch { what: "phi", got: self.phi.len(), expected: n });
+        }
+        if self.values.len() != n * self.ncomp {
+            return Err(ShrsError::LengthMismatch { what: "values", got: self.values.len() / self.ncomp, expected: n });
+        }
+        for (what, data) in [("theta", self.theta), ("phi", self.phi), ("values", self.values)] {
+            if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+                return Err(ShrsError::NonFiniteInput { what, index: index / if what == "values" { self.ncomp } else { 1 } });
+            }
+        }
+        match self.weights {
+            None => Ok(n),
+            Some(w) => {
+                if w.len() != n {
+                    return Err(ShrsError::LengthMismatch { what: "weights", got: w.len(), expected: n });
+                }
+                if let Some(index) = w.iter().position(|v| !v.is_finite()) {
+                    return Err(ShrsError::NonFiniteInput { what: "weights", index });
+                }
+                if let Some(index) = w.iter().position(|&v| v < 0.0) {
+                    return Err(ShrsError::NegativeWeight { index, value: w[index] });
+                }
+                Ok(w.iter().filter(|&&v| v > 0.0).count())
+            }
+        }
+    }
+}
+
+/// Options of a fit.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FitOptions {
+    /// The highest degree of the series.
+    pub lmax: usize,
+    /// The regularisation weight ν ≥ 0.
+    pub nu: f64,
+    /// The penalty ν multiplies.
+    pub regulariser: Regulariser,
+}
+
+impl FitOptions {
+    /// Check ν and `lmax`.
+    pub fn validate(&self) -> Result<()> {
+        if !self.nu.is_finite() || self.nu < 0.0 {
+            return Err(ShrsError::param("nu", format!("{} is not allowed; nu must be finite and >= 0", self.nu)));
+        }
+        if self.lmax > MAX_LMAX {
+            return Err(ShrsError::param("lmax", format!("{} is above the supported maximum {MAX_LMAX}", self.lmax)));
+        }
+        Ok(())
+    }
+
+    fn is_regularised(&self) -> bool {
+        self.nu > 0.0 && self.regulariser != Regulariser::None
+    }
+}
+
+/// The highest degree shrs accepts anywhere (the basis is tested to 2000; beyond about
+/// 2700 the scaled recurrence would need a second scaling step).
+pub const MAX_LMAX: usize = 2700;
+
+/// A hook polled between blocks of long computations; returning `true` stops the work
+/// with [`ShrsError::Interrupted`].
+pub type Interrupt<'a> = &'a (dyn Fn() -> bool + Sync);
+
+/// An [`Interrupt`] that never fires.
+pub fn never() -> bool {
+    false
+}
+
+/// The assembled normal equations `AᵀWA`, `AᵀWb` of one sample set up to some `lmax`.
+///
+/// Because coefficients are ordered by degree, the system of any lower degree is the
+/// leading block, so one assembly serves a whole sweep over `lmax` and ν.
+#[derive(Debug, Clone)]
+pub struct NormalEquations {
+    lmax: usize,
+    ncomp: usize,
+    /// `AᵀWA`, lower triangle filled.
+    gram: Mat<f64>,
+    /// `AᵀWb`, `k × ncomp`.
+    rhs: Mat<f64>,
+    /// Points with weight > 0.
+    effective_points: usize,
+}
+
+/// Bytes the normal-equations route needs for `n` points up to `lmax`.
+pub fn normal_equations_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
+    let k = sh::num_coefficients(lmax) as u128;
+    let rows = block_rows(n, lmax) as u128;
+    let threads = parallel::num_threads() as u128;
+    // Gram + its factor, one basis block, per-thread scratch, outputs.
+    memory::f64_bytes(2 * k * k + rows * k + threads * (lmax as u128 + 8) + (n as u128) * (ncomp as u128) * 2 + k * ncomp as u128)
+}
+
+/// Rows per assembly block: big enough for efficient GEMM, small enough for ~64 MiB.
+fn block_rows(n: usize, lmax: usize) -> usize {
+    let k = sh::num_coefficients(lmax);
+    ((64 << 20) / (8 * k)).clamp(256, 8192).min(n.max(1))
+}
+
+impl NormalEquations {
+    /// Assemble `AᵀWA` and `AᵀWb` up to degree `lmax`, polling `interrupt` between blocks.
+    pub fn assemble(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<Self> {
+        let effective_points = samples.validate()?;
+        if lmax > MAX_LMAX {
+            return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {MAX_LMAX}")));
+        }
+        let n = samples.len();
+        let ncomp = samples.ncomp;
+        memory::check("the normal equations", normal_equations_bytes(n, lmax, ncomp))?;
+        let k = sh::num_coefficients(lmax);
+        let legendre = Legendre::new(lmax);
+        let rows = block_rows(n, lmax);
+        let mut gram = Mat::<f64>::zeros(k, k);
+        let mut rhs = Mat::<f64>::zeros(k, ncomp);
+        // Row-major block of A scaled by √w: read as column-major it is (√W A)ᵀ.
+        let mut block = vec![0.0; rows * k];
+        let mut weighted_values = Mat::<f64>::zeros(rows, ncomp);
+        // The loop runs on the caller's thread, so `interrupt` can see its signals; each
+        // block's work runs in the pool.
+        for start in (0..n).step_by(rows) {
+            if interrupt() {
+                return Err(ShrsError::Interrupted);
+            }
+            let len = rows.min(n - start);
+            for i in 0..len {
+                let p = start + i;
+                let s = samples.weights.map_or(1.0, |w| w[p].sqrt());
+                for c in 0..ncomp {
+                    weighted_values[(i, c)] = s * samples.values[p * ncomp + c];
+                }
+            }
+            let block = &mut block[..len * k];
+            parallel::install(|| {
+                block.par_chunks_mut(k).enumerate().for_each_init(
+                    || vec![0.0; lmax + 1],
+                    |scratch, (i, row)| {
+                        let p = start + i;
+                        sh::fill_row(&legendre, samples.theta[p], samples.phi[p], row, scratch);
+                        if let Some(w) = samples.weights {
+                            let s = w[p].sqrt();
+                            row.iter_mut().for_each(|v| *v *= s);
+                        }
+                    },
+                );
+                let at = MatRef::from_column_major_slice(&*block, k, len);
+                let par = parallel::faer_par();
+                triangular::matmul(
+                    gram.as_mut(),
+                    BlockStructure::TriangularLower,
+                    Accum::Add,
+                    at,
+                    BlockStructure::Rectangular,
+                    at.transpose(),
+                    BlockStructure::Rectangular,
+                    1.0,
+                    par,
+                );
+                faer::linalg::matmul::matmul(
+                    rhs.as_mut(),
+                    Accum::Add,
+                    at,
+                    weighted_values.as_ref().subrows(0, len),
+                    1.0,
+                    par,
+                );
+            });
+        }
+        Ok(NormalEquations { lmax, ncomp, gram, rhs, effective_points })
+    }
+
+    /// The degree the system was assembled to.
+    pub fn lmax(&self) -> usize {
+        self.lmax
+    }
+
+    /// Solve for degree `options.lmax ≤ self.lmax()`; returns row-major `k × ncomp`
+    /// coefficients.
+    pub fn solve(&self, options: &FitOptions) -> Result<Solution> {
+        options.validate()?;
+        let lmax = options.lmax;
+        if lmax > self.lmax {
+            return Err(ShrsError::param("lmax", format!("{lmax} exceeds the assembled degree {}", self.lmax)));
+        }
+        let k = sh::num_coefficients(lmax);
+        if !options.is_regularised() && self.effective_points < k {
+            let max_lmax = ((self.effective_points as f64).sqrt().floor() as usize).saturating_sub(1);
+            return Err(ShrsError::Underdetermined { n: self.effective_points, k, lmax, max_lmax });
+        }
+        parallel::install(|| {
+            let mut system = self.gram.as_ref().submatrix(0, 0, k, k).to_owned();
+            if options.is_regularised() {
+                for j in 0..k {
+                    system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
+                }
+            }
+            let llt = system.llt(Side::Lower).map_err(|e| match e {
+                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
+                    ShrsError::NotPositiveDefinite { pivot: index, degree: sh::degree(index), k }
+                }
+            })?;
+            let rhs = self.rhs.as_ref().subrows(0, k);
+            let x = faer::linalg::solvers::Solve::solve(&llt, rhs);
+            let l = llt.L();
+            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+            for j in 0..k {
+                let d = l[(j, j)];
+                lo = lo.min(d);
+                hi = hi.max(d);
+            }
+            let mut coefficients = vec![0.0; k * self.ncomp];
+            for j in 0..k {
+                for c in 0..self.ncomp {
+                    coefficients[j * self.ncomp + c] = x[(j, c)];
+                }
+            }
+            if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
+                return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / self.ncomp });
+            }
+            Ok(Solution { coefficients, condition_estimate: (hi / lo).powi(2) })
+        })
+    }
+}
+
+/// Coefficients from one solve.
+#[derive(Debug, Clone)]
+pub struct Solution {
+    /// Row-major `k × ncomp`.
+    pub coefficients: Vec<f64>,
+    /// `(max L_jj / min L_jj)²` from the Cholesky factor: a cheap lower bound on the
+    /// condition number of the regularised normal matrix.
+    pub condition_estimate: f64,
+}
+
+/// A finished fit.
+#[derive(Debug, Clone)]
+pub struct Fit {
+    /// The options it was made with.
+    pub options: FitOptions,
+    /// Components per point.
+    pub ncomp: usize,
+    /// Row-major `k × ncomp`.
+    pub coefficients: Vec<f64>,
+    /// Signed residuals `b − fitted`, row-major `n × ncomp`.
+    pub residuals: Vec<f64>,
+    /// Per-point residual size (absolute value, or Euclidean norm over components).
+    pub residual_norms: Vec<f64>,
+    /// Mean of `residual_norms` (the paper's msd).
+    pub msd: f64,
+    /// Max of `residual_norms` (the paper's xsd).
+    pub xsd: f64,
+    /// See [`Solution::condition_estimate`].
+    pub condition_estimate: f64,
+}
+
+/// Fit an SH series to `samples`.
+pub fn fit(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Fit> {
+    options.validate()?;
+    let system = NormalEquations::assemble(samples, options.lmax, interrupt)?;
+    let solution = system.solve(options)?;
+    finish(samples, options, solution, interrupt)
+}
+
+/// Residuals and summary figures of a solution on its own samples.
+pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, interrupt: Interrupt<'_>) -> Result<Fit> {
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let ncomp = samples.ncomp;
+    let fitted = synthesize(samples.theta, samples.phi, &solution.coefficients, ncomp, options.lmax)?;
+    let residuals: Vec<f64> = samples.values.iter().zip(&fitted).map(|(b, f)| b - f).collect();
+    let residual_norms: Vec<f64> =
+        residuals.chunks(ncomp).map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt()).collect();
+    if let Some(index) = residual_norms.iter().position(|v| !v.is_finite()) {
+        return Err(ShrsError::NonFiniteResult { what: "residual vector", index });
+    }
+    let (msd, xsd) = summary(&residual_norms);
+    Ok(Fit {
+        options: *options,
+        ncomp,
+        coefficients: solution.coefficients,
+        residuals,
+        residual_norms,
+        msd,
+        xsd,
+        condition_estimate: solution.condition_estimate,
+    })
+}
+
+/// Mean and maximum.
+pub fn summary(values: &[f64]) -> (f64, f64) {
+    let n = values.len().max(1) as f64;
+    (values.iter().sum::<f64>() / n, values.iter().cloned().fold(0.0, f64::max))
+}
+
+/// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction, in
+/// parallel. Returns row-major `n × ncomp`.
+pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Result<Vec<f64>> {
+    if theta.len() != phi.len() {
+        return Err(ShrsError::LengthMismatch { what: "phi", got: phi.len(), expected: theta.len() });
+    }
+    let k = sh::num_coefficients(lmax);
+    if ncomp == 0 || coefficients.len() != k * ncomp {
+        return Err(ShrsError::param(
+            "coefficients",
+            format!("{} values do not make a ({k}, {ncomp}) array for lmax {lmax}", coefficients.len()),
+        ));
+    }
+    memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
+    let legendre = Legendre::new(lmax);
+    let mut out = vec![0.0; theta.len() * ncomp];
+    parallel::install(|| {
+        out.par_chunks_mut(ncomp * 64).enumerate().for_each_init(
+            || (vec![0.0; lmax + 1], vec![0.0; 2 * ncomp]),
+            |(scratch, acc), (chunk, values)| {
+                for (i, value) in values.chunks_mut(ncomp).enumerate() {
+                    let p = chunk * 64 + i;
+                    sh::synthesize_point(&legendre, theta[p], phi[p], coefficients, ncomp, value, scratch, acc);
+                }
+            },
+        )
+    });
+    Ok(out)
+}
+
+/// The dense basis matrix `A_ij = Y_j(θ_i, φ_i)`, row-major `n × k`, built in parallel.
+pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>> {
+    if theta.len() != phi.len() {
+        return Err(ShrsError::LengthMismatch { what: "phi", got: phi.len(), expected: theta.len() });
+    }
+    if lmax > MAX_LMAX {
+        return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {MAX_LMAX}")));
+    }
+    let k = sh::num_coefficients(lmax);
+    memory::check("the basis matrix", memory::f64_bytes(theta.len() as u128 * k as u128))?;
+    let legendre = Legendre::new(lmax);
+    let mut out = vec![0.0; theta.len() * k];
+    parallel::install(|| {
+        out.par_chunks_mut(k).enumerate().for_each_init(
+            || vec![0.0; lmax + 1],
+            |scratch, (i, row)| sh::fill_row(&legendre, theta[i], phi[i], row, scratch),
+        )
+    });
+    Ok(out)
+}
+
+/// msd and xsd over a grid of degrees × ν from one assembly at the highest degree.
+///
+/// Returns row-major `lmaxes.len() × nus.len()` arrays of msd and xsd.
+pub fn sweep(
+    samples: &Samples<'_>,
+    lmaxes: &[usize],
+    nus: &[f64],
+    regulariser: Regulariser,
+    interrupt: Interrupt<'_>,
+) -> Result<(Vec<f64>, Vec<f64>)> {
+    let top = *lmaxes.iter().max().ok_or_else(|| ShrsError::param("lmax", "the sweep needs at least one lmax"))?;
+    if nus.is_empty() {
+        return Err(ShrsError::param("nu", "the sweep needs at least one nu"));
+    }
+    let system = NormalEquations::assemble(samples, top, interrupt)?;
+    let mut msd = Vec::with_capacity(lmaxes.len() * nus.len());
+    let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
+    for &lmax in lmaxes {
+        for &nu in nus {
+            let options = FitOptions { lmax, nu, regulariser };
+            let solution = system.solve(&options)?;
+            let fit = finish(samples, &options, solution, interrupt)?;
+            msd.push(fit.msd);
+            xsd.push(fit.xsd);
+        }
+    }
+    Ok((msd, xsd))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn fibonacci_directions(n: usize) -> (Vec<f64>, Vec<f64>) {
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                (z.acos(), (golden * i as f64).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
+            })
+            .unzip()
+    }
+
+    #[test]
+    fn recovers_a_known_series() {
+        let lmax = 8;
+        let k = sh::num_coefficients(lmax);
+        let truth: Vec<f64> = (0..k).map(|j| if j == 0 { 5.0 } else { ((j * 37) % 11) as f64 / 40.0 - 0.1 }).collect();
+        let (theta, phi) = fibonacci_directions(600);
+        let radii = synthesize(&theta, &phi, &truth, 1, lmax).unwrap();
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let fit = fit(&samples, &FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None }, &never).unwrap();
+        for (a, b) in fit.coefficients.iter().zip(&truth) {
+            assert!((a - b).abs() < 1e-10);
+        }
+        assert!(fit.msd < 1e-11);
+    }
+
+    #[test]
+    fn too_few_points_without_regularisation_is_an_error_that_names_the_fix() {
+        let (theta, phi) = fibonacci_directions(20);
+        let radii = vec![1.0; 20];
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let err = fit(&samples, &FitOptions { lmax: 6, nu: 0.0, regulariser: Regulariser::LaplaceBeltrami }, &never).unwrap_err();
+        assert_eq!(err, ShrsError::Underdetermined { n: 20, k: 49, lmax: 6, max_lmax: 3 });
+        let ok = fit(&samples, &FitOptions { lmax: 6, nu: 1e-3, regulariser: Regulariser::LaplaceBeltrami }, &never);
+        assert!(ok.is_ok());
+    }
+
+    #[test]
+    fn interrupt_stops_assembly() {
+        let (theta, phi) = fibonacci_directions(100);
+        let radii = vec![1.0; 100];
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let err = fit(&samples, &FitOptions { lmax: 3, nu: 0.0, regulariser: Regulariser::None }, &|| true).unwrap_err();
+        assert_eq!(err, ShrsError::Interrupted);
+    }
+}

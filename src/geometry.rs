@@ -1,0 +1,193 @@
+//! Mesh checks, centres, spherical coordinates and the star-shapedness measure.
+
+use glam::DVec3;
+use rayon::prelude::*;
+
+use crate::error::{Result, ShrsError};
+
+/// Check that there is at least one point and every coordinate is finite.
+pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
+    if points.is_empty() {
+        return Err(ShrsError::EmptyInput { what });
+    }
+    if let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+        return Err(ShrsError::NonFiniteInput { what: "vertex coordinates", index });
+    }
+    Ok(())
+}
+
+/// Convert faces given as signed indices, checking each refers to an existing vertex.
+pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32; 3]>> {
+    faces
+        .iter()
+        .enumerate()
+        .map(|(face, f)| {
+            let mut out = [0u32; 3];
+            for (slot, &vertex) in out.iter_mut().zip(f) {
+                if vertex < 0 || vertex as u64 >= n_vertices as u64 {
+                    return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
+                }
+                *slot = vertex as u32;
+            }
+            Ok(out)
+        })
+        .collect()
+}
+
+fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
+    face.map(|i| DVec3::from_array(points[i as usize]))
+}
+
+/// The mean of the vertices (the paper's centre).
+pub fn vertex_centroid(points: &[[f64; 3]]) -> [f64; 3] {
+    let sum = points.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p));
+    (sum / points.len().max(1) as f64).to_array()
+}
+
+/// The area-weighted centroid of the surface (of its triangles, not its vertices).
+///
+/// Falls back to the vertex centroid when the faces have no area.
+pub fn area_centroid(points: &[[f64; 3]], faces: &[[u32; 3]]) -> [f64; 3] {
+    let (weighted, total) = faces.iter().fold((DVec3::ZERO, 0.0), |(acc, total), f| {
+        let [a, b, c] = corners(points, f);
+        let area = 0.5 * (b - a).cross(c - a).length();
+        (acc + area * (a + b + c) / 3.0, total + area)
+    });
+    if total > 0.0 {
+        (weighted / total).to_array()
+    } else {
+        vertex_centroid(points)
+    }
+}
+
+/// Barycentric vertex areas: a third of each incident triangle's area (the lumped mass
+/// matrix). Unreferenced vertices get zero.
+pub fn vertex_areas(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<f64> {
+    let mut areas = vec![0.0; points.len()];
+    for f in faces {
+        let [a, b, c] = corners(points, f);
+        let third = (b - a).cross(c - a).length() / 6.0;
+        for &i in f {
+            areas[i as usize] += third;
+        }
+    }
+    areas
+}
+
+/// Spherical coordinates of points about a centre.
+#[derive(Debug, Clone, Default)]
+pub struct Spherical {
+    /// Distance from the centre.
+    pub r: Vec<f64>,
+    /// Polar angle from +z, in `[0, π]`.
+    pub theta: Vec<f64>,
+    /// Azimuth from +x, in `(−π, π]`.
+    pub phi: Vec<f64>,
+}
+
+/// `(r, θ, φ)` of every point about `centre`.
+///
+/// A point closer to the centre than `1e-12` of the point set's extent has no direction and
+/// is rejected with [`ShrsError::VertexAtCentre`].
+pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Spherical> {
+    validate_points(points, "point set")?;
+    if !centre.iter().all(|c| c.is_finite()) {
+        return Err(ShrsError::param("centre", format!("{centre:?} is not finite")));
+    }
+    let c = DVec3::from_array(centre);
+    let rel: Vec<DVec3> = points.par_iter().map(|p| DVec3::from_array(*p) - c).collect();
+    let extent = rel.iter().fold(0.0f64, |m, v| m.max(v.abs().max_element()));
+    let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
+    let r: Vec<f64> = rel.par_iter().map(|v| v.length()).collect();
+    if let Some(index) = r.iter().position(|&ri| ri <= tolerance) {
+        return Err(ShrsError::VertexAtCentre { index, radius: r[index] });
+    }
+    let theta = rel.par_iter().map(|v| v.x.hypot(v.y).atan2(v.z)).collect();
+    let phi = rel.par_iter().map(|v| v.y.atan2(v.x)).collect();
+    Ok(Spherical { r, theta, phi })
+}
+
+/// Unit direction of `(θ, φ)`.
+#[inline]
+pub fn direction(theta: f64, phi: f64) -> DVec3 {
+    let (st, ct) = theta.sin_cos();
+    let (sp, cp) = phi.sin_cos();
+    DVec3::new(st * cp, st * sp, ct)
+}
+
+/// How far a mesh is from star-shaped about a centre, judged by its faces.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct RadialFolds {
+    /// Share of faces (by count) that turn their back on the centre: radial projection
+    /// flips their orientation, so some ray from the centre crosses the surface more
+    /// than once near them.
+    pub face_fraction: f64,
+    /// The same share weighted by face area.
+    pub area_fraction: f64,
+}
+
+/// Share of faces whose orientation flips under radial projection from `centre`.
+///
+/// A face (a, b, c) flips when `det(a − o, b − o, c − o) < 0`, i.e. its outward normal
+/// points towards the centre. For a consistently outward-wound star-shaped mesh this is 0.
+/// Inward-wound meshes are recognised by their signed volume and measured with the faces
+/// reversed.
+pub fn radial_folds(points: &[[f64; 3]], faces: &[[u32; 3]], centre: [f64; 3]) -> RadialFolds {
+    if faces.is_empty() {
+        return RadialFolds::default();
+    }
+    let o = DVec3::from_array(centre);
+    let per_face: Vec<(f64, f64)> = faces
+        .par_iter()
+        .map(|f| {
+            let [a, b, c] = corners(points, f);
+            let (a, b, c) = (a - o, b - o, c - o);
+            (a.dot(b.cross(c)), 0.5 * (b - a).cross(c - a).length())
+        })
+        .collect();
+    let volume: f64 = per_face.iter().map(|p| p.0).sum();
+    let sign = if volume < 0.0 { -1.0 } else { 1.0 };
+    let (mut flipped, mut flipped_area, mut area) = (0usize, 0.0, 0.0);
+    for &(det, a) in &per_face {
+        area += a;
+        if sign * det < 0.0 {
+            flipped += 1;
+            flipped_area += a;
+        }
+    }
+    RadialFolds {
+        face_fraction: flipped as f64 / faces.len() as f64,
+        area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 },
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn octahedron_is_star_shaped_and_its_centre_is_the_origin() {
+        let p = [[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [0., 0., 1.], [0., 0., -1.]];
+        let f: Vec<[u32; 3]> = vec![
+            [0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5],
+        ];
+        assert_eq!(vertex_centroid(&p), [0.0, 0.0, 0.0]);
+        let c = area_centroid(&p, &f);
+        assert!(c.iter().all(|v| v.abs() < 1e-15));
+        assert_eq!(radial_folds(&p, &f, [0.0; 3]).face_fraction, 0.0);
+        let areas = vertex_areas(&p, &f);
+        let total: f64 = areas.iter().sum();
+        assert!((total - 4.0 * 3f64.sqrt()).abs() < 1e-12);
+        let s = spherical_coordinates(&p, [0.0; 3]).unwrap();
+        assert!((s.theta[4]).abs() < 1e-15 && (s.theta[5] - std::f64::consts::PI).abs() < 1e-15);
+        assert!(matches!(spherical_coordinates(&p, [1.0, 0.0, 0.0]), Err(ShrsError::VertexAtCentre { index: 0, .. })));
+    }
+
+    #[test]
+    fn bad_faces_are_reported_with_their_index() {
+        let err = validate_faces(&[[0, 1, 2], [0, 1, 7]], 3).unwrap_err();
+        assert_eq!(err, ShrsError::FaceIndexOutOfRange { face: 1, vertex: 7, n_vertices: 3 });
+        let err = validate_faces(&[[0, -1, 2]], 3).unwrap_err();
+        assert!(matches!(err, ShrsError::FaceIndexOutOfRange { vertex: -1, .. }));
+    }
+}

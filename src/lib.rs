@@ -1,0 +1,40 @@
+//! # shrs: spherical-harmonic surfaces from triangle meshes
+//!
+//! Fit a real spherical-harmonic (SH) series to the radial function of a genus-0 mesh
+//! about a centre, measure the fit, rebuild the mesh from it, remesh it onto a regular
+//! sphere sampling and close holes, following Cheng et al., "Spherical Harmonics for
+//! Surface Parametrisation and Remeshing".
+//!
+//! The crate is a plain Rust library; the Python bindings live behind the `python`
+//! feature in one module.
+//!
+//! ```
+//! use shrs::{fit, geometry, sphere};
+//!
+//! // Sample an ellipsoid, fit it at degree 6, and remesh it onto an icosphere.
+//! let ico = sphere::icosphere(3)?;
+//! let points: Vec<[f64; 3]> = ico.vertices.iter().map(|v| [1.5 * v[0], v[1], 0.8 * v[2]]).collect();
+//! let coords = geometry::spherical_coordinates(&points, geometry::vertex_centroid(&points))?;
+//! let samples = fit::Samples::radial(&coords.theta, &coords.phi, &coords.r);
+//! let options = fit::FitOptions { lmax: 6, nu: 1e-6, regulariser: fit::Regulariser::LaplaceBeltrami };
+//! let result = fit::fit(&samples, &options, &fit::never)?;
+//! assert!(result.msd < 0.05);
+//! let remeshed = shrs::remesh::remesh(&result.coefficients, 6, [0.0; 3], &sphere::icosphere(4)?)?;
+//! assert_eq!(remeshed.vertices.len(), 2562);
+//! # Ok::<(), shrs::ShrsError>(())
+//! ```
+#![warn(missing_docs)]
+
+pub mod error;
+pub mod fit;
+pub mod geometry;
+pub mod memory;
+pub mod parallel;
+pub mod remesh;
+pub mod sh;
+pub mod sphere;
+
+#[cfg(feature = "python")]
+mod python;
+
+pub use error::{ErrorKind, Result, ShrsError};

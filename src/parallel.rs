@@ -1,0 +1,59 @@
+//! The thread pool every parallel kernel runs on.
+//!
+//! One pool, sized by `SHRS_NUM_THREADS` when set and by the number of cores otherwise,
+//! and resizable at run time with [`set_num_threads`]. Kernels call [`install`] so the
+//! pool's size bounds both rayon loops and faer's blocked linear algebra.
+
+use std::sync::{Arc, OnceLock, RwLock};
+
+use crate::error::{Result, ShrsError};
+
+fn slot() -> &'static RwLock<Arc<rayon::ThreadPool>> {
+    static POOL: OnceLock<RwLock<Arc<rayon::ThreadPool>>> = OnceLock::new();
+    POOL.get_or_init(|| {
+        let threads = std::env::var("SHRS_NUM_THREADS")
+            .ok()
+            .and_then(|v| v.trim().parse::<usize>().ok())
+            .unwrap_or(0);
+        RwLock::new(Arc::new(build(threads).expect("the default thread pool must build")))
+    })
+}
+
+fn build(threads: usize) -> std::result::Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
+    rayon::ThreadPoolBuilder::new()
+        .num_threads(threads)
+        .thread_name(|i| format!("shrs-{i}"))
+        .build()
+}
+
+/// Use `threads` worker threads from now on (0 means one per core).
+pub fn set_num_threads(threads: usize) -> Result<()> {
+    let pool = build(threads).map_err(|e| ShrsError::param("num_threads", e.to_string()))?;
+    *slot().write().unwrap_or_else(|p| p.into_inner()) = Arc::new(pool);
+    Ok(())
+}
+
+/// The number of worker threads in use.
+pub fn num_threads() -> usize {
+    current().current_num_threads()
+}
+
+fn current() -> Arc<rayon::ThreadPool> {
+    slot().read().unwrap_or_else(|p| p.into_inner()).clone()
+}
+
+/// Run `op` inside the shrs pool.
+pub fn install<R: Send>(op: impl FnOnce() -> R + Send) -> R {
+    let pool = current();
+    pool.install(op)
+}
+
+/// faer's parallelism setting matching the pool `op` runs in.
+pub(crate) fn faer_par() -> faer::Par {
+    let threads = rayon::current_num_threads();
+    if threads <= 1 {
+        faer::Par::Seq
+    } else {
+        faer::Par::rayon(threads)
+    }
+}
