@@ -1,0 +1,37 @@
+"""Shared test fixtures: paths to the shared meshes and small generated surfaces."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+MESHES = REPO.parent / "shared" / "meshes"
+
+
+def shared_mesh(name: str) -> Path:
+    """Path of a mesh in ../shared/meshes; skips the test when the folder is absent."""
+    path = MESHES / name
+    if not path.exists():
+        pytest.skip(f"shared mesh {name} not found at {path}")
+    return path
+
+
+def fibonacci_directions(n: int, jitter: float = 0.0, seed: int = 0):
+    """(theta, phi) of n near-uniform directions, optionally jittered (irregular sampling)."""
+    rng = np.random.default_rng(seed)
+    i = np.arange(n) + 0.5
+    z = 1 - 2 * i / n
+    theta = np.arccos(np.clip(z, -1, 1))
+    phi = np.mod(np.pi * (3 - np.sqrt(5)) * np.arange(n), 2 * np.pi) - np.pi
+    if jitter:
+        theta = np.clip(theta + rng.normal(scale=jitter, size=n), 1e-6, np.pi - 1e-6)
+        phi = phi + rng.normal(scale=jitter, size=n)
+    return theta, phi
+
+
+@pytest.fixture
+def rng():
+    return np.random.default_rng(12345)
