@@ -24,8 +24,8 @@ from .errors import (
 
 REGULARISERS = ("laplace-beltrami", "identity", "none")
 STAR_CHECKS = ("warn", "error", "ignore")
-#: Flipped-area share above which a mesh counts as "not star-shaped" for warnings.
-STAR_TOLERANCE = 0.01
+#: Flipped-area share above which a mesh counts as "not star-shaped" for warnings (0.1%).
+STAR_TOLERANCE = 0.001
 _FORMAT_VERSION = 1
 
 
@@ -399,7 +399,7 @@ def fit(
         Per-vertex weights ``W``: none, barycentric vertex areas (normalised to mean 1),
         or your own (``>= 0``).
     star_check : {"warn", "error", "ignore"}
-        What to do when more than 1% of the mesh's area faces away from the centre.
+        What to do when more than 0.1% of the mesh's area faces away from the centre.
 
     Returns
     -------

@@ -52,7 +52,7 @@ def demo_mesh(subdivisions: int = 5, hole_degrees: float = 28.0, seed: int = 7):
     lean = np.cross(bump_axis, [0.0, 0.0, 1.0])
     lean /= np.linalg.norm(lean)
     closeness = np.exp(-np.sum((warped - bump_axis) ** 2, axis=1) / 0.03)
-    points += closeness[:, None] * (0.45 * bump_axis + 0.22 * lean)
+    points += closeness[:, None] * (0.45 * bump_axis + 0.4 * lean)
     hole_axis = np.array([-0.3, -0.8, -0.5]) / np.linalg.norm([-0.3, -0.8, -0.5])
     centroid_dirs = warped[faces].mean(axis=1)
     centroid_dirs /= np.linalg.norm(centroid_dirs, axis=1, keepdims=True)
