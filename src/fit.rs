@@ -6,7 +6,7 @@
 //! matrix `A` never exists in full, and factorised by a blocked parallel Cholesky (faer).
 
 use faer::linalg::matmul::triangular::{self, BlockStructure};
-use faer::{Accum, Mat, MatRef, Side};
+use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
@@ -300,14 +300,18 @@ impl NormalEquations {
                     system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
                 }
             }
-            let llt = system.llt(Side::Lower).map_err(|e| match e {
-                faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-                    ShrsError::NotPositiveDefinite { pivot: index, degree: sh::degree(index), k }
-                }
-            })?;
-            let rhs = self.rhs.as_ref().subrows(0, k);
-            let x = faer::linalg::solvers::Solve::solve(&llt, rhs);
-            let l = llt.L();
+            let l = cholesky(system, k)?;
+            let mut x = self.rhs.as_ref().subrows(0, k).to_owned();
+            let par = parallel::faer_par();
+            faer::linalg::cholesky::llt::solve::solve_in_place_with_conj(
+                l.as_ref(),
+                faer::Conj::No,
+                x.as_mut(),
+                par,
+                faer::dyn_stack::MemStack::new(&mut faer::dyn_stack::MemBuffer::new(
+                    faer::linalg::cholesky::llt::solve::solve_in_place_scratch::<f64>(k, self.ncomp, par),
+                )),
+            );
             let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
             for j in 0..k {
                 let d = l[(j, j)];
@@ -326,6 +330,28 @@ impl NormalEquations {
             Ok(Solution { coefficients, condition_estimate: (hi / lo).powi(2) })
         })
     }
+}
+
+/// The lower Cholesky factor of an SPD matrix (lower triangle read), in place, with the
+/// pool's parallelism; a failing pivot is reported with its coefficient index and degree.
+pub fn cholesky(mut matrix: Mat<f64>, k: usize) -> Result<Mat<f64>> {
+    let par = parallel::faer_par();
+    let mut buffer = faer::dyn_stack::MemBuffer::new(
+        faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(k, par, Default::default()),
+    );
+    faer::linalg::cholesky::llt::factor::cholesky_in_place(
+        matrix.as_mut(),
+        Default::default(),
+        par,
+        faer::dyn_stack::MemStack::new(&mut buffer),
+        Default::default(),
+    )
+    .map_err(|e| match e {
+        faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
+            ShrsError::NotPositiveDefinite { pivot: index, degree: sh::degree(index), k }
+        }
+    })?;
+    Ok(matrix)
 }
 
 /// Coefficients from one solve.

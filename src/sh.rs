@@ -341,15 +341,19 @@ mod tests {
     }
 
     #[test]
-    fn addition_theorem_holds_to_degree_2000() {
+    fn addition_theorem_holds_at_every_degree_to_2000_even_at_the_poles() {
         let lmax = 2000;
         let legendre = Legendre::new(lmax);
         let k = num_coefficients(lmax);
         let mut row = vec![0.0; k];
         let mut scratch = vec![0.0; lmax + 1];
-        for &theta in &[1e-3, 0.01, 0.3, 1.0, PI / 2.0, 2.5, PI - 1e-4] {
+        let mut thetas: Vec<f64> = (0..12).map(|i| 1e-8 * 10f64.powf(i as f64 * 0.6)).collect();
+        thetas.extend((1..12).map(|i| PI * i as f64 / 12.0));
+        thetas.extend(thetas.clone().iter().map(|t| PI - t));
+        thetas.extend([0.0, PI]);
+        for &theta in &thetas {
             fill_row(&legendre, theta, 0.37, &mut row, &mut scratch);
-            for l in (0..=lmax).step_by(97).chain([lmax]) {
+            for l in 0..=lmax {
                 let sum: f64 = row[l * l..(l + 1) * (l + 1)].iter().map(|v| v * v).sum();
                 let want = (2 * l + 1) as f64 / (4.0 * PI);
                 assert!(((sum - want) / want).abs() < 1e-10, "l={l} theta={theta}: {sum} vs {want}");

@@ -151,3 +151,19 @@ def test_bad_faces_in_a_trimesh_name_the_face_and_vertex():
     mesh = trimesh.Trimesh(vertices=np.eye(3), faces=np.array([[0, 1, 2], [0, 2, 7]]), process=False, validate=False)
     with pytest.raises(shrs.MeshError, match=r"face 1 refers to vertex 7, but the mesh has only 3 vertices"):
         shrs.fit(mesh, 0)
+
+
+@pytest.mark.parametrize("suffix", [".obj", ".ply", ".off", ".stl"])
+def test_load_keeps_vertices_as_written_and_merges_only_when_asked(tmp_path, suffix):
+    import trimesh
+
+    vertices, faces = shrs.icosphere(1)
+    # Split the mesh into one triangle soup: every face has its own three vertices.
+    soup = trimesh.Trimesh(vertices=vertices[faces].reshape(-1, 3), faces=np.arange(3 * len(faces)).reshape(-1, 3), process=False)
+    path = tmp_path / f"soup{suffix}"
+    soup.export(path)
+    loaded = shrs.load(path)
+    assert len(loaded.vertices) == 3 * len(faces)
+    np.testing.assert_allclose(loaded.vertices, soup.vertices, atol=1e-6)
+    merged = shrs.load(path, merge_vertices=True)
+    assert len(merged.vertices) == len(vertices)

@@ -136,16 +136,11 @@ def _cmd_fit(args) -> int:
     from ._fit import fit
 
     start = time.perf_counter()
+    if args.output:
+        _check_output(args, args.output, suffixes=(".npz",))
     result = fit(_load(args), args.lmax, **_fit_kwargs(args))
     if args.output:
-        from ._io import atomic_path  # noqa: F401  (save is atomic itself)
-
-        target = Path(args.output)
-        if target.exists() and not args.force:
-            from .errors import OutputExistsError
-
-            raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
-        result.save(target, force=True)
+        result.save(args.output, force=True)
     seconds = time.perf_counter() - start
     report = {
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
@@ -154,7 +149,7 @@ def _cmd_fit(args) -> int:
         "fit_seconds": result.seconds, "seconds": seconds, "output": args.output,
     }
     if args.json:
-        print(json.dumps(report))
+        print(json.dumps({k: (None if isinstance(v, float) and v != v else v) for k, v in report.items()}))
     else:
         print(f"n {report['n']}  k {report['k']}  msd {result.msd:.6g}  xsd {result.xsd:.6g}  "
               f"time {seconds:.3f} s (fit {result.seconds:.3f} s)")
@@ -190,14 +185,15 @@ def _cmd_inpaint(args) -> int:
     return 0
 
 
-def _check_output(args) -> None:
+def _check_output(args, path=None, suffixes=None) -> None:
     """Refuse a bad output before the (possibly long) fit, not after it."""
     from ._io import MESH_SUFFIXES, _same_file
     from .errors import MeshFileError, OutputExistsError
 
-    target = Path(args.out)
-    if target.suffix.lower() not in MESH_SUFFIXES:
-        raise MeshFileError(f"{target}: unknown mesh file type {target.suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    target = Path(args.out if path is None else path)
+    allowed = MESH_SUFFIXES if suffixes is None else suffixes
+    if target.suffix.lower() not in allowed:
+        raise MeshFileError(f"{target}: unknown output file type {target.suffix!r}; use one of {', '.join(allowed)}")
     if _same_file(target, Path(args.mesh)):
         raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
     if target.exists() and not args.force:
