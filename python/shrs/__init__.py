@@ -13,8 +13,10 @@ from . import _core
 from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
 from ._io import load, save_mesh
 from ._sweep import SweepResult, sweep
+from .batch import BatchResult, BatchSummary, fit_many, run_batch
 from .demo import demo_mesh, run_demo
 from .errors import (
+    BatchError,
     InternalError,
     MemoryLimitError,
     MeshError,
@@ -49,8 +51,8 @@ def demo(outdir=None, **options):
 
 
 __all__ = [
-    "SHFit", "SweepResult", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
+    "SHFit", "SweepResult", "BatchResult", "BatchSummary", "fit_many", "run_batch", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
     "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
-    "MemoryLimitError", "OutputExistsError", "InternalError", "StarShapeWarning",
+    "MemoryLimitError", "OutputExistsError", "InternalError", "BatchError", "StarShapeWarning",
 ]

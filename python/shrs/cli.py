@@ -78,7 +78,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="shrs",
         description="Spherical-harmonic surfaces from triangle meshes: fit, measure, remesh, fill holes.",
         epilog="Exit codes: 0 ok, 2 usage, 3 mesh or file, 4 parameter, 5 solve, 6 memory, "
-               "7 output exists, 70 internal, 130 interrupted.",
+               "7 output exists, 8 batch finished with failures, 70 internal, 130 interrupted.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -110,6 +110,10 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", help="write the grid as CSV here")
     p.add_argument("--plot", help="write msd/xsd heat maps (PNG) here")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
+
+    from .batch_cli import add_batch_parser
+
+    add_batch_parser(sub, common)
 
     p = sub.add_parser("demo", parents=[common], help="run the main job on a mesh shrs generates itself")
     p.add_argument("outdir", nargs="?", default="shrs-demo", help="output folder (default ./shrs-demo)")
@@ -228,7 +232,14 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "demo": _cmd_demo}
+def _cmd_batch(args) -> int:
+    from .batch_cli import run
+
+    return run(args)
+
+
+COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "demo": _cmd_demo,
+            "batch": _cmd_batch}
 
 
 def _exit_code(error: BaseException) -> int:

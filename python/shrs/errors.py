@@ -13,6 +13,7 @@ class                  also a                                 CLI exit   raised 
 ``SolveError``         ``numpy.linalg.LinAlgError``           5          singular or ill-conditioned systems, non-finite results
 ``MemoryLimitError``   ``MemoryError``                        6          work that would exceed available memory or ``SHRS_MAX_MEMORY``
 ``OutputExistsError``  ``FileExistsError``                    7          refusing to overwrite an output (or the input)
+``BatchError``         —                                      8          a batch finished, but some of its inputs failed
 ``InternalError``      ``RuntimeError``                       70         a bug in shrs; please report it
 =====================  =====================================  =========  ===============
 
@@ -33,6 +34,7 @@ __all__ = [
     "MemoryLimitError",
     "OutputExistsError",
     "InternalError",
+    "BatchError",
     "StarShapeWarning",
     "EXIT_CODES",
 ]
@@ -74,6 +76,10 @@ class InternalError(ShrsError, RuntimeError):
     """An invariant inside shrs failed: a bug."""
 
 
+class BatchError(ShrsError):
+    """A batch ran to the end, but some inputs failed (they are listed in its results table)."""
+
+
 class StarShapeWarning(UserWarning):
     """The mesh is not star-shaped about its centre, so the radial fit folds somewhere."""
 
@@ -87,6 +93,7 @@ EXIT_CODES = {
     ParameterError: 4,
     SolveError: 5,
     MemoryLimitError: 6,
+    BatchError: 8,
     InternalError: 70,
     ShrsError: 1,
 }

@@ -1,0 +1,99 @@
+"""The ``shrs batch`` command: its arguments and its terminal output."""
+
+from __future__ import annotations
+
+import argparse
+import sys
+from typing import Any
+
+from .errors import BatchError, ParameterError
+
+
+def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
+    """Add ``shrs batch`` to the CLI's subparsers."""
+    p = sub.add_parser(
+        "batch", parents=[common],
+        help="fit many meshes (files, folders, globs) into an output folder; resumable, local or on Dask",
+        description="Fit every input mesh and write fits/NAME.npz, meshes/NAME.ply (with --remesh/--inpaint), "
+                    "a results table and an aicsshparam-compatible coefficients table to --out. Inputs that fail "
+                    "are recorded and the run goes on; the exit code is 8 if any failed. A re-run skips inputs "
+                    "whose outputs are complete and up to date (by a hash of the input and the parameters).",
+    )
+    p.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or glob patterns")
+    p.add_argument("--out", required=True, help="output folder (created if missing)")
+    p.add_argument("--lmax", type=int, required=True, help="highest SH degree L")
+    p.add_argument("--nu", type=float, default=0.0, help="regularisation weight nu >= 0 (default 0)")
+    p.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
+    p.add_argument("--centre", choices=["centroid", "area"], default="centroid", help="centre of the radial function")
+    p.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
+    p.add_argument("--remesh", metavar="SPHERE", help="also write a remesh: icosphere:S or uv:NLATxNLON")
+    p.add_argument("--inpaint", action="store_true",
+                   help="also write a watertight icosphere remesh sized like the input (level from --remesh icosphere:S if given)")
+    p.add_argument("--mesh-format", default="ply", help="extension of the remeshed outputs (default ply)")
+    p.add_argument("--workers", type=int, default=None,
+                   help="local worker processes (default: one process, Rust threads on every core; 0: one per core)")
+    p.add_argument("--dask", metavar="ADDRESS",
+                   help="run on a Dask cluster: a scheduler address (tcp://host:8786) or local[:N] for a LocalCluster "
+                        "of N workers; needs pip install shrs[dask]")
+    p.add_argument("--table", choices=["parquet", "csv"], default=None,
+                   help="table format (default parquet when pyarrow is installed, else csv)")
+    p.add_argument("--force", action="store_true", help="redo inputs whose outputs are already up to date")
+    p.add_argument("--quiet", action="store_true", help="print only the summary")
+
+
+def _dask_client(address: str):
+    try:
+        from distributed import Client, LocalCluster
+    except ImportError:
+        raise ParameterError("--dask needs dask.distributed: pip install 'shrs[dask]'") from None
+    if address == "local" or address.startswith("local:"):
+        _, _, count = address.partition(":")
+        try:
+            n = int(count) if count else None
+        except ValueError:
+            raise ParameterError(f"--dask {address!r}: use local or local:N") from None
+        cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
+        return Client(cluster), cluster
+    return Client(address), None
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run ``shrs batch``; returns 0, or raises :class:`BatchError` when some inputs failed."""
+    from .batch import run_batch
+
+    if args.dask and args.workers is not None:
+        raise ParameterError("use either --workers or --dask, not both")
+    tty = sys.stderr.isatty()
+
+    def line(row, done, total):
+        if args.quiet:
+            return
+        what = "resumed" if row.get("resumed") else row["status"]
+        detail = f": {row['error']}" if row["status"] != "ok" else f" msd {row['msd']:.6g} ({row['seconds']:.3f} s)"
+        print(f"[{done}/{total}] {row['path']} {what}{detail}", flush=True)
+
+    progress: Any = (not args.quiet) if tty else line
+    client = cluster = None
+    if args.dask:
+        client, cluster = _dask_client(args.dask)
+    try:
+        summary = run_batch(
+            args.inputs, args.out, args.lmax, args.nu,
+            remesh=args.remesh, inpaint=args.inpaint, executor=client, workers=args.workers, progress=progress,
+            force=args.force, table=args.table, mesh_format=args.mesh_format, regulariser=args.regulariser,
+            centre=args.centre, weights=None if args.weights == "none" else args.weights,
+        )
+    finally:
+        if client is not None:
+            client.close()
+        if cluster is not None:
+            cluster.close()
+    print(f"{summary.total} inputs: {summary.fitted} fitted, {summary.resumed} up to date, {summary.failed} failed "
+          f"in {summary.seconds:.1f} s ({summary.rate:.2f} meshes/s); tables {summary.results_table}, "
+          f"{summary.coefficients_table}")
+    if summary.failed:
+        if tty and not args.quiet:
+            for path, error in summary.failures[:20]:
+                print(f"  failed: {path}: {error}", file=sys.stderr)
+        raise BatchError(f"{summary.failed} of {summary.total} inputs failed; see {summary.results_table}")
+    return 0

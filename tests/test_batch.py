@@ -1,0 +1,268 @@
+"""Issue 6: batches of fits (fit_many, run_batch, `shrs batch`), resume, and Dask."""
+
+from __future__ import annotations
+
+import concurrent.futures
+import json
+import math
+import shutil
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import shrs
+from shrs import batch
+from shrs.cli import main
+
+from conftest import shared_mesh
+
+SMALL = ["igltut__bumpy.off", "trimesh__ballA.off", "tutte__mannequin.obj", "common3d__spot.obj"]
+LMAX, NU = 8, 1e-4
+
+
+def _ellipsoid(a: float, b: float, c: float, level: int = 3) -> trimesh.Trimesh:
+    vertices, faces = shrs.icosphere(level)
+    return trimesh.Trimesh(vertices=vertices * [a, b, c], faces=faces, process=False)
+
+
+@pytest.fixture
+def inputs(tmp_path):
+    """A folder with shared meshes and one of each kind of broken file."""
+    folder = tmp_path / "in"
+    folder.mkdir()
+    for name in SMALL:
+        shutil.copy(shared_mesh(name), folder / name)
+    (folder / "garbage.obj").write_bytes(bytes(range(256)) * 4)
+    ply = shared_mesh("stanbun__bun_zipper.ply").read_bytes()
+    (folder / "truncated.ply").write_bytes(ply[: len(ply) // 3])
+    (folder / "nan.obj").write_text("v 0 0 1\nv nan 0 0\nv 0 1 0\nv 1 1 1\nf 1 2 3\nf 1 3 4\nf 1 2 4\nf 2 3 4\n")
+    unknown = tmp_path / "mesh.xyz"
+    unknown.write_text("0 0 0\n")
+    return folder, unknown
+
+
+BROKEN = {"garbage.obj": "MeshFileError", "truncated.ply": "MeshFileError", "nan.obj": "MeshError",
+          "mesh.xyz": "MeshFileError"}
+
+
+# ---------------------------------------------------------------------------------------
+# fit_many
+
+
+def test_fit_many_matches_single_fits_in_order():
+    meshes = [_ellipsoid(1.0, 1.2, 0.8), _ellipsoid(2.0, 1.0, 1.0, level=2).vertices, shared_mesh("igltut__bumpy.off")]
+    results = list(shrs.fit_many(meshes, LMAX, NU, progress=False))
+    assert [r.index for r in results] == [0, 1, 2]
+    assert all(r.ok for r in results)
+    for mesh, result in zip(meshes, results):
+        alone = shrs.fit(mesh, LMAX, NU, star_check="ignore")
+        np.testing.assert_allclose(result.fit.coefficients, alone.coefficients, rtol=1e-12, atol=1e-14)
+    # An ellipsoid's radial function is even, so odd degrees vanish.
+    x = results[0].fit.coefficients
+    odd = [j for j in range(len(x)) if int(math.isqrt(j)) % 2 == 1]
+    assert np.max(np.abs(x[odd])) < 1e-10
+    assert results[1].n_faces == 0 and results[2].n_vertices == 1250
+
+
+def test_fit_many_records_failures_and_goes_on(inputs):
+    folder, unknown = inputs
+    paths = sorted(folder.iterdir()) + [unknown]
+    results = list(shrs.fit_many(paths, LMAX, NU, progress=False))
+    by_name = {Path(r.source).name: r for r in results}
+    for name, error_type in BROKEN.items():
+        assert by_name[name].status == "failed"
+        assert by_name[name].error_type == error_type, by_name[name].error
+        assert name in by_name[name].error or "non-finite" in by_name[name].error
+    for name in SMALL:
+        assert by_name[name].ok, by_name[name].error
+        assert by_name[name].fit.radial_fold_area_fraction >= 0
+
+
+def test_fit_many_streams_with_bounded_lookahead():
+    consumed = []
+
+    def meshes():
+        for i in range(12):
+            consumed.append(i)
+            yield _ellipsoid(1.0 + 0.05 * i, 1.0, 0.9, level=2)
+
+    window = 3
+    with concurrent.futures.ThreadPoolExecutor(2) as pool:
+        for result in shrs.fit_many(meshes(), 6, NU, executor=pool, window=window, progress=False):
+            # never more than `window` inputs read beyond the one just yielded
+            assert len(consumed) <= result.index + 1 + window
+            assert result.ok
+            assert result.fit.coefficients[0] == pytest.approx(
+                shrs.fit(_ellipsoid(1.0 + 0.05 * result.index, 1.0, 0.9, level=2), 6, NU).coefficients[0], rel=1e-12)
+
+
+def test_fit_many_process_pool_and_remesh():
+    meshes = [_ellipsoid(1.0, 1.0 + 0.1 * i, 0.9, level=2) for i in range(3)]
+    results = list(shrs.fit_many(meshes, 6, NU, workers=2, remesh="icosphere:2", progress=False))
+    for mesh, result in zip(meshes, results):
+        assert result.ok
+        np.testing.assert_allclose(result.fit.coefficients, shrs.fit(mesh, 6, NU).coefficients, rtol=1e-10, atol=1e-13)
+        assert len(result.mesh.vertices) == 162 and result.mesh.is_watertight
+
+
+def test_fit_many_progress_callback_and_bad_parameters():
+    seen = []
+    list(shrs.fit_many([_ellipsoid(1, 1, 1, 1)] * 2, 2, 0.0, progress=lambda r, d, t: seen.append((r.index, d, t))))
+    assert seen == [(0, 1, 2), (1, 2, 2)]
+    with pytest.raises(shrs.ParameterError, match="lmax"):
+        shrs.fit_many([], -1)
+    with pytest.raises(shrs.ParameterError, match="executor"):
+        list(shrs.fit_many([_ellipsoid(1, 1, 1, 1)], 2, executor=object()))
+    with pytest.raises(shrs.ParameterError, match="remesh"):
+        shrs.fit_many([], 2, remesh="cube:3")
+
+
+# ---------------------------------------------------------------------------------------
+# aicsshparam layout
+
+
+def test_aics_columns_match_aicsshparam_key_order():
+    # aicsshparam: for suffix in C, S: for (l, m) in zip(lvalues.flatten(), lvalues.T.flatten())
+    lmax = 3
+    lvalues = np.repeat(np.arange(lmax + 1).reshape(-1, 1), lmax + 1, axis=1)
+    expected = [f"shcoeffs_L{l}M{m}{s}" for s in "CS" for l, m in zip(lvalues.flatten(), lvalues.T.flatten())]
+    assert batch.aics_columns(lmax) == expected
+
+
+def test_aics_row_reproduces_the_surface_in_aicsshparam_convention(rng):
+    pyshtools = pytest.importorskip("pyshtools")
+    lmax = 6
+    x = rng.normal(size=(lmax + 1) ** 2)
+    row = batch.to_aics_row(x, lmax)
+    np.testing.assert_allclose(batch.from_aics_row(row, lmax), x, rtol=0, atol=1e-15)
+    cilm = row.reshape(2, lmax + 1, lmax + 1)
+    assert np.all(cilm[:, np.triu_indices(lmax + 1, 1)[0], np.triu_indices(lmax + 1, 1)[1]] == 0)
+    # aicsshparam evaluates with pyshtools defaults (4pi, no Condon-Shortley) at longitude phi + pi.
+    theta = rng.uniform(0.1, 3.0, 40)
+    phi = rng.uniform(-np.pi, np.pi, 40)
+    ours = shrs.real_sh(theta, phi, lmax) @ x
+    coeffs = pyshtools.SHCoeffs.from_array(cilm, normalization="4pi", csphase=1)
+    theirs = coeffs.expand(lat=90 - np.degrees(theta), lon=np.degrees(phi + np.pi))
+    np.testing.assert_allclose(theirs, ours, rtol=1e-10, atol=1e-12)
+
+
+# ---------------------------------------------------------------------------------------
+# run_batch / shrs batch
+
+
+def _tables(out: Path, fmt: str):
+    return batch.read_table(out / f"results.{fmt}"), batch.read_table(out / f"coefficients.{fmt}")
+
+
+@pytest.mark.parametrize("fmt", ["csv", "parquet"])
+def test_run_batch_outputs(inputs, tmp_path, fmt):
+    if fmt == "parquet":
+        pytest.importorskip("pyarrow")
+    folder, unknown = inputs
+    out = tmp_path / "out"
+    summary = batch.run_batch([folder, unknown], out, LMAX, NU, remesh="icosphere:2", progress=False, table=fmt)
+    assert (summary.total, summary.fitted, summary.failed, summary.resumed) == (8, 4, 4, 0)
+    results, coefficients = _tables(out, fmt)
+    names = [Path(p).name for p in results["path"]]
+    assert names == sorted(p.name for p in folder.iterdir()) + ["mesh.xyz"]
+    status = dict(zip(names, results["status"]))
+    assert {n for n, s in status.items() if s == "failed"} == set(BROKEN)
+    errors = dict(zip(names, results["error_type"]))
+    assert all(errors[n] == t for n, t in BROKEN.items())
+    assert len(coefficients["path"]) == 4
+    for i, path in enumerate(coefficients["path"]):
+        row = results["path"].tolist().index(path)
+        saved = shrs.SHFit.load(out / results["fit_file"][row])
+        direct = shrs.fit(path, LMAX, NU, star_check="ignore")
+        np.testing.assert_allclose(saved.coefficients, direct.coefficients, rtol=1e-12, atol=1e-14)
+        assert results["msd"][row] == pytest.approx(direct.msd, rel=1e-12)
+        assert results["radial_fold_area_fraction"][row] == pytest.approx(direct.radial_fold_area_fraction, abs=1e-15)
+        assert results["vertices"][row] == len(direct.radii)
+        values = np.array([coefficients[c][i] for c in batch.aics_columns(LMAX)], dtype=float)
+        np.testing.assert_allclose(batch.from_aics_row(values, LMAX), direct.coefficients, rtol=1e-12, atol=1e-15)
+        remeshed = trimesh.load(out / results["mesh_file"][row], process=False)
+        assert len(remeshed.vertices) == 162
+
+
+def test_resume_skips_up_to_date_outputs_only(inputs, tmp_path):
+    folder, _ = inputs
+    out = tmp_path / "out"
+    first = batch.run_batch([folder], out, LMAX, NU, progress=False, table="csv")
+    assert (first.fitted, first.failed) == (4, 3)
+    fits = {p.name: p.stat().st_mtime_ns for p in (out / "fits").iterdir()}
+
+    again = batch.run_batch([folder], out, LMAX, NU, progress=False, table="csv")
+    assert (again.fitted, again.resumed, again.failed) == (0, 4, 3)  # failures are retried, not skipped
+    assert {p.name: p.stat().st_mtime_ns for p in (out / "fits").iterdir()} == fits
+    results, _ = _tables(out, "csv")
+    assert list(results["resumed"][results["status"] == "ok"]) == ["true"] * 4
+
+    # new content (a trailing comment changes the bytes) -> refit that one only
+    with open(folder / "igltut__bumpy.off", "a") as handle:
+        handle.write("# touched\n")
+    # a deleted output -> refit; a damaged sidecar -> refit
+    victim = next(p for p in (out / "fits").iterdir() if p.name.startswith("trimesh__ballA"))
+    victim.unlink()
+    sidecar = next(p for p in (out / ".shrs-batch").iterdir() if p.name.startswith("common3d__spot"))
+    sidecar.write_text("{not json")
+    third = batch.run_batch([folder], out, LMAX, NU, progress=False, table="csv")
+    assert (third.fitted, third.resumed) == (3, 1)
+    # other parameters -> everything is redone
+    fourth = batch.run_batch([folder], out, LMAX, 2 * NU, progress=False, table="csv")
+    assert (fourth.fitted, fourth.resumed) == (4, 0)
+    results, _ = _tables(out, "csv")
+    assert set(results["nu"][results["status"] == "ok"]) == {2 * NU}
+
+
+def test_cli_batch_exit_codes_and_lines(inputs, tmp_path, capsys):
+    folder, _ = inputs
+    good = [str(folder / n) for n in SMALL[:2]]
+    out = tmp_path / "out"
+    assert main(["batch", *good, "--out", str(out), "--lmax", "4", "--nu", "1e-3", "--table", "csv"]) == 0
+    lines = capsys.readouterr().out.splitlines()
+    assert lines[0].startswith("[1/2] ") and " ok msd " in lines[0]
+    assert "2 fitted, 0 up to date, 0 failed" in lines[-1]
+    pattern = str(folder / "*.obj")
+    code = main(["batch", pattern, "--out", str(out), "--lmax", "4", "--nu", "1e-3", "--table", "csv", "--inpaint"])
+    captured = capsys.readouterr()
+    assert code == 8
+    assert "2 of 4 inputs failed" in captured.err
+    results = batch.read_table(out / "results.csv")
+    names = [Path(p).name for p in results["path"]]
+    assert names == ["common3d__spot.obj", "garbage.obj", "nan.obj", "tutte__mannequin.obj"]
+    mannequin = trimesh.load(out / results["mesh_file"][3], process=False)
+    assert mannequin.is_watertight and len(mannequin.vertices) == 2562  # smallest icosphere >= 1267 vertices
+    assert main(["batch", str(folder), "--out", str(out), "--lmax", "4", "--remesh", "cube"]) == 4
+
+
+# ---------------------------------------------------------------------------------------
+# Dask
+
+
+def test_dask_local_cluster_gives_the_local_results(inputs, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    folder, unknown = inputs
+    local = batch.run_batch([folder, unknown], tmp_path / "local", LMAX, NU, progress=False, table="csv")
+    with distributed.LocalCluster(n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None,
+                                  host="127.0.0.1") as cluster, distributed.Client(cluster) as client:
+        remote = batch.run_batch([folder, unknown], tmp_path / "dask", LMAX, NU, executor=client, progress=False,
+                                 table="csv")
+        via_executor = list(shrs.fit_many([folder / n for n in SMALL], LMAX, NU, executor=client.get_executor(),
+                                          progress=False))
+    assert (remote.fitted, remote.failed) == (local.fitted, local.failed)
+    a, b = _tables(tmp_path / "local", "csv"), _tables(tmp_path / "dask", "csv")
+    for left, right in zip(a, b):
+        assert list(left) == list(right)
+        for column in left:
+            if column in ("seconds",):
+                continue
+            if left[column].dtype == object:
+                assert list(left[column]) == list(right[column]), column
+            else:
+                # The same code on a different thread count can reassociate sums: equal to rounding.
+                np.testing.assert_allclose(left[column], right[column], rtol=1e-11, atol=1e-14, err_msg=column)
+    for name, result in zip(SMALL, via_executor):
+        row = list(a[0]["path"]).index(str(folder / name))
+        assert result.ok and result.fit.msd == pytest.approx(a[0]["msd"][row], rel=1e-11)
