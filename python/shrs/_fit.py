@@ -320,6 +320,77 @@ class SHFit:
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
         return mesh
 
+    # -- interoperability (the conversions live in shrs.interop) ------------------------
+
+    def to_pyshtools(self, normalization: str = "4pi", csphase: int = 1, as_shcoeffs: bool = False):
+        """The coefficients as a pyshtools ``cilm`` array (or ``SHCoeffs`` object).
+
+        Parameters
+        ----------
+        normalization : {"4pi", "ortho", "schmidt", "unnorm"}, default "4pi"
+            pyshtools' normalisation; its default is ``"4pi"``.
+        csphase : {1, -1}, default 1
+            1 excludes the Condon–Shortley phase (as shrs does), -1 includes it.
+        as_shcoeffs : bool, default False
+            Return ``pyshtools.SHCoeffs.from_array(cilm, normalization, csphase)`` instead
+            (needs pyshtools).
+
+        Returns
+        -------
+        (2, lmax + 1, lmax + 1) float ndarray or pyshtools.SHCoeffs
+            ``cilm[0]`` cosine and ``cilm[1]`` sine terms; the radius about :attr:`centre`.
+        """
+        from .interop import to_cilm
+
+        cilm = to_cilm(self.coefficients, self.lmax, normalization, csphase)
+        if not as_shcoeffs:
+            return cilm
+        import pyshtools
+
+        return pyshtools.SHCoeffs.from_array(cilm, normalization=normalization, csphase=csphase)
+
+    @classmethod
+    def from_pyshtools(cls, cilm: Any, normalization: str = "4pi", csphase: int = 1,
+                       centre: Sequence[float] = (0.0, 0.0, 0.0)) -> "SHFit":
+        """A fit made from pyshtools coefficients, for :meth:`evaluate` and :meth:`remesh`.
+
+        Parameters
+        ----------
+        cilm : (2, L + 1, L + 1) array_like of float, or pyshtools.SHCoeffs
+            Real coefficients of the radius; an ``SHCoeffs`` object brings its own flags.
+        normalization : {"4pi", "ortho", "schmidt", "unnorm"}, default "4pi"
+        csphase : {1, -1}, default 1
+        centre : (3,) array_like of float, default origin
+            The point the radius is measured from.
+
+        Returns
+        -------
+        SHFit
+            No input samples: ``residuals`` and friends are empty, ``msd``/``xsd`` NaN.
+        """
+        from .interop import from_cilm
+
+        coefficients, lmax = from_cilm(cilm, normalization, csphase)
+        empty = np.zeros(0)
+        nan = float("nan")
+        return cls(coefficients=coefficients, lmax=lmax, nu=nan, regulariser="none",
+                   centre=np.asarray(centre, dtype=np.float64).reshape(3), residuals=empty, signed_residuals=empty,
+                   msd=nan, xsd=nan, theta=empty, phi=empty, radii=empty, faces=None, weights="none",
+                   condition_estimate=nan, radial_fold_fraction=nan, radial_fold_area_fraction=nan,
+                   solver="pyshtools", method="radial", seconds=0.0, metadata={"source": "pyshtools"})
+
+    def power_spectrum(self) -> np.ndarray:
+        """Energy per degree, ``S_l = Σ_m x_lm²``: a rotation-invariant shape descriptor.
+
+        Returns
+        -------
+        (lmax + 1,) float ndarray
+            See :func:`shrs.interop.power_spectrum`.
+        """
+        from .interop import power_spectrum
+
+        return power_spectrum(self.coefficients, self.lmax)
+
     # -- persistence ----------------------------------------------------------------
 
     def save(self, path: PathLike, force: bool = True) -> Path:
