@@ -25,6 +25,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod coverage;
 pub mod error;
 pub mod fit;
 pub mod geometry;

@@ -300,7 +300,10 @@ class SHFit:
         Returns
         -------
         trimesh.Trimesh
-            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius.
+            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius;
+            for a fit of a mesh, ``"filled"`` (uint8) marks vertices over holes (no input
+            triangle on their ray from the centre) and ``"residual"`` carries the input's
+            residual (NaN where filled); see :mod:`shrs.coverage`.
         """
         import trimesh
 
@@ -317,6 +320,9 @@ class SHFit:
             )
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = radius
+        from .coverage import remesh_attributes
+
+        mesh.vertex_attributes.update(remesh_attributes(self, directions))
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
         return mesh
 
