@@ -44,6 +44,9 @@ __all__ = ["BatchResult", "BatchSummary", "fit_many", "run_batch", "expand_input
 #: Bump when the outputs of a batch change meaning, so older sidecars stop counting as done.
 _BATCH_FORMAT = 1
 _SIDECAR_DIR = ".shrs-batch"
+#: The options of :func:`shrs.fit` a batch accepts, with its defaults (star_check differs:
+#: a batch records the star-shapedness figure instead of warning about every mesh).
+_FIT_DEFAULTS = {"regulariser": "laplace-beltrami", "centre": "centroid", "weights": None, "star_check": "ignore"}
 
 
 # ---------------------------------------------------------------------------------------
@@ -106,10 +109,15 @@ def _label(index: int, item: Any) -> str:
 
 def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dict[str, Any]) -> Dict[str, Any]:
     """Check everything before any work is sent anywhere, so a bad parameter fails once, not N times."""
-    fit_options = dict(fit_options)
-    fit_options.setdefault("star_check", "ignore")
-    if "weights" in fit_options and not (fit_options["weights"] is None or isinstance(fit_options["weights"], str)):
+    unknown = set(fit_options) - set(_FIT_DEFAULTS)
+    if unknown:
+        raise ParameterError(f"unknown fit option(s) {', '.join(sorted(unknown))}; use {', '.join(_FIT_DEFAULTS)}")
+    # Every option spelled out, so equal settings give equal resume keys however they were passed.
+    fit_options = {**_FIT_DEFAULTS, **fit_options}
+    if not (fit_options["weights"] is None or isinstance(fit_options["weights"], str)):
         raise ParameterError("per-vertex weight arrays cannot be shared by a batch; use None or \"area\"")
+    if not isinstance(fit_options["centre"], str):
+        fit_options["centre"] = [float(c) for c in np.asarray(fit_options["centre"], dtype=np.float64).ravel()]
     return {
         "lmax": check_lmax(lmax),
         "nu": check_nu(nu),
