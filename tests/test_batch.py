@@ -117,6 +117,14 @@ def test_fit_many_progress_callback_and_bad_parameters():
         list(shrs.fit_many([_ellipsoid(1, 1, 1, 1)], 2, executor=object()))
     with pytest.raises(shrs.ParameterError, match="remesh"):
         shrs.fit_many([], 2, remesh="cube:3")
+    with pytest.raises(shrs.ParameterError, match="regulariser"):
+        shrs.fit_many([], 2, regulariser="tv")
+    with pytest.raises(shrs.ParameterError, match="centre"):
+        shrs.fit_many([], 2, centre="middle")
+    with pytest.raises(shrs.ParameterError, match="fit option"):
+        shrs.fit_many([], 2, lambda_=3)
+    with pytest.raises(shrs.ParameterError, match="workers"):
+        list(shrs.fit_many([_ellipsoid(1, 1, 1, 1)], 2, workers=-1))
 
 
 # ---------------------------------------------------------------------------------------
@@ -266,3 +274,18 @@ def test_dask_local_cluster_gives_the_local_results(inputs, tmp_path):
     for name, result in zip(SMALL, via_executor):
         row = list(a[0]["path"]).index(str(folder / name))
         assert result.ok and result.fit.msd == pytest.approx(a[0]["msd"][row], rel=1e-11)
+
+
+def test_progress_bar_on_a_terminal_shows_rate_and_eta(monkeypatch):
+    import io
+
+    class Terminal(io.StringIO):
+        def isatty(self):
+            return True
+
+    terminal = Terminal()
+    monkeypatch.setattr("sys.stderr", terminal)
+    results = list(shrs.fit_many([_ellipsoid(1, 1, 1, 1)] * 3, 2, 0.0))
+    assert len(results) == 3
+    text = terminal.getvalue()
+    assert "3/3" in text and "mesh/s" in text and "<" in text  # count, rate, elapsed<remaining

@@ -34,7 +34,8 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequ
 
 import numpy as np
 
-from ._fit import SHFit, auto_subdivisions, check_lmax, check_nu, check_subdivisions, fit
+from ._fit import (STAR_CHECKS, SHFit, auto_subdivisions, check_lmax, check_nu, check_regulariser,
+                   check_subdivisions, fit)
 from ._io import MESH_SUFFIXES, PathLike, atomic_path, load, save_mesh
 from .errors import BatchError, ParameterError, ShrsError
 
@@ -116,7 +117,13 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
     fit_options = {**_FIT_DEFAULTS, **fit_options}
     if not (fit_options["weights"] is None or isinstance(fit_options["weights"], str)):
         raise ParameterError("per-vertex weight arrays cannot be shared by a batch; use None or \"area\"")
-    if not isinstance(fit_options["centre"], str):
+    check_regulariser(fit_options["regulariser"])
+    if fit_options["star_check"] not in STAR_CHECKS:
+        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {fit_options['star_check']!r}")
+    if isinstance(fit_options["centre"], str):
+        if fit_options["centre"] not in ("centroid", "area"):
+            raise ParameterError(f'unknown centre {fit_options["centre"]!r}; use "centroid", "area" or a (3,) point')
+    else:
         fit_options["centre"] = [float(c) for c in np.asarray(fit_options["centre"], dtype=np.float64).ravel()]
     return {
         "lmax": check_lmax(lmax),
@@ -464,7 +471,19 @@ def to_aics_row(coefficients: Any, lmax: int) -> np.ndarray:
 
 
 def from_aics_row(values: Any, lmax: int) -> np.ndarray:
-    """Inverse of :func:`to_aics_row`: (2·(lmax + 1)²,) aicsshparam values to our (k,) coefficients."""
+    """Inverse of :func:`to_aics_row`: one aicsshparam row back to our coefficients.
+
+    Parameters
+    ----------
+    values : (2·(lmax + 1)²,) array_like of float
+        Values in :func:`aics_columns` order (``m > l`` entries are ignored).
+    lmax : int
+
+    Returns
+    -------
+    ((lmax + 1)²,) float ndarray
+        Orthonormal coefficients, index ``l² + l + m``.
+    """
     cilm = np.asarray(values, dtype=np.float64).reshape(2, lmax + 1, lmax + 1) * math.sqrt(4 * math.pi)
     x = np.zeros((lmax + 1) ** 2)
     for l in range(lmax + 1):
@@ -743,7 +762,23 @@ def _csv_cell(value: Any) -> Any:
 
 
 def table_format(requested: Optional[str] = None) -> str:
-    """``"parquet"`` if pyarrow is importable (or asked for), else ``"csv"``."""
+    """The table format a batch writes.
+
+    Parameters
+    ----------
+    requested : {"parquet", "csv"}, optional
+        ``None`` picks Parquet when pyarrow is importable, else CSV.
+
+    Returns
+    -------
+    str
+        ``"parquet"`` or ``"csv"``.
+
+    Raises
+    ------
+    ParameterError
+        For another format, or Parquet without pyarrow.
+    """
     if requested not in (None, "parquet", "csv"):
         raise ParameterError(f"table format must be parquet or csv, got {requested!r}")
     if requested == "csv":
