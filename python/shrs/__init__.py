@@ -35,18 +35,41 @@ __version__ = "0.1.0"
 def set_num_threads(threads: int) -> None:
     """Use ``threads`` worker threads for all shrs work (0: one per core).
 
+    Parameters
+    ----------
+    threads : int
+        Threads of the Rust pool; 0 means one per core.
+
     The default comes from the ``SHRS_NUM_THREADS`` environment variable, else the core count.
     """
     _core.set_num_threads(int(threads))
 
 
 def get_num_threads() -> int:
-    """The number of worker threads shrs uses."""
+    """The number of worker threads shrs uses.
+
+    Returns
+    -------
+    int
+    """
     return _core.get_num_threads()
 
 
 def demo(outdir=None, **options):
-    """Run the built-in example (see :func:`shrs.demo.run_demo`) and return its report."""
+    """Run the built-in example (see :func:`shrs.demo.run_demo`) and return its report.
+
+    Parameters
+    ----------
+    outdir : str or os.PathLike, optional
+        Output folder (default ``./shrs-demo``).
+    **options
+        ``lmax``, ``nu``, ``force``, ``quiet``, as for :func:`shrs.demo.run_demo`.
+
+    Returns
+    -------
+    dict
+        The report also written to ``report.json``.
+    """
     return run_demo(outdir, **options)
 
 

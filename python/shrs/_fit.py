@@ -256,7 +256,17 @@ class SHFit:
         return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
 
     def surface_points(self, directions: Any) -> np.ndarray:
-        """Points ``centre + r(u)·u`` on the fitted surface along (V, 3) directions ``u``."""
+        """Points ``centre + r(u)·u`` on the fitted surface along directions ``u``.
+
+        Parameters
+        ----------
+        directions : (V, 3) array_like of float
+            Directions from :attr:`centre`; any non-zero length.
+
+        Returns
+        -------
+        (V, 3) float ndarray
+        """
         d = _float_array(directions, "directions", 2)
         return _core.radial_surface(np.ascontiguousarray(self.coefficients), self.lmax, self.centre, d)
 
@@ -408,6 +418,11 @@ class SHFit:
             Output file; ``.npz`` is appended if missing.
         force : bool, default True
             Replace an existing file.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written (with ``.npz``).
         """
         target = Path(path)
         if target.suffix != ".npz":
@@ -426,7 +441,23 @@ class SHFit:
 
     @classmethod
     def load(cls, path: PathLike) -> "SHFit":
-        """Read a fit written by :meth:`save`."""
+        """Read a fit written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            An ``.npz`` file from :meth:`save`.
+
+        Returns
+        -------
+        SHFit
+            Equal, array for array, to the one saved.
+
+        Raises
+        ------
+        MeshFileError
+            If the file is missing, not a fit, or from a newer shrs.
+        """
         from .errors import MeshFileError
 
         try:

@@ -38,7 +38,13 @@ class SweepResult:
     meta: dict = field(default_factory=dict)
 
     def rows(self):
-        """One ``dict(lmax, nu, msd, xsd)`` per grid point, lmax-major."""
+        """The grid as records.
+
+        Returns
+        -------
+        list of dict
+            One ``dict(lmax, nu, msd, xsd)`` per grid point, lmax-major.
+        """
         return [
             {"lmax": int(l), "nu": float(v), "msd": float(self.msd[i, j]), "xsd": float(self.xsd[i, j])}
             for i, l in enumerate(self.lmax)
@@ -46,7 +52,20 @@ class SweepResult:
         ]
 
     def to_csv(self, path: PathLike | None = None, force: bool = True) -> str:
-        """The grid as CSV text (columns lmax, nu, msd, xsd); also written to ``path`` if given."""
+        """The grid as CSV text (columns lmax, nu, msd, xsd); also written to ``path`` if given.
+
+        Parameters
+        ----------
+        path : str or os.PathLike, optional
+            Also write the text here, atomically.
+        force : bool, default True
+            Replace an existing file.
+
+        Returns
+        -------
+        str
+            The CSV text.
+        """
         buffer = io.StringIO()
         writer = csv.DictWriter(buffer, fieldnames=["lmax", "nu", "msd", "xsd"], lineterminator="\n")
         writer.writeheader()
@@ -59,7 +78,16 @@ class SweepResult:
         return text
 
     def plot(self, path: PathLike, force: bool = True, title: str | None = None) -> None:
-        """msd and xsd heat maps over ν (log scale) × lmax, like the paper's Figure 8."""
+        """msd and xsd heat maps over ν (log scale) × lmax, like the paper's Figure 8.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            Output PNG.
+        force : bool, default True
+            Replace an existing file.
+        title : str, optional
+        """
         from .plot import plot_sweep
 
         plot_sweep(self, path, force=force, title=title)

@@ -431,6 +431,10 @@ def aics_columns(lmax: int) -> List[str]:
     ``shcoeffs_L{l}M{m}C`` for every ``l, m`` in ``0..lmax`` (``m > l`` included; always 0),
     then the same with ``S``: exactly the keys of ``aicsshparam.shparam.get_shcoeffs``.
 
+    Parameters
+    ----------
+    lmax : int
+
     Returns
     -------
     list of str

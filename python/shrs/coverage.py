@@ -17,7 +17,16 @@ from . import _core
 
 
 def input_vertices(fit: Any) -> np.ndarray:
-    """(n, 3) float: the input vertices, rebuilt from the fit's spherical coordinates."""
+    """The input vertices, rebuilt from the fit's spherical coordinates.
+
+    Parameters
+    ----------
+    fit : SHFit
+
+    Returns
+    -------
+    (n, 3) float ndarray
+    """
     st = np.sin(fit.theta)
     directions = np.column_stack([st * np.cos(fit.phi), st * np.sin(fit.phi), np.cos(fit.theta)])
     return fit.centre + fit.radii[:, None] * directions

@@ -95,7 +95,18 @@ def plot_meshes(meshes: Sequence[Any], path: PathLike, titles: Optional[Sequence
 
 
 def plot_residuals(fit, path: PathLike, force: bool = True, title: Optional[str] = None) -> None:
-    """The reconstructed mesh shaded by per-vertex residual, with a colour bar (Figure 5)."""
+    """The reconstructed mesh shaded by per-vertex residual, with a colour bar (Figure 5).
+
+    Parameters
+    ----------
+    fit : SHFit
+        A fit of a mesh with faces.
+    path : str or os.PathLike
+        Output PNG.
+    force : bool, default True
+        Replace an existing file.
+    title : str, optional
+    """
     if fit.faces is None:
         from .errors import ParameterError
 
@@ -106,7 +117,18 @@ def plot_residuals(fit, path: PathLike, force: bool = True, title: Optional[str]
 
 
 def plot_sweep(result, path: PathLike, force: bool = True, title: Optional[str] = None) -> None:
-    """msd and xsd heat maps over ν (log scale, ν = 0 in its own column) × lmax (Figure 8)."""
+    """msd and xsd heat maps over ν (log scale, ν = 0 in its own column) × lmax (Figure 8).
+
+    Parameters
+    ----------
+    result : SweepResult
+        The grid to draw.
+    path : str or os.PathLike
+        Output PNG.
+    force : bool, default True
+        Replace an existing file.
+    title : str, optional
+    """
     plt = _pyplot()
     nus = np.asarray(result.nu, dtype=float)
     labels = ["0" if v == 0 else f"{v:.0e}" for v in nus]
