@@ -243,6 +243,11 @@ def test_cli_batch_exit_codes_and_lines(inputs, tmp_path, capsys):
     mannequin = trimesh.load(out / results["mesh_file"][3], process=False)
     assert mannequin.is_watertight and len(mannequin.vertices) == 2562  # smallest icosphere >= 1267 vertices
     assert main(["batch", str(folder), "--out", str(out), "--lmax", "4", "--remesh", "cube"]) == 4
+    # an explicit centre applies to every mesh
+    ball = str(folder / "trimesh__ballA.off")
+    assert main(["batch", ball, "--out", str(tmp_path / "c"), "--lmax", "4", "--centre=-4,0,0", "--table", "csv"]) == 0
+    row = batch.read_table(tmp_path / "c" / "results.csv")
+    assert row["msd"][0] == pytest.approx(shrs.fit(ball, 4, 0.0, centre=[-4, 0, 0]).msd, rel=1e-12)
 
 
 # ---------------------------------------------------------------------------------------
@@ -289,3 +294,19 @@ def test_progress_bar_on_a_terminal_shows_rate_and_eta(monkeypatch):
     assert len(results) == 3
     text = terminal.getvalue()
     assert "3/3" in text and "mesh/s" in text and "<" in text  # count, rate, elapsed<remaining
+
+
+def test_cli_batch_on_a_dask_scheduler_address(inputs, tmp_path, capsys):
+    distributed = pytest.importorskip("distributed")
+    folder, _ = inputs
+    good = [str(folder / n) for n in SMALL[:2]]
+    with distributed.LocalCluster(n_workers=1, threads_per_worker=2, processes=False,
+                                  dashboard_address=None) as cluster:
+        args = ["batch", *good, "--out", str(tmp_path / "out"), "--lmax", "4", "--table", "csv"]
+        assert main(args + ["--dask", cluster.scheduler_address]) == 0
+        assert "2 fitted" in capsys.readouterr().out
+        assert main(args + ["--dask", cluster.scheduler_address, "--workers", "2"]) == 4
+    assert "either --workers or --dask" in capsys.readouterr().err
+    results = batch.read_table(tmp_path / "out" / "results.csv")
+    for path, msd in zip(results["path"], results["msd"]):
+        assert msd == pytest.approx(shrs.fit(path, 4, 0.0).msd, rel=1e-11)

@@ -10,7 +10,16 @@ from .errors import BatchError, ParameterError
 
 
 def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
-    """Add ``shrs batch`` to the CLI's subparsers."""
+    """Add ``shrs batch`` to the CLI's subparsers.
+
+    Parameters
+    ----------
+    sub : argparse._SubParsersAction
+        The CLI's subparsers.
+    common : argparse.ArgumentParser
+        The options every command shares (``--debug``).
+    """
+    from .cli import _centre
     p = sub.add_parser(
         "batch", parents=[common],
         help="fit many meshes (files, folders, globs) into an output folder; resumable, local or on Dask",
@@ -24,7 +33,8 @@ def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     p.add_argument("--lmax", type=int, required=True, help="highest SH degree L")
     p.add_argument("--nu", type=float, default=0.0, help="regularisation weight nu >= 0 (default 0)")
     p.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
-    p.add_argument("--centre", choices=["centroid", "area"], default="centroid", help="centre of the radial function")
+    p.add_argument("--centre", type=_centre, default="centroid",
+                   help="centre of the radial function: centroid (default), area, or X,Y,Z for every mesh")
     p.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
     p.add_argument("--remesh", metavar="SPHERE", help="also write a remesh: icosphere:S or uv:NLATxNLON")
     p.add_argument("--inpaint", action="store_true",
@@ -58,7 +68,23 @@ def _dask_client(address: str):
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run ``shrs batch``; returns 0, or raises :class:`BatchError` when some inputs failed."""
+    """Run ``shrs batch``.
+
+    Parameters
+    ----------
+    args : argparse.Namespace
+        Parsed arguments of ``shrs batch``.
+
+    Returns
+    -------
+    int
+        0 when every input was fitted (or up to date).
+
+    Raises
+    ------
+    BatchError
+        When some inputs failed (exit code 8); the others are done and recorded.
+    """
     from .batch import run_batch
 
     if args.dask and args.workers is not None:
