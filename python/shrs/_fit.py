@@ -256,7 +256,17 @@ class SHFit:
         return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
 
     def surface_points(self, directions: Any) -> np.ndarray:
-        """Points ``centre + r(u)·u`` on the fitted surface along (V, 3) directions ``u``."""
+        """Points ``centre + r(u)·u`` on the fitted surface along directions ``u``.
+
+        Parameters
+        ----------
+        directions : (V, 3) array_like of float
+            Directions from :attr:`centre`; any non-zero length.
+
+        Returns
+        -------
+        (V, 3) float ndarray
+        """
         d = _float_array(directions, "directions", 2)
         return _core.radial_surface(np.ascontiguousarray(self.coefficients), self.lmax, self.centre, d)
 
@@ -300,7 +310,10 @@ class SHFit:
         Returns
         -------
         trimesh.Trimesh
-            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius.
+            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius;
+            for a fit of a mesh, ``"filled"`` (uint8) marks vertices over holes (no input
+            triangle on their ray from the centre) and ``"residual"`` carries the input's
+            residual (NaN where filled); see :mod:`shrs.coverage`.
         """
         import trimesh
 
@@ -317,8 +330,82 @@ class SHFit:
             )
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = radius
+        from .coverage import remesh_attributes
+
+        mesh.vertex_attributes.update(remesh_attributes(self, directions))
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
         return mesh
+
+    # -- interoperability (the conversions live in shrs.interop) ------------------------
+
+    def to_pyshtools(self, normalization: str = "4pi", csphase: int = 1, as_shcoeffs: bool = False):
+        """The coefficients as a pyshtools ``cilm`` array (or ``SHCoeffs`` object).
+
+        Parameters
+        ----------
+        normalization : {"4pi", "ortho", "schmidt", "unnorm"}, default "4pi"
+            pyshtools' normalisation; its default is ``"4pi"``.
+        csphase : {1, -1}, default 1
+            1 excludes the Condon–Shortley phase (as shrs does), -1 includes it.
+        as_shcoeffs : bool, default False
+            Return ``pyshtools.SHCoeffs.from_array(cilm, normalization, csphase)`` instead
+            (needs pyshtools).
+
+        Returns
+        -------
+        (2, lmax + 1, lmax + 1) float ndarray or pyshtools.SHCoeffs
+            ``cilm[0]`` cosine and ``cilm[1]`` sine terms; the radius about :attr:`centre`.
+        """
+        from .interop import to_cilm
+
+        cilm = to_cilm(self.coefficients, self.lmax, normalization, csphase)
+        if not as_shcoeffs:
+            return cilm
+        import pyshtools
+
+        return pyshtools.SHCoeffs.from_array(cilm, normalization=normalization, csphase=csphase)
+
+    @classmethod
+    def from_pyshtools(cls, cilm: Any, normalization: str = "4pi", csphase: int = 1,
+                       centre: Sequence[float] = (0.0, 0.0, 0.0)) -> "SHFit":
+        """A fit made from pyshtools coefficients, for :meth:`evaluate` and :meth:`remesh`.
+
+        Parameters
+        ----------
+        cilm : (2, L + 1, L + 1) array_like of float, or pyshtools.SHCoeffs
+            Real coefficients of the radius; an ``SHCoeffs`` object brings its own flags.
+        normalization : {"4pi", "ortho", "schmidt", "unnorm"}, default "4pi"
+        csphase : {1, -1}, default 1
+        centre : (3,) array_like of float, default origin
+            The point the radius is measured from.
+
+        Returns
+        -------
+        SHFit
+            No input samples: ``residuals`` and friends are empty, ``msd``/``xsd`` NaN.
+        """
+        from .interop import from_cilm
+
+        coefficients, lmax = from_cilm(cilm, normalization, csphase)
+        empty = np.zeros(0)
+        nan = float("nan")
+        return cls(coefficients=coefficients, lmax=lmax, nu=nan, regulariser="none",
+                   centre=np.asarray(centre, dtype=np.float64).reshape(3), residuals=empty, signed_residuals=empty,
+                   msd=nan, xsd=nan, theta=empty, phi=empty, radii=empty, faces=None, weights="none",
+                   condition_estimate=nan, radial_fold_fraction=nan, radial_fold_area_fraction=nan,
+                   solver="pyshtools", method="radial", seconds=0.0, metadata={"source": "pyshtools"})
+
+    def power_spectrum(self) -> np.ndarray:
+        """Energy per degree, ``S_l = Σ_m x_lm²``: a rotation-invariant shape descriptor.
+
+        Returns
+        -------
+        (lmax + 1,) float ndarray
+            See :func:`shrs.interop.power_spectrum`.
+        """
+        from .interop import power_spectrum
+
+        return power_spectrum(self.coefficients, self.lmax)
 
     # -- persistence ----------------------------------------------------------------
 
@@ -331,6 +418,11 @@ class SHFit:
             Output file; ``.npz`` is appended if missing.
         force : bool, default True
             Replace an existing file.
+
+        Returns
+        -------
+        pathlib.Path
+            The file written (with ``.npz``).
         """
         target = Path(path)
         if target.suffix != ".npz":
@@ -349,7 +441,23 @@ class SHFit:
 
     @classmethod
     def load(cls, path: PathLike) -> "SHFit":
-        """Read a fit written by :meth:`save`."""
+        """Read a fit written by :meth:`save`.
+
+        Parameters
+        ----------
+        path : str or os.PathLike
+            An ``.npz`` file from :meth:`save`.
+
+        Returns
+        -------
+        SHFit
+            Equal, array for array, to the one saved.
+
+        Raises
+        ------
+        MeshFileError
+            If the file is missing, not a fit, or from a newer shrs.
+        """
         from .errors import MeshFileError
 
         try:
