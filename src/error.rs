@@ -123,7 +123,7 @@ pub enum ShrsError {
     #[error("{what} needs about {} but only {} is available ({limit_source}); lower the size, or set SHRS_MAX_MEMORY if the limit is wrong", ByteSize(*.requested), ByteSize(*.available))]
     MemoryLimit {
         /// What needed the memory.
-        what: &'static str,
+        what: std::borrow::Cow<'static, str>,
         /// Bytes needed.
         requested: u64,
         /// Bytes available or allowed.

@@ -191,11 +191,23 @@ pub struct NormalEquations {
 
 /// Bytes the normal-equations route needs for `n` points up to `lmax`.
 pub fn normal_equations_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
+    if lmax > MAX_LMAX {
+        // Unsupported anyway, and (lmax + 1)² could overflow.
+        return u64::MAX;
+    }
     let k = sh::num_coefficients(lmax) as u128;
     let rows = block_rows(n, lmax) as u128;
     let threads = parallel::num_threads() as u128;
     // Gram + its factor, one basis block, per-thread scratch, outputs.
     memory::f64_bytes(2 * k * k + rows * k + threads * (lmax as u128 + 8) + (n as u128) * (ncomp as u128) * 2 + k * ncomp as u128)
+}
+
+/// Columns per Gram panel: about `PANEL_FLOPS` of work, so even a slow shared machine
+/// (a few GFLOP/s) polls for interrupts several times a second, while each panel stays a
+/// GEMM big enough to run at full speed.
+fn panel_width(k: usize, rows: usize) -> usize {
+    const PANEL_FLOPS: usize = 2_000_000_000;
+    (PANEL_FLOPS / (2 * k.max(1) * rows.max(1))).max(64).min(k.max(1))
 }
 
 /// Rows per assembly block: big enough for efficient GEMM, small enough for ~64 MiB.
@@ -250,27 +262,51 @@ impl NormalEquations {
                     },
                 );
                 let at = MatRef::from_column_major_slice(&*block, k, len);
-                let par = parallel::faer_par();
-                triangular::matmul(
-                    gram.as_mut(),
-                    BlockStructure::TriangularLower,
-                    Accum::Add,
-                    at,
-                    BlockStructure::Rectangular,
-                    at.transpose(),
-                    BlockStructure::Rectangular,
-                    1.0,
-                    par,
-                );
                 faer::linalg::matmul::matmul(
                     rhs.as_mut(),
                     Accum::Add,
                     at,
                     weighted_values.as_ref().subrows(0, len),
                     1.0,
-                    par,
+                    parallel::faer_par(),
                 );
             });
+            // One block's Gram update costs k²·len flops, seconds at high lmax, so it runs
+            // as column panels with `interrupt` polled between them to keep Ctrl-C prompt.
+            let at = MatRef::from_column_major_slice(&*block, k, len);
+            let width = panel_width(k, len);
+            for first in (0..k).step_by(width) {
+                if first > 0 && interrupt() {
+                    return Err(ShrsError::Interrupted);
+                }
+                let w = width.min(k - first);
+                let below = k - first - w;
+                parallel::install(|| {
+                    let par = parallel::faer_par();
+                    let top = at.subrows(first, w);
+                    triangular::matmul(
+                        gram.as_mut().submatrix_mut(first, first, w, w),
+                        BlockStructure::TriangularLower,
+                        Accum::Add,
+                        top,
+                        BlockStructure::Rectangular,
+                        top.transpose(),
+                        BlockStructure::Rectangular,
+                        1.0,
+                        par,
+                    );
+                    if below > 0 {
+                        faer::linalg::matmul::matmul(
+                            gram.as_mut().submatrix_mut(first + w, first, below, w),
+                            Accum::Add,
+                            at.subrows(first + w, below),
+                            top.transpose(),
+                            1.0,
+                            par,
+                        );
+                    }
+                });
+            }
         }
         Ok(NormalEquations { lmax, ncomp, gram, rhs, effective_points })
     }
@@ -363,6 +399,11 @@ pub struct Fit {
 pub fn fit(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Fit> {
     options.validate()?;
     let system = NormalEquations::assemble(samples, options.lmax, interrupt)?;
+    // The Cholesky factorisation cannot be interrupted (it is one faer call), so this is
+    // the last chance before it.
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
     let solution = system.solve(options)?;
     finish(samples, options, solution, interrupt)
 }
@@ -402,9 +443,7 @@ pub fn summary(values: &[f64]) -> (f64, f64) {
 /// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction, in
 /// parallel. Returns row-major `n × ncomp`.
 pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Result<Vec<f64>> {
-    if theta.len() != phi.len() {
-        return Err(ShrsError::LengthMismatch { what: "phi", got: phi.len(), expected: theta.len() });
-    }
+    check_directions(theta, phi, lmax)?;
     let k = sh::num_coefficients(lmax);
     if ncomp == 0 || coefficients.len() != k * ncomp {
         return Err(ShrsError::param(
@@ -429,14 +468,26 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
     Ok(out)
 }
 
-/// The dense basis matrix `A_ij = Y_j(θ_i, φ_i)`, row-major `n × k`, built in parallel.
-pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>> {
+/// Matching, finite directions and a supported degree (checked first, since (lmax + 1)²
+/// overflows for absurd degrees).
+fn check_directions(theta: &[f64], phi: &[f64], lmax: usize) -> Result<()> {
     if theta.len() != phi.len() {
         return Err(ShrsError::LengthMismatch { what: "phi", got: phi.len(), expected: theta.len() });
     }
     if lmax > MAX_LMAX {
         return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {MAX_LMAX}")));
     }
+    for (what, data) in [("theta", theta), ("phi", phi)] {
+        if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+            return Err(ShrsError::NonFiniteInput { what, index });
+        }
+    }
+    Ok(())
+}
+
+/// The dense basis matrix `A_ij = Y_j(θ_i, φ_i)`, row-major `n × k`, built in parallel.
+pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>> {
+    check_directions(theta, phi, lmax)?;
     let k = sh::num_coefficients(lmax);
     memory::check("the basis matrix", memory::f64_bytes(theta.len() as u128 * k as u128))?;
     let legendre = Legendre::new(lmax);
@@ -469,6 +520,9 @@ pub fn sweep(
     let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
     for &lmax in lmaxes {
         for &nu in nus {
+            if interrupt() {
+                return Err(ShrsError::Interrupted);
+            }
             let options = FitOptions { lmax, nu, regulariser };
             let solution = system.solve(&options)?;
             let fit = finish(samples, &options, solution, interrupt)?;

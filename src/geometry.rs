@@ -99,6 +99,10 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
     let extent = rel.iter().fold(0.0f64, |m, v| m.max(v.abs().max_element()));
     let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
     let r: Vec<f64> = rel.par_iter().map(|v| v.length()).collect();
+    // Finite coordinates near f64::MAX can still overflow their distance from the centre.
+    if let Some(index) = r.iter().position(|ri| !ri.is_finite()) {
+        return Err(ShrsError::NonFiniteInput { what: "vertex distances from the centre (coordinates too large)", index });
+    }
     if let Some(index) = r.iter().position(|&ri| ri <= tolerance) {
         return Err(ShrsError::VertexAtCentre { index, radius: r[index] });
     }

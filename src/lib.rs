@@ -30,6 +30,7 @@ pub mod fit;
 pub mod geometry;
 pub mod memory;
 pub mod parallel;
+pub mod quality;
 pub mod remesh;
 pub mod sh;
 pub mod sphere;

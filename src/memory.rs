@@ -19,10 +19,10 @@ pub fn budget() -> (u64, &'static str) {
 }
 
 /// Refuse `what` if it needs more than the budget.
-pub fn check(what: &'static str, requested: u64) -> Result<()> {
+pub fn check(what: impl Into<std::borrow::Cow<'static, str>>, requested: u64) -> Result<()> {
     let (available, limit_source) = budget();
     if requested > available {
-        return Err(ShrsError::MemoryLimit { what, requested, available, limit_source });
+        return Err(ShrsError::MemoryLimit { what: what.into(), requested, available, limit_source });
     }
     Ok(())
 }

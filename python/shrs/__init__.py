@@ -19,6 +19,7 @@ from .errors import (
     MemoryLimitError,
     MeshError,
     MeshFileError,
+    MeshQualityWarning,
     NotStarShapedError,
     OutputExistsError,
     ParameterError,
@@ -35,6 +36,10 @@ def set_num_threads(threads: int) -> None:
 
     The default comes from the ``SHRS_NUM_THREADS`` environment variable, else the core count.
     """
+    import numbers
+
+    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or not 0 <= threads <= 4096:
+        raise ParameterError(f"threads must be an integer from 0 (one per core) to 4096, got {threads!r}")
     _core.set_num_threads(int(threads))
 
 
@@ -53,4 +58,5 @@ __all__ = [
     "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "StarShapeWarning",
+    "MeshQualityWarning",
 ]

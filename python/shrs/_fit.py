@@ -14,6 +14,7 @@ import numpy as np
 
 from . import _core
 from ._io import PathLike, atomic_path, load
+from ._quality import warn_mesh_defects
 from .errors import (
     MeshError,
     NotStarShapedError,
@@ -423,6 +424,7 @@ def fit(
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
     point_weights, weights_kind = _weights(weights, vertices, faces)
+    warn_mesh_defects(vertices, faces, weights_kind)
     _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
     centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
@@ -516,6 +518,8 @@ def uv_sphere(n_lat: int, n_lon: int):
     for name, value, low in (("n_lat", n_lat, 1), ("n_lon", n_lon, 3)):
         if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
             raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
+    if n_lat * n_lon + 2 > 2**32 - 1:
+        raise ParameterError(f"n_lat x n_lon = {n_lat * n_lon} is too many vertices for 32-bit face indices")
     return _core.uv_sphere(int(n_lat), int(n_lon))
 
 

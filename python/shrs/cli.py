@@ -59,6 +59,13 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line, like every other shrs error (exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"shrs: error: {message} (usage: {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the full traceback on errors")
@@ -74,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     out_opts = argparse.ArgumentParser(add_help=False)
     out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="shrs",
         description="Spherical-harmonic surfaces from triangle meshes: fit, measure, remesh, fill holes.",
         epilog="Exit codes: 0 ok, 2 usage, 3 mesh or file, 4 parameter, 5 solve, 6 memory, "
@@ -136,16 +143,19 @@ def _cmd_fit(args) -> int:
     from ._fit import fit
 
     start = time.perf_counter()
-    result = fit(_load(args), args.lmax, **_fit_kwargs(args))
+    target = None
     if args.output:
-        from ._io import atomic_path  # noqa: F401  (save is atomic itself)
+        from .errors import OutputExistsError
 
+        # Checked before the fit, so a long fit is not wasted; SHFit.save appends .npz.
         target = Path(args.output)
+        if target.suffix != ".npz":
+            target = target.with_name(target.name + ".npz")
         if target.exists() and not args.force:
-            from .errors import OutputExistsError
-
             raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
-        result.save(target, force=True)
+    result = fit(_load(args), args.lmax, **_fit_kwargs(args))
+    if target is not None:
+        result.save(target, force=args.force)
     seconds = time.perf_counter() - start
     report = {
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,

@@ -11,7 +11,7 @@ from typing import Optional
 import numpy as np
 
 from ._fit import fit, icosphere, inpaint
-from ._io import PathLike, save_mesh
+from ._io import PathLike, atomic_path, save_mesh
 from .errors import StarShapeWarning
 
 
@@ -134,7 +134,8 @@ def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5
         "seconds": seconds,
         "outputs": {k: str(v) for k, v in paths.items()},
     }
-    (out / "report.json").write_text(json.dumps(report, indent=2))
+    with atomic_path(out / "report.json", force=force) as tmp:
+        tmp.write_text(json.dumps(report, indent=2))
     say(f"inpainted: {len(closed.vertices)} vertices, watertight={closed.is_watertight}")
     say(f"wrote {', '.join(str(p) for p in paths.values())}")
     return report

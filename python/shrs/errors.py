@@ -17,6 +17,10 @@ class                  also a                                 CLI exit   raised 
 =====================  =====================================  =========  ===============
 
 Ctrl-C raises the usual ``KeyboardInterrupt`` (CLI exit 130).
+
+Two warnings flag inputs that are fitted anyway: :class:`StarShapeWarning` (the radial
+function folds) and :class:`MeshQualityWarning` (degenerate faces, duplicate or unreferenced
+vertices; see docs/reliability.md for what each does to a fit).
 """
 
 from __future__ import annotations
@@ -34,6 +38,7 @@ __all__ = [
     "OutputExistsError",
     "InternalError",
     "StarShapeWarning",
+    "MeshQualityWarning",
     "EXIT_CODES",
 ]
 
@@ -76,6 +81,10 @@ class InternalError(ShrsError, RuntimeError):
 
 class StarShapeWarning(UserWarning):
     """The mesh is not star-shaped about its centre, so the radial fit folds somewhere."""
+
+
+class MeshQualityWarning(UserWarning):
+    """The mesh has defects that are fitted anyway but change the fit's meaning or weights."""
 
 
 #: CLI exit code of each error class (checked most specific first).

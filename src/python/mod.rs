@@ -17,7 +17,9 @@ use crate::error::{ErrorKind, ShrsError};
 use crate::fit::{self, FitOptions, Regulariser, Samples};
 use crate::{geometry, memory, parallel, sh, sphere};
 
-fn to_pyerr(error: ShrsError) -> PyErr {
+mod reliability;
+
+pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
     let class = match error.kind() {
         ErrorKind::Mesh => "MeshError",
@@ -36,7 +38,7 @@ fn to_pyerr(error: ShrsError) -> PyErr {
 }
 
 /// Run `work` with the GIL released, interruptible by signals, with panics contained.
-fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
+pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
     let outcome = py.detach(|| {
         let interrupt = || Python::attach(|py| py.check_signals().is_err());
         std::panic::catch_unwind(AssertUnwindSafe(|| work(&interrupt)))
@@ -58,7 +60,7 @@ fn slice<'a>(array: &'a PyReadonlyArray1<'_, f64>, name: &'static str) -> PyResu
     array.as_slice().map_err(|_| to_pyerr(ShrsError::param(name, "must be a contiguous float64 array")))
 }
 
-fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T>, name: &'static str) -> PyResult<&'a [[T; N]]> {
+pub(crate) fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T>, name: &'static str) -> PyResult<&'a [[T; N]]> {
     if array.shape()[1] != N {
         return Err(to_pyerr(ShrsError::param(name, format!("must have shape (n, {N}), got {:?}", array.shape()))));
     }
@@ -192,7 +194,7 @@ fn validate_mesh<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, fac
     })
 }
 
-fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate::Result<Vec<[u32; 3]>> {
+pub(crate) fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate::Result<Vec<[u32; 3]>> {
     geometry::validate_points(vertices, "mesh")?;
     geometry::validate_faces(faces, vertices.len())
 }
@@ -262,7 +264,6 @@ fn radial_surface<'py>(
 /// Refuse `what` if it needs more than the memory budget.
 #[pyfunction]
 fn check_memory(what: String, requested: u64) -> PyResult<()> {
-    let what: &'static str = Box::leak(what.into_boxed_str());
     memory::check(what, requested).map_err(to_pyerr)
 }
 
@@ -318,5 +319,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
+    reliability::register(m)?;
     Ok(())
 }

@@ -1,0 +1,718 @@
+"""Issue 3 (reliability): every bad input gets a typed error or a warned, documented
+behaviour; no panic reaches Python; the CLI fails in one line with its exit code; outputs
+are atomic; Ctrl-C stops a long fit; threads agree with serial calls.
+
+Each test here is a row of the table in docs/reliability.md.
+"""
+
+from __future__ import annotations
+
+import os
+import re
+import signal
+import subprocess
+import sys
+import textwrap
+import time
+import warnings
+from concurrent.futures import ThreadPoolExecutor
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import shrs
+from shrs import _core
+from shrs.errors import (
+    EXIT_CODES,
+    InternalError,
+    MemoryLimitError,
+    MeshError,
+    MeshFileError,
+    MeshQualityWarning,
+    NotStarShapedError,
+    OutputExistsError,
+    ParameterError,
+    ShrsError,
+    SolveError,
+    StarShapeWarning,
+)
+
+from conftest import REPO, fibonacci_directions, shared_mesh
+
+
+def ellipsoid(subdivisions: int = 2, axes=(1.3, 1.0, 0.8)) -> trimesh.Trimesh:
+    vertices, faces = shrs.icosphere(subdivisions)
+    return trimesh.Trimesh(vertices * np.asarray(axes), faces, process=False)
+
+
+def write_mesh(path: Path, mesh: trimesh.Trimesh) -> Path:
+    shrs.save_mesh(mesh, path, force=True)
+    return path
+
+
+# ---------------------------------------------------------------------------------------
+# meshes
+
+
+def test_empty_inputs_are_mesh_errors():
+    for empty in (np.zeros((0, 3)), trimesh.Trimesh()):
+        with pytest.raises(MeshError, match="empty"):
+            shrs.fit(empty, 2)
+
+
+def test_fewer_points_than_coefficients_without_regularisation():
+    theta, phi = fibonacci_directions(10)
+    points = np.column_stack([np.sin(theta) * np.cos(phi), np.sin(theta) * np.sin(phi), np.cos(theta)])
+    with pytest.raises(SolveError, match=r"10 points cannot determine 25 coefficients \(lmax 4\).*at most 2"):
+        shrs.fit(points, 4, nu=0.0)
+    # the suggested fixes both work
+    assert shrs.fit(points, 2, nu=0.0).n_coefficients == 9
+    assert np.all(np.isfinite(shrs.fit(points, 4, nu=1e-3).coefficients))
+
+
+@pytest.mark.parametrize("bad", [np.nan, np.inf, -np.inf])
+def test_non_finite_coordinates_name_the_vertex(bad):
+    mesh = ellipsoid()
+    vertices = mesh.vertices.copy()
+    vertices[17, 1] = bad
+    for source in (vertices, trimesh.Trimesh(vertices, mesh.faces, process=False)):
+        with pytest.raises(MeshError, match="non-finite value .* at index 17"):
+            shrs.fit(source, 3)
+
+
+def test_coordinates_too_large_for_their_distance_are_mesh_errors():
+    points = ellipsoid().vertices * 1e308
+    with pytest.raises(MeshError, match="too large"):
+        shrs.fit(points, 2, centre=[0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize("vertex", [-1, 162, 10**9])
+def test_bad_face_indices_name_face_and_vertex(vertex):
+    mesh = ellipsoid()
+    faces = mesh.faces.copy()
+    faces[5, 1] = vertex
+    with pytest.raises(MeshError, match=rf"face 5 refers to vertex {vertex}, but the mesh has only 162 vertices"):
+        shrs.fit(trimesh.Trimesh(mesh.vertices, faces, process=False), 3)
+
+
+def test_bad_face_index_in_a_file_is_a_mesh_file_error(tmp_path):
+    path = tmp_path / "bad.off"
+    path.write_text("OFF\n4 2 0\n0 0 0\n1 0 0\n0 1 0\n0 0 1\n3 0 1 2\n3 0 1 7\n")
+    with pytest.raises(MeshFileError, match="bad.off"):
+        shrs.fit(path, 1)
+
+
+def test_polygon_faces_are_triangulated_on_load(tmp_path):
+    # Documented: trimesh fans polygons into triangles; shrs only ever sees triangles.
+    path = tmp_path / "pentagon.off"
+    path.write_text("OFF\n5 1 0\n0 0 0\n1 0 0\n1 1 0\n0 1 0\n0.5 1.5 0\n5 0 1 2 4 3\n")
+    mesh = shrs.load(path)
+    assert mesh.faces.shape == (3, 3)
+    assert mesh.area == pytest.approx(1.25)
+
+
+def test_non_triangular_face_arrays_are_refused():
+    vertices = ellipsoid().vertices
+    with pytest.raises(ParameterError, match=r"shape \(n, 3\)"):
+        _core.validate_mesh(vertices, np.zeros((4, 4), dtype=np.int64))
+
+
+def test_degenerate_faces_warn_and_do_not_change_the_fit():
+    mesh = ellipsoid()
+    # a repeated corner and a collinear triple (vertex 0, a midpoint-free line: 0, 0, 5)
+    extra = np.array([[0, 0, 5], [3, 3, 3]])
+    dirty = trimesh.Trimesh(mesh.vertices, np.vstack([mesh.faces, extra]), process=False)
+    for weights in (None, "area"):
+        clean_fit = shrs.fit(mesh, 6, nu=1e-4, weights=weights)
+        with pytest.warns(MeshQualityWarning, match="2 degenerate face"):
+            dirty_fit = shrs.fit(dirty, 6, nu=1e-4, weights=weights)
+        np.testing.assert_allclose(dirty_fit.coefficients, clean_fit.coefficients, rtol=0, atol=1e-13)
+        assert dirty_fit.radial_fold_area_fraction == clean_fit.radial_fold_area_fraction
+
+
+def test_duplicate_vertices_warn_and_count_twice_in_an_unweighted_fit():
+    mesh = ellipsoid(axes=(1.4, 1.0, 0.7))
+    vertices = np.vstack([mesh.vertices, mesh.vertices[[7]]])
+    with pytest.warns(MeshQualityWarning, match="1 vertex/vertices repeat"):
+        duplicated = shrs.fit(vertices, 5)
+    # Independent reference: weighted least squares with weight 2 on that direction.
+    weights = np.ones(len(mesh.vertices))
+    weights[7] = 2.0
+    centre = vertices.mean(axis=0)
+    rel = mesh.vertices - centre
+    r = np.linalg.norm(rel, axis=1)
+    theta, phi = np.arccos(rel[:, 2] / r), np.arctan2(rel[:, 1], rel[:, 0])
+    basis = shrs.real_sh(theta, phi, 5)
+    sw = np.sqrt(weights)[:, None]
+    reference, *_ = np.linalg.lstsq(basis * sw, r * sw[:, 0], rcond=None)
+    np.testing.assert_allclose(duplicated.coefficients, reference, atol=1e-11)
+
+
+def test_duplicate_vertices_do_not_warn_with_area_weights_and_merge_on_load(tmp_path):
+    mesh = ellipsoid()
+    # split every face's corners (an unmerged STL): area weights sum back to the merged ones
+    split = trimesh.Trimesh(mesh.vertices[mesh.faces].reshape(-1, 3), np.arange(3 * len(mesh.faces)).reshape(-1, 3),
+                            process=False)
+    merged = shrs.fit(mesh, 4, weights="area")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error", MeshQualityWarning)
+        # every copy carries its own share of the area, so nothing is over-weighted (nu = 0
+        # makes the fit independent of the weights' overall scale)
+        unmerged = shrs.fit(split, 4, weights="area")
+    np.testing.assert_allclose(unmerged.coefficients, merged.coefficients, atol=1e-12)
+    path = write_mesh(tmp_path / "split.stl", split)
+    assert len(shrs.load(path).vertices) == 3 * len(mesh.faces)
+    assert len(shrs.load(path, merge_vertices=True).vertices) == len(mesh.vertices)
+
+
+def test_a_vertex_at_the_centre_is_named():
+    vertices = np.vstack([ellipsoid().vertices, [[0.0, 0.0, 0.0]]])
+    with pytest.raises(MeshError, match="vertex 162 lies at the centre"):
+        shrs.fit(vertices, 3, centre=[0.0, 0.0, 0.0])
+
+
+def test_an_explicit_centre_outside_the_mesh_warns_and_can_be_an_error():
+    mesh = ellipsoid()
+    with pytest.warns(StarShapeWarning, match="outside the mesh's bounding box"):
+        result = shrs.fit(mesh, 2, nu=1e-3, centre=[3.0, 0.0, 0.0])
+    assert result.radial_fold_area_fraction > 0.2
+    with pytest.warns(StarShapeWarning), pytest.raises(NotStarShapedError, match="not star-shaped"):
+        shrs.fit(mesh, 2, nu=1e-3, centre=[3.0, 0.0, 0.0], star_check="error")
+
+
+def _flipped_area_fraction(vertices, faces, centre):
+    a, b, c = (vertices[faces[:, i]] - centre for i in range(3))
+    det = np.einsum("ij,ij->i", a, np.cross(b, c))
+    area = 0.5 * np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    sign = -1.0 if det.sum() < 0 else 1.0
+    return area[sign * det < 0].sum() / area.sum()
+
+
+def test_a_mesh_far_from_star_shaped_warns_with_the_measured_fraction():
+    path = shared_mesh("common3d__spot.obj")
+    mesh = shrs.load(path)
+    expected = _flipped_area_fraction(np.asarray(mesh.vertices), np.asarray(mesh.faces), mesh.vertices.mean(axis=0))
+    assert expected > 0.05
+    with pytest.warns(StarShapeWarning, match=rf"\({100 * expected:.2f}% of its area\) face away"):
+        result = shrs.fit(mesh, 4, nu=1e-4)
+    assert result.radial_fold_area_fraction == pytest.approx(expected, rel=1e-9)
+    with pytest.raises(NotStarShapedError, match=rf"{100 * expected:.2f}% of its area"):
+        shrs.fit(mesh, 4, nu=1e-4, star_check="error")
+
+
+# ---------------------------------------------------------------------------------------
+# files
+
+
+def test_missing_file(tmp_path):
+    with pytest.raises(MeshFileError, match="no such file") as info:
+        shrs.load(tmp_path / "nothing.obj")
+    assert isinstance(info.value, OSError)
+
+
+def test_directory_and_unknown_extension(tmp_path):
+    folder = tmp_path / "folder.obj"
+    folder.mkdir()
+    with pytest.raises(MeshFileError, match="not a regular file"):
+        shrs.load(folder)
+    other = tmp_path / "points.xyz"
+    other.write_text("0 0 0\n")
+    with pytest.raises(MeshFileError, match=r"unknown mesh file type '\.xyz'"):
+        shrs.load(other)
+
+
+@pytest.mark.skipif(hasattr(os, "geteuid") and os.geteuid() == 0, reason="root reads any file")
+def test_unreadable_file(tmp_path):
+    path = write_mesh(tmp_path / "locked.ply", ellipsoid())
+    path.chmod(0)
+    try:
+        with pytest.raises(MeshFileError, match="cannot read"):
+            shrs.load(path)
+    finally:
+        path.chmod(0o600)
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj", ".off", ".stl"])
+def test_truncated_files(tmp_path, suffix):
+    full = write_mesh(tmp_path / f"full{suffix}", ellipsoid())
+    data = full.read_bytes()
+    for cut in (0, 40, len(data) // 3):
+        path = tmp_path / f"cut{cut}{suffix}"
+        path.write_bytes(data[:cut])
+        try:
+            mesh = shrs.load(path)
+        except MeshFileError as error:
+            assert path.name in str(error)
+        else:
+            # Text formats cut at a line boundary are still valid (smaller) meshes; then
+            # every face must be in range, which the fit re-checks.
+            assert len(mesh.vertices) < 162 or len(mesh.faces) < 320
+            try:
+                shrs.fit(mesh, 1, nu=1e-3, star_check="ignore")
+            except ShrsError:
+                pass
+
+
+@pytest.mark.parametrize("suffix", [".ply", ".obj", ".off", ".stl", ".glb"])
+def test_binary_garbage(tmp_path, suffix):
+    path = tmp_path / f"garbage{suffix}"
+    path.write_bytes(np.random.default_rng(3).bytes(4096))
+    with pytest.raises(MeshFileError, match=f"garbage{suffix}"):
+        shrs.load(path)
+
+
+# ---------------------------------------------------------------------------------------
+# parameters
+
+
+@pytest.mark.parametrize("lmax", [-1, 2.5, "3", None, True, np.float64(np.nan), 10**30])
+def test_bad_lmax(lmax):
+    with pytest.raises(ParameterError, match="lmax"):
+        shrs.fit(ellipsoid(), lmax)
+
+
+def test_integral_float_lmax_is_accepted():
+    assert shrs.fit(ellipsoid(), 3.0).lmax == 3
+
+
+def _bytes_in(message: str):
+    units = {"B": 1, "KiB": 2**10, "MiB": 2**20, "GiB": 2**30, "TiB": 2**40, "PiB": 2**50}
+    return [float(v) * units[u] for v, u in re.findall(r"([\d.]+) (B|KiB|MiB|GiB|TiB|PiB)\b", message)]
+
+
+def test_lmax_too_large_for_memory_states_both_numbers(monkeypatch):
+    monkeypatch.setenv("SHRS_MAX_MEMORY", "64M")
+    lmax = 100
+    with pytest.raises(MemoryLimitError, match="SHRS_MAX_MEMORY") as info:
+        shrs.fit(ellipsoid(), lmax, nu=1e-3)
+    requested, available = _bytes_in(str(info.value))
+    k = (lmax + 1) ** 2
+    assert requested >= 2 * 8 * k * k  # at least the Gram matrix and its factor
+    assert available == 64 * 2**20
+    assert isinstance(info.value, MemoryError)
+
+
+def test_memory_is_checked_before_allocating():
+    # A request this large would abort the process if anything tried to allocate it.
+    with pytest.raises(MemoryLimitError, match="needs about .*TiB but only"):
+        shrs.fit(ellipsoid(), 2000, nu=1e-3)
+
+
+@pytest.mark.parametrize("nu", [-1e-9, float("nan"), float("inf"), "0.1", None])
+def test_bad_nu(nu):
+    with pytest.raises(ParameterError, match="nu"):
+        shrs.fit(ellipsoid(), 2, nu=nu)
+
+
+@pytest.mark.parametrize("regulariser", ["tikhonov", "", None, ["none"]])
+def test_unknown_regulariser(regulariser):
+    with pytest.raises(ParameterError, match="unknown regulariser"):
+        shrs.fit(ellipsoid(), 2, regulariser=regulariser)
+
+
+@pytest.mark.parametrize("subdivisions", [-1, 1.5, "2", 15, 10**20])
+def test_bad_icosphere_levels(subdivisions):
+    with pytest.raises(ParameterError, match="subdivisions"):
+        shrs.icosphere(subdivisions)
+
+
+def test_icosphere_too_large_for_memory(monkeypatch):
+    monkeypatch.setenv("SHRS_MAX_MEMORY", "32M")
+    with pytest.raises(MemoryLimitError) as info:
+        shrs.icosphere(9)
+    requested, available = _bytes_in(str(info.value))
+    assert requested >= (10 * 4**9 + 2) * 24 and available == 32 * 2**20
+
+
+@pytest.mark.parametrize("n_lat, n_lon", [(0, 8), (8, 2), (10**6, 10**6), (10**20, 3), (2.5, 8)])
+def test_bad_uv_spheres(n_lat, n_lon):
+    with pytest.raises(ParameterError):
+        shrs.uv_sphere(n_lat, n_lon)
+
+
+def test_bad_thread_counts():
+    for threads in (-1, 10**6, 1.5):
+        with pytest.raises(ParameterError, match="threads"):
+            shrs.set_num_threads(threads)
+
+
+def test_non_finite_directions_are_refused():
+    with pytest.raises(MeshError, match="theta has a non-finite value"):
+        shrs.real_sh([0.1, np.nan], [0.0, 0.0], 3)
+    result = shrs.fit(ellipsoid(), 3)
+    with pytest.raises(MeshError, match="phi has a non-finite value"):
+        result.evaluate(0.5, np.inf)
+
+
+def test_bad_centre_and_weights():
+    mesh = ellipsoid()
+    for centre in ("middle", [0.0, 0.0], [0.0, np.nan, 0.0]):
+        with pytest.raises(ParameterError, match="centre"):
+            shrs.fit(mesh, 2, centre=centre)
+    with pytest.raises(ParameterError, match="weights"):
+        shrs.fit(mesh, 2, weights=np.ones(5))
+    weights = np.ones(len(mesh.vertices))
+    weights[3] = -1
+    with pytest.raises(MeshError, match="weight 3 is negative"):
+        shrs.fit(mesh, 2, weights=weights)
+
+
+# ---------------------------------------------------------------------------------------
+# ill-conditioning and non-finite results
+
+
+def test_cholesky_failure_names_the_pivot_and_suggests_nu():
+    # Every point in one direction: rank 1, so some pivot after the first fails.
+    points = np.outer(np.linspace(1.0, 2.0, 50), [0.3, 0.2, 0.9])
+    with pytest.raises(SolveError, match=r"Cholesky failed at pivot (\d+) of 16 \(degree l = \d\).*raise nu") as info:
+        shrs.fit(points, 3, centre=[0.0, 0.0, 0.0])
+    pivot = int(re.search(r"pivot (\d+)", str(info.value)).group(1))
+    assert 1 <= pivot < 16
+    assert isinstance(info.value, np.linalg.LinAlgError)
+    fixed = shrs.fit(points, 3, nu=1e-2, regulariser="identity", centre=[0.0, 0.0, 0.0])
+    assert np.all(np.isfinite(fixed.coefficients))
+
+
+def test_non_finite_results_are_caught_before_they_are_returned():
+    theta, phi = fibonacci_directions(200)
+    with pytest.raises(SolveError, match="non-finite value"):
+        _core.fit_directions(theta, phi, np.full((200, 1), 1e308), 3, 0.0, "none")
+
+
+def test_panelled_assembly_recovers_a_known_series():
+    # lmax 40 (k = 1681) splits every block's Gram update into many column panels.
+    lmax = 40
+    k = (lmax + 1) ** 2
+    rng = np.random.default_rng(7)
+    truth = rng.normal(scale=1e-2, size=k)
+    truth[0] = 10.0
+    theta, phi = fibonacci_directions(6000, jitter=0.01)
+    radii = shrs.real_sh(theta, phi, lmax) @ truth
+    result = _core.fit_directions(theta, phi, radii.reshape(-1, 1), lmax, 0.0, "none")
+    np.testing.assert_allclose(result["coefficients"][:, 0], truth, atol=1e-9)
+
+
+# ---------------------------------------------------------------------------------------
+# panics
+
+
+def test_a_rust_panic_is_an_internal_error():
+    with pytest.raises(InternalError, match="deliberate test panic") as info:
+        _core._panic_for_test()
+    assert isinstance(info.value, RuntimeError)
+    # the module still works afterwards
+    assert shrs.icosphere(1)[0].shape == (42, 3)
+
+
+HOSTILE_CALLS = textwrap.dedent(
+    """
+    import numpy as np
+    from shrs import _core
+    from shrs.errors import ShrsError
+    z = np.zeros(1)
+    calls = [
+        lambda: _core.synthesize(z, z, np.zeros((0, 1)), 2**32 - 1),   # (lmax+1)^2 wraps to 0
+        lambda: _core.radial_surface(np.zeros(0), 2**32 - 1, [0, 0, 0], np.ones((1, 3))),
+        lambda: _core.real_sh(z, z, 2**40),
+        lambda: _core.fit_directions(z, z, np.ones((1, 1)), 2**32 - 1, 0.0, "none"),
+        lambda: _core.sweep(z, z, np.ones(1), [2**32 - 1], [0.0], "none"),
+        lambda: _core.sweep(z, z, np.ones(1), [], [], "none"),
+        lambda: _core.icosphere(2**40),
+        lambda: _core.uv_sphere(2**63, 2**63),
+        lambda: _core.uv_sphere(60000, 60000),
+        lambda: _core.spherical_coordinates(np.full((2, 3), 1e308), [-1e308, 0, 0]),
+        lambda: _core.fit_directions(z, z, np.ones((1, 0)), 1, 0.0, "none"),
+        lambda: _core._panic_for_test(),
+    ]
+    for call in calls:
+        try:
+            call()
+        except ShrsError as error:
+            print(type(error).__name__)
+    print("fit bytes", _core.fit_bytes(10, 2**32 - 1, 1))
+    """
+)
+
+
+def test_hostile_sizes_give_typed_errors_not_aborts():
+    env = dict(os.environ, SHRS_MAX_MEMORY="4G", RUST_BACKTRACE="0")
+    done = subprocess.run([sys.executable, "-c", HOSTILE_CALLS], capture_output=True, text=True, env=env, timeout=120)
+    assert done.returncode == 0, done.stderr
+    names = done.stdout.split()
+    assert names.count("ParameterError") == 9 and names.count("MemoryLimitError") == 1, done.stdout
+    assert "MeshError" in names and "InternalError" in names
+    assert f"fit bytes {2**64 - 1}" in done.stdout
+
+
+# ---------------------------------------------------------------------------------------
+# the command line
+
+
+def shrs_cli(*args, env=None, timeout=120):
+    full_env = dict(os.environ, **(env or {}))
+    return subprocess.run([sys.executable, "-m", "shrs", *map(str, args)], capture_output=True, text=True,
+                          env=full_env, timeout=timeout)
+
+
+def assert_one_line_error(done, code):
+    assert done.returncode == code, (done.returncode, done.stderr)
+    lines = [line for line in done.stderr.splitlines() if not line.startswith("shrs: warning:")]
+    assert len(lines) == 1 and lines[0].startswith("shrs: error: "), done.stderr
+    assert "Traceback" not in done.stderr
+    return lines[0]
+
+
+@pytest.fixture(scope="module")
+def cli_mesh(tmp_path_factory):
+    return write_mesh(tmp_path_factory.mktemp("cli") / "ellipsoid.ply", ellipsoid())
+
+
+def test_cli_exit_codes_are_the_documented_ones():
+    assert {cls.__name__: code for cls, code in EXIT_CODES.items()} == {
+        "OutputExistsError": 7, "NotStarShapedError": 3, "MeshFileError": 3, "MeshError": 3,
+        "ParameterError": 4, "SolveError": 5, "MemoryLimitError": 6, "InternalError": 70, "ShrsError": 1,
+    }
+
+
+def test_cli_mesh_and_file_errors_exit_3(tmp_path, cli_mesh):
+    line = assert_one_line_error(shrs_cli("fit", tmp_path / "missing.ply", "--lmax", 2), 3)
+    assert "no such file" in line
+    garbage = tmp_path / "garbage.ply"
+    garbage.write_bytes(b"\x00\xff" * 500)
+    assert_one_line_error(shrs_cli("fit", garbage, "--lmax", 2), 3)
+    line = assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "--centre", "5,0,0", "--nu", "1e-3",
+                                          "--star-check", "error"), 3)
+    assert "not star-shaped" in line
+
+
+def test_cli_parameter_errors_exit_4(cli_mesh):
+    assert "lmax must be >= 0" in assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", -1), 4)
+    assert "unknown regulariser" in assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "--regulariser", "x"), 4)
+    assert "nu must be finite" in assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "--nu", "nan"), 4)
+
+
+def test_cli_solve_error_exits_5(cli_mesh):
+    line = assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 20), 5)
+    assert "raise nu" in line
+
+
+def test_cli_memory_error_exits_6(cli_mesh):
+    line = assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 200, "--nu", "1e-3",
+                                          env={"SHRS_MAX_MEMORY": "100M"}), 6)
+    assert "100.0 MiB" in line and "SHRS_MAX_MEMORY" in line
+
+
+def test_cli_refuses_to_overwrite(tmp_path, cli_mesh):
+    out = tmp_path / "out.ply"
+    out.write_bytes(b"precious")
+    line = assert_one_line_error(shrs_cli("remesh", cli_mesh, out, "--lmax", 2, "--sphere", "icosphere:1"), 7)
+    assert "--force" in line
+    assert out.read_bytes() == b"precious"
+    line = assert_one_line_error(shrs_cli("remesh", cli_mesh, cli_mesh, "--lmax", 2, "--force"), 7)
+    assert "input file" in line
+    npz = tmp_path / "fit.npz"
+    npz.write_bytes(b"old")
+    assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "-o", tmp_path / "fit"), 7)
+    assert npz.read_bytes() == b"old"
+    done = shrs_cli("remesh", cli_mesh, out, "--lmax", 2, "--sphere", "icosphere:1", "--force")
+    assert done.returncode == 0, done.stderr
+    assert len(shrs.load(out).vertices) == 42
+
+
+def test_cli_usage_errors_are_one_line_exit_2(cli_mesh):
+    assert_one_line_error(shrs_cli(), 2)
+    assert "--lmax" in assert_one_line_error(shrs_cli("fit", cli_mesh), 2)
+    assert_one_line_error(shrs_cli("remesh", cli_mesh, "x.ply", "--lmax", 2, "--sphere", "cube"), 2)
+
+
+INTERNAL = textwrap.dedent(
+    """
+    import sys
+    import shrs._fit, shrs.cli
+    from shrs.errors import InternalError
+    def broken(*args, **kwargs):
+        raise {error}
+    shrs._fit.fit = broken
+    sys.exit(shrs.cli.main(sys.argv[1:]))
+    """
+)
+
+
+@pytest.mark.parametrize("error", ['InternalError("invariant broken")', 'ZeroDivisionError("oops")'])
+def test_cli_internal_errors_exit_70_and_debug_shows_the_traceback(cli_mesh, error):
+    script = INTERNAL.format(error=error)
+    done = subprocess.run([sys.executable, "-c", script, "fit", str(cli_mesh), "--lmax", "2"],
+                          capture_output=True, text=True, timeout=120)
+    line = assert_one_line_error(done, 70)
+    assert ("invariant broken" in line) or ("ZeroDivisionError" in line and "--debug" in line)
+    debug = subprocess.run([sys.executable, "-c", script, "fit", str(cli_mesh), "--lmax", "2", "--debug"],
+                           capture_output=True, text=True, timeout=120)
+    assert debug.returncode != 0 and "Traceback (most recent call last)" in debug.stderr
+
+
+def test_cli_debug_shows_the_traceback_of_a_user_error(tmp_path):
+    done = shrs_cli("fit", tmp_path / "missing.ply", "--lmax", 2, "--debug")
+    assert done.returncode == 1
+    assert "Traceback (most recent call last)" in done.stderr and "MeshFileError" in done.stderr
+
+
+def test_cli_warnings_are_one_line_each(cli_mesh):
+    done = shrs_cli("fit", cli_mesh, "--lmax", 2, "--centre", "5,0,0", "--nu", "1e-3")
+    assert done.returncode == 0
+    warnings_ = done.stderr.strip().splitlines()
+    assert warnings_ and all(w.startswith("shrs: warning: ") for w in warnings_)
+
+
+# ---------------------------------------------------------------------------------------
+# nothing lost: atomic outputs
+
+
+def _listing(folder: Path):
+    return sorted(p.name for p in folder.iterdir())
+
+
+def test_failed_writes_leave_the_old_file_and_no_temporary(tmp_path, monkeypatch):
+    mesh = ellipsoid()
+    target = write_mesh(tmp_path / "mesh.ply", mesh)
+    before = target.read_bytes()
+
+    def half_then_fail(self, path, file_type=None, **kwargs):
+        Path(path).write_bytes(b"ply\nhalf")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(trimesh.Trimesh, "export", half_then_fail)
+    with pytest.raises(OSError, match="disk full"):
+        shrs.save_mesh(mesh, target, force=True)
+    assert target.read_bytes() == before and _listing(tmp_path) == ["mesh.ply"]
+
+
+def test_fit_save_plot_and_csv_are_atomic(tmp_path, monkeypatch):
+    import matplotlib.figure
+
+    result = shrs.fit(ellipsoid(), 3)
+    paths = {"fit.npz": result.save(tmp_path / "fit.npz")}
+    from shrs.plot import plot_residuals
+
+    plot_residuals(result, tmp_path / "res.png")
+    sweep = shrs.sweep(ellipsoid(), lmax=[2, 3], nu=[0.0, 1e-3])
+    sweep.to_csv(tmp_path / "grid.csv")
+    originals = {name: (tmp_path / name).read_bytes() for name in _listing(tmp_path)}
+    assert set(originals) == {"fit.npz", "res.png", "grid.csv"} and paths
+
+    def fail(*args, **kwargs):
+        target = args[1] if len(args) > 1 else args[0]
+        if hasattr(target, "write"):
+            target.write(b"partial")
+        else:
+            Path(target).write_bytes(b"partial")
+        raise OSError("disk full")
+
+    monkeypatch.setattr(np, "savez_compressed", fail)
+    monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, path, **kw: fail(path))
+    monkeypatch.setattr(Path, "write_text", lambda self, text, *a, **k: fail(self))
+    for action in (lambda: result.save(tmp_path / "fit.npz"), lambda: plot_residuals(result, tmp_path / "res.png"),
+                   lambda: sweep.to_csv(tmp_path / "grid.csv")):
+        with pytest.raises(OSError, match="disk full"):
+            action()
+    assert {name: (tmp_path / name).read_bytes() for name in _listing(tmp_path)} == originals
+
+
+def test_api_refuses_existing_outputs_and_the_input(tmp_path):
+    mesh_path = write_mesh(tmp_path / "in.ply", ellipsoid())
+    with pytest.raises(OutputExistsError, match="already exists"):
+        shrs.save_mesh(ellipsoid(), mesh_path)
+    with pytest.raises(OutputExistsError, match="input file"):
+        shrs.save_mesh(ellipsoid(), mesh_path, force=True, protect=(mesh_path,))
+
+
+KILL_SCRIPT_LEVEL = 7  # 163,842 vertices: the PLY write takes a noticeable share of the run
+
+
+def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
+    source = write_mesh(tmp_path / "in.ply", ellipsoid(3))
+    reference = tmp_path / "reference.ply"
+    args = ["remesh", source, None, "--lmax", 10, "--nu", "1e-4", "--sphere", f"icosphere:{KILL_SCRIPT_LEVEL}"]
+    start = time.monotonic()
+    done = shrs_cli(*[reference if a is None else a for a in args])
+    duration = time.monotonic() - start
+    assert done.returncode == 0, done.stderr
+    expected = reference.read_bytes()
+    rng = np.random.default_rng(2024)
+    outcomes = []
+    for trial in range(6):
+        out = tmp_path / f"out{trial}.ply"
+        # Half the kills land late, where the file is being written.
+        delay = rng.uniform(0.2, 1.0) * duration if trial % 2 else rng.uniform(0.7, 1.1) * duration
+        process = subprocess.Popen([sys.executable, "-m", "shrs", *[str(out if a is None else a) for a in args]],
+                                   stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+        time.sleep(delay)
+        process.send_signal(signal.SIGKILL)
+        process.wait(timeout=60)
+        if out.exists():
+            assert out.read_bytes() == expected, f"trial {trial}: {out} is incomplete"
+            outcomes.append("complete")
+        else:
+            outcomes.append("absent")
+        # a killed run may leave only its hidden temporary file, never a partial output
+        for leftover in tmp_path.glob(f".out{trial}.ply.*"):
+            assert leftover.name.endswith(".tmp.ply")
+            leftover.unlink()
+    assert len(outcomes) == 6
+    print("kill outcomes", outcomes)
+
+
+def test_sigint_stops_a_long_fit_promptly_with_no_output(tmp_path):
+    # ~60k points at lmax 80: minutes of assembly, so the interrupt lands inside Rust.
+    script = textwrap.dedent(
+        f"""
+        import sys, numpy as np, shrs, shrs.cli, trimesh
+        vertices, faces = shrs.uv_sphere(245, 245)
+        mesh = trimesh.Trimesh(vertices * [1.2, 1.0, 0.9], faces, process=False)
+        shrs.save_mesh(mesh, {str(tmp_path / 'big.ply')!r}, force=True)
+        print("READY", flush=True)
+        sys.exit(shrs.cli.main(["fit", {str(tmp_path / 'big.ply')!r}, "--lmax", "80", "--nu", "1e-6",
+                               "-o", {str(tmp_path / 'big-fit.npz')!r}]))
+        """
+    )
+    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                               text=True)
+    assert process.stdout.readline().strip() == "READY"
+    time.sleep(2.0)
+    sent = time.monotonic()
+    process.send_signal(signal.SIGINT)
+    try:
+        process.wait(timeout=60)
+    except subprocess.TimeoutExpired:
+        process.kill()
+        raise AssertionError("the fit did not stop within 60 s of SIGINT")
+    latency = time.monotonic() - sent
+    stderr = process.stderr.read()
+    assert process.returncode == 130, stderr
+    assert stderr.strip().splitlines()[-1] == "shrs: error: interrupted"
+    assert not (tmp_path / "big-fit.npz").exists()
+    assert not list(tmp_path.glob(".big-fit*"))
+    print(f"SIGINT latency {latency:.2f} s")
+
+
+# ---------------------------------------------------------------------------------------
+# concurrency
+
+
+def test_threads_give_the_same_results_as_serial_calls():
+    meshes = [ellipsoid(3, axes=(1.0 + 0.1 * i, 1.0, 0.8)) for i in range(4)]
+    jobs = [(mesh, lmax, nu) for mesh in meshes for lmax, nu in ((6, 0.0), (12, 1e-4))]
+
+    def run(job):
+        mesh, lmax, nu = job
+        result = shrs.fit(mesh, lmax, nu=nu, weights="area")
+        remeshed = result.remesh(subdivisions=3)
+        return result.coefficients, result.signed_residuals, np.asarray(remeshed.vertices)
+
+    serial = [run(job) for job in jobs]
+    with ThreadPoolExecutor(max_workers=4) as pool:
+        threaded = list(pool.map(run, jobs * 2))
+    for i, outputs in enumerate(threaded):
+        for got, want in zip(outputs, serial[i % len(jobs)]):
+            np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
