@@ -206,8 +206,8 @@ pub fn normal_equations_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
 /// (a few GFLOP/s) polls for interrupts several times a second, while each panel stays a
 /// GEMM big enough to run at full speed.
 fn panel_width(k: usize, rows: usize) -> usize {
-    const PANEL_FLOPS: usize = 2_000_000_000;
-    (PANEL_FLOPS / (2 * k.max(1) * rows.max(1))).max(64).min(k.max(1))
+    const PANEL_FLOPS: usize = 8_000_000_000;
+    (PANEL_FLOPS / (2 * k.max(1) * rows.max(1))).max(256).min(k.max(1))
 }
 
 /// Rows per assembly block: big enough for efficient GEMM, small enough for ~64 MiB.

@@ -167,6 +167,18 @@ def test_duplicate_vertices_do_not_warn_with_area_weights_and_merge_on_load(tmp_
     assert len(shrs.load(path, merge_vertices=True).vertices) == len(mesh.vertices)
 
 
+def test_vertices_on_no_face_warn_and_lose_their_area_weight():
+    mesh = ellipsoid()
+    stray = np.vstack([mesh.vertices, [[0.1, 0.2, 1.5]]])
+    with_stray = trimesh.Trimesh(stray, mesh.faces, process=False)
+    with pytest.warns(MeshQualityWarning, match="1 vertex/vertices belong to no face and get zero weight"):
+        weighted = shrs.fit(with_stray, 4, weights="area")
+    np.testing.assert_allclose(weighted.coefficients, shrs.fit(mesh, 4, weights="area", centre=stray.mean(axis=0))
+                               .coefficients, atol=1e-12)
+    with pytest.warns(MeshQualityWarning, match="are fitted as plain points"):
+        shrs.fit(with_stray, 4)
+
+
 def test_a_vertex_at_the_centre_is_named():
     vertices = np.vstack([ellipsoid().vertices, [[0.0, 0.0, 0.0]]])
     with pytest.raises(MeshError, match="vertex 162 lies at the centre"):
@@ -404,6 +416,15 @@ def test_a_rust_panic_is_an_internal_error():
     assert isinstance(info.value, RuntimeError)
     # the module still works afterwards
     assert shrs.icosphere(1)[0].shape == (42, 3)
+
+
+def test_a_contained_panic_prints_nothing_and_says_where():
+    script = "from shrs import _core\ntry:\n    _core._panic_for_test()\nexcept Exception as e:\n    print(type(e).__name__, e)"
+    env = {k: v for k, v in os.environ.items() if k != "RUST_BACKTRACE"}
+    done = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, env=env, timeout=60)
+    assert done.returncode == 0 and done.stderr == ""
+    assert re.match(r"InternalError internal error in shrs: deliberate test panic \(at src/python/mod\.rs:\d+\)",
+                    done.stdout), done.stdout
 
 
 HOSTILE_CALLS = textwrap.dedent(

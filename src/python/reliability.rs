@@ -1,4 +1,7 @@
-//! Bindings for the mesh-defect report behind shrs's data-quality warnings.
+//! Bindings for the mesh-defect report behind shrs's data-quality warnings, and the panic
+//! hook that keeps a contained panic from printing to the user's terminal.
+
+use std::sync::{Mutex, Once};
 
 use numpy::PyReadonlyArray2;
 use pyo3::prelude::*;
@@ -14,7 +17,43 @@ fn mesh_defects<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, face
     Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices))
 }
 
+/// The last panic's message and location, recorded by the hook for [`take_panic`].
+static LAST_PANIC: Mutex<Option<String>> = Mutex::new(None);
+
+/// Replace the default panic hook, which prints a message (and with `RUST_BACKTRACE` a
+/// backtrace) to stderr, by one that records the message and where it happened: `run`
+/// turns every panic into `shrs.InternalError` carrying that text, so the CLI can still
+/// report it in one line. With `RUST_BACKTRACE` set the default output is kept for debugging.
+fn install_panic_hook() {
+    static ONCE: Once = Once::new();
+    ONCE.call_once(|| {
+        let default = std::panic::take_hook();
+        std::panic::set_hook(Box::new(move |info| {
+            let message = info
+                .payload()
+                .downcast_ref::<&str>()
+                .map(|s| s.to_string())
+                .or_else(|| info.payload().downcast_ref::<String>().cloned())
+                .unwrap_or_else(|| "a panic".into());
+            let text = match info.location() {
+                Some(at) => format!("{message} (at {}:{})", at.file(), at.line()),
+                None => message,
+            };
+            *LAST_PANIC.lock().unwrap_or_else(|p| p.into_inner()) = Some(text);
+            if std::env::var_os("RUST_BACKTRACE").is_some_and(|v| v != "0") {
+                default(info);
+            }
+        }));
+    });
+}
+
+/// The recorded text of the most recent panic, if any.
+pub(crate) fn take_panic() -> Option<String> {
+    LAST_PANIC.lock().unwrap_or_else(|p| p.into_inner()).take()
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
+    install_panic_hook();
     m.add_function(wrap_pyfunction!(mesh_defects, m)?)?;
     Ok(())
 }
