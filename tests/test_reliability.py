@@ -535,7 +535,7 @@ def test_cli_refuses_to_overwrite(tmp_path, cli_mesh):
     assert "input file" in line
     npz = tmp_path / "fit.npz"
     npz.write_bytes(b"old")
-    assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "-o", tmp_path / "fit"), 7)
+    assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "-o", npz), 7)
     assert npz.read_bytes() == b"old"
     done = shrs_cli("remesh", cli_mesh, out, "--lmax", 2, "--sphere", "icosphere:1", "--force")
     assert done.returncode == 0, done.stderr

@@ -143,19 +143,16 @@ def _cmd_fit(args) -> int:
     from ._fit import fit
 
     start = time.perf_counter()
-    target = None
-    if args.output:
-        from .errors import OutputExistsError
-
-        # Checked before the fit, so a long fit is not wasted; SHFit.save appends .npz.
-        target = Path(args.output)
-        if target.suffix != ".npz":
-            target = target.with_name(target.name + ".npz")
-        if target.exists() and not args.force:
-            raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
     result = fit(_load(args), args.lmax, **_fit_kwargs(args))
-    if target is not None:
-        result.save(target, force=args.force)
+    if args.output:
+        from ._io import atomic_path  # noqa: F401  (save is atomic itself)
+
+        target = Path(args.output)
+        if target.exists() and not args.force:
+            from .errors import OutputExistsError
+
+            raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
+        result.save(target, force=True)
     seconds = time.perf_counter() - start
     report = {
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
