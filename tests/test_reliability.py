@@ -537,6 +537,11 @@ def test_cli_refuses_to_overwrite(tmp_path, cli_mesh):
     npz.write_bytes(b"old")
     assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 2, "-o", npz), 7)
     assert npz.read_bytes() == b"old"
+    before = cli_mesh.read_bytes()
+    for flag in ("--csv", "--plot"):
+        line = assert_one_line_error(shrs_cli("sweep", cli_mesh, "--lmax", 2, "--nu", 0, flag, cli_mesh, "--force"), 7)
+        assert "input file" in line
+    assert cli_mesh.read_bytes() == before
     done = shrs_cli("remesh", cli_mesh, out, "--lmax", 2, "--sphere", "icosphere:1", "--force")
     assert done.returncode == 0, done.stderr
     assert len(shrs.load(out).vertices) == 42

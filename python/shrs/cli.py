@@ -214,10 +214,13 @@ def _check_output(args) -> None:
 def _cmd_sweep(args) -> int:
     from ._sweep import sweep
 
-    for path in (args.csv, args.plot):
-        if path and Path(path).exists() and not args.force:
-            from .errors import OutputExistsError
+    from ._io import _same_file
+    from .errors import OutputExistsError
 
+    for path in (args.csv, args.plot):
+        if path and _same_file(Path(path), Path(args.mesh)):
+            raise OutputExistsError(f"{path}: refusing to overwrite the input file; choose another output path")
+        if path and Path(path).exists() and not args.force:
             raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
     result = sweep(_load(args), lmax=args.lmax, nu=args.nu, regulariser=args.regulariser, centre=args.centre,
                    weights=None if args.weights == "none" else args.weights)
