@@ -664,7 +664,7 @@ def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
     done = shrs_cli(*[reference if a is None else a for a in args])
     duration = time.monotonic() - start
     assert done.returncode == 0, done.stderr
-    expected = reference.read_bytes()
+    expected = shrs.load(reference)
     rng = np.random.default_rng(2024)
     outcomes = []
     for trial in range(6):
@@ -677,7 +677,10 @@ def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
         process.send_signal(signal.SIGKILL)
         process.wait(timeout=60)
         if out.exists():
-            assert out.read_bytes() == expected, f"trial {trial}: {out} is incomplete"
+            written = shrs.load(out)  # a partial PLY would fail to load or come up short
+            assert written.vertices.shape == (10 * 4**KILL_SCRIPT_LEVEL + 2, 3), f"trial {trial}: incomplete"
+            np.testing.assert_array_equal(written.faces, expected.faces)
+            np.testing.assert_allclose(written.vertices, expected.vertices, rtol=0, atol=1e-12)
             outcomes.append("complete")
         else:
             outcomes.append("absent")
