@@ -59,6 +59,13 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
 
 
+class _Parser(argparse.ArgumentParser):
+    """Usage errors as one line, like every other shrs error (exit code 2)."""
+
+    def error(self, message: str):
+        self.exit(2, f"shrs: error: {message} (usage: {self.prog} --help)\n")
+
+
 def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the full traceback on errors")
@@ -74,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     out_opts = argparse.ArgumentParser(add_help=False)
     out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
 
-    parser = argparse.ArgumentParser(
+    parser = _Parser(
         prog="shrs",
         description="Spherical-harmonic surfaces from triangle meshes: fit, measure, remesh, fill holes.",
         epilog="Exit codes: 0 ok, 2 usage, 3 mesh or file, 4 parameter, 5 solve, 6 memory, "
@@ -207,10 +214,13 @@ def _check_output(args, path=None, suffixes=None) -> None:
 def _cmd_sweep(args) -> int:
     from ._sweep import sweep
 
-    for path in (args.csv, args.plot):
-        if path and Path(path).exists() and not args.force:
-            from .errors import OutputExistsError
+    from ._io import _same_file
+    from .errors import OutputExistsError
 
+    for path in (args.csv, args.plot):
+        if path and _same_file(Path(path), Path(args.mesh)):
+            raise OutputExistsError(f"{path}: refusing to overwrite the input file; choose another output path")
+        if path and Path(path).exists() and not args.force:
             raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
     result = sweep(_load(args), lmax=args.lmax, nu=args.nu, regulariser=args.regulariser, centre=args.centre,
                    weights=None if args.weights == "none" else args.weights)

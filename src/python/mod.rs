@@ -17,6 +17,7 @@ use crate::error::{ErrorKind, ShrsError};
 use crate::fit::{self, FitOptions, Regulariser, Samples};
 use crate::{geometry, memory, parallel, sh, sphere};
 
+mod reliability;
 mod coverage;
 
 pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
@@ -46,11 +47,13 @@ pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>)
     match outcome {
         Ok(result) => result.map_err(to_pyerr),
         Err(panic) => {
-            let what = panic
-                .downcast_ref::<&str>()
-                .map(|s| s.to_string())
-                .or_else(|| panic.downcast_ref::<String>().cloned())
-                .unwrap_or_else(|| "a panic".into());
+            let what = reliability::take_panic().unwrap_or_else(|| {
+                panic
+                    .downcast_ref::<&str>()
+                    .map(|s| s.to_string())
+                    .or_else(|| panic.downcast_ref::<String>().cloned())
+                    .unwrap_or_else(|| "a panic".into())
+            });
             Err(to_pyerr(ShrsError::Internal(what)))
         }
     }
@@ -264,7 +267,6 @@ fn radial_surface<'py>(
 /// Refuse `what` if it needs more than the memory budget.
 #[pyfunction]
 fn check_memory(what: String, requested: u64) -> PyResult<()> {
-    let what: &'static str = Box::leak(what.into_boxed_str());
     memory::check(what, requested).map_err(to_pyerr)
 }
 
@@ -320,6 +322,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
+    reliability::register(m)?;
     coverage::register(m)?;
     Ok(())
 }
