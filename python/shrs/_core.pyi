@@ -20,7 +20,7 @@ __all__ = [
     "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "fit_directions", "sweep",
     "spherical_coordinates", "validate_mesh", "vertex_areas", "area_centroid", "radial_folds", "icosphere",
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
-    "get_num_threads", "_panic_for_test", "ray_coverage",
+    "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
 ]
 
 MAX_LMAX: int
@@ -76,6 +76,8 @@ def radial_surface(coefficients: _F1, lmax: int, centre: _Point, directions: _F2
 def ray_coverage(
     vertices: _F2, faces: _I2, centre: _Point, directions: _F2, neighbours: int = 8
 ) -> Tuple[_I1, _F2]: ...
+# (degenerate faces, duplicate vertices, unreferenced vertices).
+def mesh_defects(vertices: _F2, faces: _I2) -> Tuple[int, int, int]: ...
 def check_memory(what: str, requested: int) -> None: ...
 def memory_budget() -> Tuple[int, str]: ...
 def fit_bytes(n: int, lmax: int, ncomp: int) -> int: ...
