@@ -119,6 +119,34 @@ pub enum ShrsError {
         /// The first offending index.
         index: usize,
     },
+    /// An edge is shared by the wrong number of faces, or two faces disagree on its direction.
+    #[error("edge ({vertex_a}, {vertex_b}) of the welded mesh is not a manifold edge ({faces} faces): {reason}; the spherical map needs one consistently oriented manifold surface: repair the mesh, or use method=\"radial\"")]
+    NonManifoldMesh {
+        /// First vertex of the edge (welded index).
+        vertex_a: usize,
+        /// Second vertex of the edge (welded index).
+        vertex_b: usize,
+        /// Faces found along it in one direction.
+        faces: usize,
+        /// What is wrong there.
+        reason: &'static str,
+    },
+    /// The surface (after capping its holes) is not a single sphere-like surface.
+    #[error("after capping {holes} hole(s) the mesh has Euler characteristic {euler} and {components} connected component(s), but the spherical map needs one closed genus-0 surface (Euler characteristic 2, one component); split the mesh into components or use method=\"radial\"")]
+    NotGenusZero {
+        /// V − E + F of the capped mesh (2 − 2·genus for one component).
+        euler: i64,
+        /// Connected components.
+        components: usize,
+        /// Boundary loops that were capped.
+        holes: usize,
+    },
+    /// A vertex is in no face, so the spherical map cannot place it.
+    #[error("vertex {index} belongs to no face, so the spherical map cannot place it; remove unreferenced vertices (e.g. trimesh's remove_unreferenced_vertices)")]
+    UnreferencedVertex {
+        /// The first such vertex (welded index).
+        index: usize,
+    },
     /// The work would need more memory than allowed.
     #[error("{what} needs about {} but only {} is available ({limit_source}); lower the size, or set SHRS_MAX_MEMORY if the limit is wrong", ByteSize(*.requested), ByteSize(*.available))]
     MemoryLimit {
@@ -150,7 +178,10 @@ impl ShrsError {
             | NonFiniteInput { .. }
             | NegativeWeight { .. }
             | FaceIndexOutOfRange { .. }
-            | VertexAtCentre { .. } => ErrorKind::Mesh,
+            | VertexAtCentre { .. }
+            | NonManifoldMesh { .. }
+            | NotGenusZero { .. }
+            | UnreferencedVertex { .. } => ErrorKind::Mesh,
             Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } => {
                 ErrorKind::Solve
             }

@@ -33,6 +33,7 @@ pub mod parallel;
 pub mod remesh;
 pub mod sh;
 pub mod sphere;
+pub mod spherical_map;
 
 #[cfg(feature = "python")]
 mod python;

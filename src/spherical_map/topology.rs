@@ -1,0 +1,197 @@
+//! Mesh topology for the spherical map: welding duplicate positions, closing holes by
+//! fans, and checking that the result is one closed, consistently oriented genus-0 surface.
+
+use std::collections::HashMap;
+
+use crate::error::{Result, ShrsError};
+
+/// Merge vertices with bit-identical coordinates.
+///
+/// OBJ files split vertices along texture seams, so a watertight surface can arrive as
+/// several patches that share positions but not indices. Returns the welded points and,
+/// per input vertex, its welded index.
+pub fn weld(points: &[[f64; 3]]) -> (Vec<[f64; 3]>, Vec<u32>) {
+    let mut index: HashMap<[u64; 3], u32> = HashMap::with_capacity(points.len());
+    let mut welded = Vec::with_capacity(points.len());
+    let mut map = Vec::with_capacity(points.len());
+    for p in points {
+        // +0.0 and -0.0 are the same position.
+        let key = p.map(|c| if c == 0.0 { 0u64 } else { c.to_bits() });
+        let id = *index.entry(key).or_insert_with(|| {
+            welded.push(*p);
+            (welded.len() - 1) as u32
+        });
+        map.push(id);
+    }
+    (welded, map)
+}
+
+/// A closed triangle mesh made from an input mesh and the fans that cap its holes.
+#[derive(Debug, Clone)]
+pub struct Closed {
+    /// The input faces (welded, degenerate ones dropped) followed by the filler faces.
+    pub faces: Vec<[u32; 3]>,
+    /// Faces from `original_faces` onwards are fillers.
+    pub original_faces: usize,
+    /// The number of boundary loops that were capped.
+    pub holes: usize,
+}
+
+impl Closed {
+    /// Whether face `f` was added to cap a hole.
+    pub fn is_filler(&self, f: usize) -> bool {
+        f >= self.original_faces
+    }
+}
+
+/// Drop faces with a repeated vertex, cap every boundary loop with a fan from its first
+/// vertex (no new vertices), and check the result is a closed, consistently oriented,
+/// connected genus-0 surface over all `n_vertices` vertices.
+pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
+    let mut out: Vec<[u32; 3]> = faces.iter().copied().filter(|f| f[0] != f[1] && f[1] != f[2] && f[2] != f[0]).collect();
+    if out.is_empty() {
+        return Err(ShrsError::EmptyInput { what: "mesh's face list (the spherical map needs triangles)" });
+    }
+    let original_faces = out.len();
+    let half_edges = half_edge_counts(&out)?;
+    // A boundary half-edge has no twin; its loop continues from its head.
+    let mut next: HashMap<u32, u32> = HashMap::new();
+    for (&(a, b), _) in half_edges.iter().filter(|(&(a, b), _)| !half_edges.contains_key(&(b, a))) {
+        if next.insert(a, b).is_some() {
+            return Err(ShrsError::NonManifoldMesh { vertex_a: a as usize, vertex_b: b as usize, faces: 1, reason: "two boundary loops touch at this vertex" });
+        }
+    }
+    let mut holes = 0;
+    let mut starts: Vec<u32> = next.keys().copied().collect();
+    starts.sort_unstable();
+    let mut visited = std::collections::HashSet::new();
+    for start in starts {
+        if visited.contains(&start) {
+            continue;
+        }
+        let mut ring = vec![start];
+        visited.insert(start);
+        let mut v = next[&start];
+        while v != start {
+            if !visited.insert(v) {
+                return Err(ShrsError::Internal(format!("boundary loop through vertex {v} does not close")));
+            }
+            ring.push(v);
+            v = *next.get(&v).ok_or_else(|| ShrsError::Internal(format!("boundary vertex {v} has no successor")))?;
+        }
+        holes += 1;
+        // The fan reuses the loop's reversed edges, so orientation stays consistent.
+        for i in 1..ring.len().saturating_sub(1) {
+            out.push([ring[0], ring[i + 1], ring[i]]);
+        }
+    }
+    let closed = Closed { faces: out, original_faces, holes };
+    check_sphere(&closed, n_vertices)?;
+    Ok(closed)
+}
+
+fn half_edge_counts(faces: &[[u32; 3]]) -> Result<HashMap<(u32, u32), usize>> {
+    let mut half_edges: HashMap<(u32, u32), usize> = HashMap::with_capacity(3 * faces.len());
+    for f in faces {
+        for k in 0..3 {
+            let (a, b) = (f[k], f[(k + 1) % 3]);
+            let count = half_edges.entry((a, b)).or_insert(0);
+            *count += 1;
+            if *count > 1 {
+                return Err(ShrsError::NonManifoldMesh {
+                    vertex_a: a as usize,
+                    vertex_b: b as usize,
+                    faces: *count,
+                    reason: "two faces run along this edge in the same direction (non-manifold or inconsistently oriented)",
+                });
+            }
+        }
+    }
+    Ok(half_edges)
+}
+
+fn check_sphere(closed: &Closed, n_vertices: usize) -> Result<()> {
+    let half_edges = half_edge_counts(&closed.faces)?;
+    if let Some(&(a, b)) = half_edges.keys().find(|&&(a, b)| !half_edges.contains_key(&(b, a))) {
+        return Err(ShrsError::NonManifoldMesh {
+            vertex_a: a as usize,
+            vertex_b: b as usize,
+            faces: 1,
+            reason: "capping the holes left this edge open (a hole's fan overlaps the mesh)",
+        });
+    }
+    let mut used = vec![false; n_vertices];
+    let mut parent: Vec<u32> = (0..n_vertices as u32).collect();
+    fn root(parent: &mut [u32], mut v: u32) -> u32 {
+        while parent[v as usize] != v {
+            parent[v as usize] = parent[parent[v as usize] as usize];
+            v = parent[v as usize];
+        }
+        v
+    }
+    for f in &closed.faces {
+        for &v in f {
+            used[v as usize] = true;
+        }
+        for k in 1..3 {
+            let (a, b) = (root(&mut parent, f[0]), root(&mut parent, f[k]));
+            parent[a as usize] = b;
+        }
+    }
+    let vertices = used.iter().filter(|&&u| u).count();
+    let components = (0..n_vertices as u32).filter(|&v| used[v as usize] && root(&mut parent, v) == v).count();
+    let edges = half_edges.len() / 2;
+    let euler = vertices as i64 - edges as i64 + closed.faces.len() as i64;
+    if components != 1 || euler != 2 {
+        return Err(ShrsError::NotGenusZero { euler, components, holes: closed.holes });
+    }
+    if let Some(index) = used.iter().position(|&u| !u) {
+        return Err(ShrsError::UnreferencedVertex { index });
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const OCTAHEDRON: [[u32; 3]; 8] = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
+
+    #[test]
+    fn a_closed_octahedron_needs_no_filling() {
+        let closed = close(&OCTAHEDRON, 6).unwrap();
+        assert_eq!((closed.faces.len(), closed.holes), (8, 0));
+    }
+
+    #[test]
+    fn an_open_octahedron_is_capped_with_consistent_orientation() {
+        // Removing the four faces around vertex 5 leaves a square hole 2-0-3-1 and vertex 5 unused.
+        let faces = &OCTAHEDRON[..4];
+        let err = close(faces, 6).unwrap_err();
+        assert_eq!(err, ShrsError::UnreferencedVertex { index: 5 });
+        let closed = close(faces, 5).unwrap();
+        assert_eq!((closed.faces.len(), closed.original_faces, closed.holes), (6, 4, 1));
+        assert!(closed.is_filler(4) && !closed.is_filler(3));
+    }
+
+    #[test]
+    fn a_torus_is_rejected_with_its_euler_characteristic() {
+        // 3 × 3 grid torus.
+        let id = |i: u32, j: u32| (i % 3) * 3 + (j % 3);
+        let mut faces = Vec::new();
+        for i in 0..3 {
+            for j in 0..3 {
+                faces.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                faces.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        assert_eq!(close(&faces, 9).unwrap_err(), ShrsError::NotGenusZero { euler: 0, components: 1, holes: 0 });
+    }
+
+    #[test]
+    fn welding_merges_seam_duplicates() {
+        let (points, map) = weld(&[[0.0, 1.0, 2.0], [1.0, 1.0, 1.0], [-0.0, 1.0, 2.0]]);
+        assert_eq!(points.len(), 2);
+        assert_eq!(map, vec![0, 1, 0]);
+    }
+}
