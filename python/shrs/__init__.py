@@ -11,6 +11,7 @@ from __future__ import annotations
 
 from . import _core
 from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
+from ._spherical_map import SphericalMap, spherical_map
 from ._io import load, save_mesh
 from ._sweep import SweepResult, sweep
 from .demo import demo_mesh, run_demo
@@ -50,7 +51,7 @@ def demo(outdir=None, **options):
 
 __all__ = [
     "SHFit", "SweepResult", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
-    "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
+    "SphericalMap", "spherical_map", "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "StarShapeWarning",
 ]

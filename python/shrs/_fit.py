@@ -205,7 +205,21 @@ class SHFit:
     solver : str
         The route that solved the system.
     method : str
-        ``"radial"``.
+        ``"radial"`` (a radius per direction) or ``"spherical-map"`` (x, y, z per direction
+        of a bijective map of the mesh onto the sphere; see ``docs/nonstar.md``).
+    method_reason : str
+        Why that method was used: ``"requested"``, or what ``method="auto"`` found.
+    points : (n, 3) float ndarray
+        The input vertices (spherical-map fits; empty for radial fits).
+    spherical_map : dict
+        Spherical-map fits: flipped triangles, area distortion, holes capped, timings.
+    map_points, map_faces, map_original_faces
+        Spherical-map fits: the closed welded mesh on the sphere, whose faces from
+        ``map_original_faces`` on cap holes (used to mark filled regions when remeshing).
+
+    For spherical-map fits, ``coefficients`` is ``(k, 3)`` (x, y, z), ``signed_residuals``
+    is ``(n, 3)`` (input − fitted point) and ``residuals`` the 3-D distance; ``theta`` and
+    ``phi`` are the map's angles and ``radii`` the distances from ``centre``.
     seconds : float
         Wall time of the fit.
     metadata : dict
@@ -217,12 +231,26 @@ class SHFit:
         "lmax", "nu", "regulariser", "msd", "xsd", "weights", "condition_estimate",
         "radial_fold_fraction", "radial_fold_area_fraction", "solver", "method", "seconds",
     )
+    # Spherical-map fields, optional in files so older fits still load.
+    _MAP_ARRAYS = {"points": (0, 3), "map_points": (0, 3), "map_faces": (0, 3)}
+    _MAP_SCALARS = {"method_reason": "requested", "map_original_faces": 0}
 
     def __init__(self, **fields: Any):
-        for name in self._ARRAYS + self._SCALARS + ("faces", "metadata"):
+        for name in self._ARRAYS + self._SCALARS + ("faces", "metadata", "spherical_map"):
             setattr(self, name, fields.get(name))
+        for name, shape in self._MAP_ARRAYS.items():
+            setattr(self, name, fields.get(name, np.zeros(shape)))
+        for name, default in self._MAP_SCALARS.items():
+            setattr(self, name, fields.get(name, default))
         if self.metadata is None:
             self.metadata = {}
+        if self.spherical_map is None:
+            self.spherical_map = {}
+
+    @property
+    def is_cartesian(self) -> bool:
+        """Whether this fit holds x, y, z series over a spherical map (else a radius series)."""
+        return self.method == "spherical-map"
 
     def __repr__(self) -> str:
         return (
@@ -246,23 +274,33 @@ class SHFit:
         Returns
         -------
         ndarray of float
-            Radii with the broadcast shape of ``theta`` and ``phi``.
+            Radii with the broadcast shape of ``theta`` and ``phi``; for a spherical-map
+            fit, points with that shape plus a trailing axis of 3.
         """
         t, p = np.broadcast_arrays(np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64))
         shape = t.shape
         t = np.ascontiguousarray(t.ravel())
         p = np.ascontiguousarray(p.ravel())
+        if self.is_cartesian:
+            return _core.synthesize(t, p, np.ascontiguousarray(self.coefficients), self.lmax).reshape(shape + (3,))
         coefficients = np.ascontiguousarray(self.coefficients.reshape(-1, 1))
         return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
 
     def surface_points(self, directions: Any) -> np.ndarray:
-        """Points ``centre + r(u)·u`` on the fitted surface along (V, 3) directions ``u``."""
+        """(V, 3) points on the fitted surface for (V, 3) directions ``u``: ``centre + r(u)·u``,
+        or for a spherical-map fit the fitted (x, y, z) at ``u``."""
         d = _float_array(directions, "directions", 2)
+        if self.is_cartesian:
+            from ._spherical_map import cartesian_points
+
+            return cartesian_points(self.coefficients, self.lmax, d)
         return _core.radial_surface(np.ascontiguousarray(self.coefficients), self.lmax, self.centre, d)
 
     @property
     def fitted_radii(self) -> np.ndarray:
-        """(n,) fitted radius at each input vertex."""
+        """(n,) fitted radius at each input vertex (spherical-map fits: distance from ``centre``)."""
+        if self.is_cartesian:
+            return np.linalg.norm(self.points - self.signed_residuals - self.centre, axis=1)
         return self.radii - self.signed_residuals
 
     def reconstruct(self):
@@ -276,9 +314,12 @@ class SHFit:
         """
         import trimesh
 
-        st = np.sin(self.theta)
-        directions = np.column_stack([st * np.cos(self.phi), st * np.sin(self.phi), np.cos(self.theta)])
-        vertices = self.centre + self.fitted_radii[:, None] * directions
+        if self.is_cartesian:
+            vertices = self.points - self.signed_residuals
+        else:
+            st = np.sin(self.theta)
+            directions = np.column_stack([st * np.cos(self.phi), st * np.sin(self.phi), np.cos(self.theta)])
+            vertices = self.centre + self.fitted_radii[:, None] * directions
         faces = self.faces if self.faces is not None else np.zeros((0, 3), dtype=np.int64)
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["residual"] = self.residuals.copy()
@@ -300,12 +341,16 @@ class SHFit:
         Returns
         -------
         trimesh.Trimesh
-            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius.
+            A closed genus-0 mesh. ``vertex_attributes["radius"]`` holds the fitted radius
+            (distance from ``centre``). For a spherical-map fit ``vertex_attributes["filled"]``
+            marks (1) the vertices that lie in capped holes.
         """
         import trimesh
 
         directions, faces = sphere_mesh(sphere, subdivisions=subdivisions, n_lat=n_lat, n_lon=n_lon)
         vertices = self.surface_points(directions)
+        if self.is_cartesian:
+            return self._cartesian_remesh(trimesh, vertices, directions, faces)
         radius = np.linalg.norm(vertices - self.centre, axis=1)
         signed = np.einsum("ij,ij->i", vertices - self.centre, directions)
         if np.any(signed <= 0):
@@ -318,6 +363,25 @@ class SHFit:
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = radius
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
+        return mesh
+
+    def _cartesian_remesh(self, trimesh, vertices, directions, faces):
+        from ._spherical_map import SphericalMap
+
+        if not np.all(np.isfinite(vertices)):
+            raise SolveError("the remeshed surface has non-finite points; raise nu or lower lmax")
+        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        mesh.vertex_attributes["radius"] = np.linalg.norm(vertices - self.centre, axis=1)
+        filled = np.zeros(len(vertices), dtype=bool)
+        if len(self.map_faces) > self.map_original_faces:
+            mapping = SphericalMap(points=np.zeros((0, 3)), flipped=0, distortion={}, conformal_distortion={}, holes=0,
+                                   welded_points=self.map_points, faces=self.map_faces,
+                                   original_faces=int(self.map_original_faces), vertex_map=np.zeros(0, np.int64),
+                                   iterations=0, best_iteration=0)
+            filled = mapping.filled(directions)
+        mesh.vertex_attributes["filled"] = filled.astype(np.uint8)
+        mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser,
+                              "shrs_method": self.method})
         return mesh
 
     # -- persistence ----------------------------------------------------------------
@@ -341,6 +405,11 @@ class SHFit:
         payload["format_version"] = np.asarray(_FORMAT_VERSION)
         for name in self._SCALARS:
             payload[name] = np.asarray(getattr(self, name))
+        for name in self._MAP_ARRAYS:
+            payload[name] = np.asarray(getattr(self, name))
+        for name in self._MAP_SCALARS:
+            payload[name] = np.asarray(getattr(self, name))
+        payload["spherical_map_json"] = np.asarray(json.dumps(self.spherical_map))
         payload["metadata_json"] = np.asarray(json.dumps(self.metadata, default=str))
         with atomic_path(target, force=force) as tmp:
             with open(tmp, "wb") as handle:
@@ -363,9 +432,19 @@ class SHFit:
                     fields[name] = value
                 fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
                 fields["metadata"] = json.loads(str(data["metadata_json"]))
+                for name in cls._MAP_ARRAYS:
+                    if name in data.files:
+                        fields[name] = np.array(data[name])
+                for name in cls._MAP_SCALARS:
+                    if name in data.files:
+                        fields[name] = data[name].item()
+                if "spherical_map_json" in data.files:
+                    fields["spherical_map"] = json.loads(str(data["spherical_map_json"]))
         except (OSError, KeyError, ValueError) as exc:
             raise MeshFileError(f"{path}: not a shrs fit file ({exc})") from exc
         fields["lmax"] = int(fields["lmax"])
+        if "map_faces" in fields:
+            fields["map_faces"] = fields["map_faces"].astype(np.int64)
         return cls(**fields)
 
 
@@ -377,6 +456,7 @@ def fit(
     centre: Union[str, Sequence[float]] = "centroid",
     weights: Any = None,
     star_check: str = "warn",
+    method: str = "radial",
 ) -> SHFit:
     """Fit real spherical harmonics up to degree ``lmax`` to a surface's radial function.
 
@@ -399,7 +479,15 @@ def fit(
         Per-vertex weights ``W``: none, barycentric vertex areas (normalised to mean 1),
         or your own (``>= 0``).
     star_check : {"warn", "error", "ignore"}
-        What to do when more than 1% of the mesh's area faces away from the centre.
+        What to do when more than 1% of the mesh's area faces away from the centre
+        (radial fits only).
+    method : {"radial", "spherical-map", "auto"}, default "radial"
+        ``"radial"`` fits the radius along rays from ``centre`` (the paper's method; it
+        folds where the mesh is not star-shaped). ``"spherical-map"`` maps the mesh
+        (genus 0, holes allowed) bijectively onto the sphere and fits x, y and z over it.
+        ``"auto"`` uses radial when at most ``STAR_TOLERANCE`` of the area faces away from
+        the centre and the map otherwise; ``SHFit.method`` and ``SHFit.method_reason``
+        record the choice.
 
     Returns
     -------
@@ -423,6 +511,19 @@ def fit(
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
     point_weights, weights_kind = _weights(weights, vertices, faces)
+    if method != "radial":
+        from ._spherical_map import choose_method
+
+        fold_area = float("nan")
+        if faces is not None and method == "auto":
+            centre_point = _centre(centre, vertices, faces)
+            fold_area = _core.radial_folds(vertices, faces, centre_point)[1]
+        method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
+        if method == "spherical-map":
+            return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre,
+                                      point_weights, weights_kind, reason)
+    else:
+        reason = "requested"
     _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
     centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
@@ -457,8 +558,54 @@ def fit(
         radial_fold_area_fraction=float(fold_area),
         solver="normal-equations",
         method="radial",
+        method_reason=reason,
         seconds=seconds,
         metadata=metadata,
+    )
+
+
+def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre, point_weights, weights_kind,
+                       reason) -> SHFit:
+    from ._spherical_map import fit_cartesian
+
+    if faces is None:
+        raise MeshError('method="spherical-map" needs a mesh with faces; a point set can only be fitted radially')
+    _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 3))
+    centre_point = np.asarray(_centre(centre, vertices, faces), dtype=np.float64)
+    start = time.perf_counter()
+    mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights)
+    seconds = time.perf_counter() - start
+    signed = result["residuals"]
+    summary = mapping.summary()
+    summary["fit_seconds"] = fit_seconds
+    return SHFit(
+        coefficients=result["coefficients"],
+        lmax=lmax,
+        nu=nu,
+        regulariser=regulariser,
+        centre=centre_point,
+        residuals=np.asarray(result["residual_norms"]),
+        signed_residuals=signed,
+        msd=float(result["msd"]),
+        xsd=float(result["xsd"]),
+        theta=theta,
+        phi=phi,
+        radii=np.linalg.norm(vertices - centre_point, axis=1),
+        faces=faces,
+        weights=weights_kind,
+        condition_estimate=float(result["condition_estimate"]),
+        radial_fold_fraction=float("nan"),
+        radial_fold_area_fraction=float("nan"),
+        solver="normal-equations",
+        method="spherical-map",
+        method_reason=reason,
+        seconds=seconds,
+        metadata=dict(getattr(source_mesh, "metadata", {}) or {}),
+        points=vertices,
+        spherical_map=summary,
+        map_points=mapping.welded_points,
+        map_faces=mapping.faces,
+        map_original_faces=mapping.original_faces,
     )
 
 

@@ -70,6 +70,9 @@ def _parser() -> argparse.ArgumentParser:
     fit_opts.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
     fit_opts.add_argument("--star-check", choices=["warn", "error", "ignore"], default="warn",
                           help="when the mesh is far from star-shaped: warn (default), error, ignore")
+    fit_opts.add_argument("--method", choices=["radial", "spherical-map", "auto"], default="radial",
+                          help="radial (default: radius along rays from the centre), spherical-map (x, y, z over a "
+                               "bijective map onto the sphere; for genus-0 meshes that are not star-shaped), or auto")
     fit_opts.add_argument("--merge-vertices", action="store_true", help="merge duplicate vertices when loading")
     out_opts = argparse.ArgumentParser(add_help=False)
     out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
@@ -123,6 +126,7 @@ def _fit_kwargs(args) -> dict:
         "centre": args.centre,
         "weights": None if args.weights == "none" else args.weights,
         "star_check": args.star_check,
+        "method": args.method,
     }
 
 
@@ -151,6 +155,7 @@ def _cmd_fit(args) -> int:
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
         "nu": result.nu, "regulariser": result.regulariser, "msd": result.msd, "xsd": result.xsd,
         "radial_fold_fraction": result.radial_fold_fraction, "solver": result.solver, "method": result.method,
+        "method_reason": result.method_reason, "spherical_map": result.spherical_map or None,
         "fit_seconds": result.seconds, "seconds": seconds, "output": args.output,
     }
     if args.json:
@@ -158,7 +163,19 @@ def _cmd_fit(args) -> int:
     else:
         print(f"n {report['n']}  k {report['k']}  msd {result.msd:.6g}  xsd {result.xsd:.6g}  "
               f"time {seconds:.3f} s (fit {result.seconds:.3f} s)")
+        print(_method_line(result))
     return 0
+
+
+def _method_line(result) -> str:
+    line = f"method {result.method} ({result.method_reason})"
+    if result.is_cartesian:
+        info = result.spherical_map
+        d = info.get("distortion", {})
+        line += (f"; map: {info.get('flipped')} flipped triangles, {info.get('holes')} holes capped, area ratio "
+                 f"p5 {d.get('p5', float('nan')):.3g} p95 {d.get('p95', float('nan')):.3g} "
+                 f"mean|log| {d.get('mean_abs_log', float('nan')):.3g}, {info.get('seconds', 0.0):.3f} s")
+    return line
 
 
 def _protect(args):
@@ -176,6 +193,7 @@ def _cmd_remesh(args) -> int:
     save_mesh(out, args.out, force=args.force, protect=_protect(args))
     print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, "
           f"watertight={out.is_watertight}; fit msd {result.msd:.6g} xsd {result.xsd:.6g}")
+    print(_method_line(result))
     return 0
 
 

@@ -80,8 +80,14 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
             v = *next.get(&v).ok_or_else(|| ShrsError::Internal(format!("boundary vertex {v} has no successor")))?;
         }
         holes += 1;
+        // A fan's diagonals must not duplicate an edge the mesh already has (that would
+        // make it non-manifold), so pick an apex whose diagonals are all new.
+        let k = ring.len();
+        let has_edge = |a: u32, b: u32| half_edges.contains_key(&(a, b)) || half_edges.contains_key(&(b, a));
+        let apex = (0..k).find(|&a| (2..k.saturating_sub(1)).all(|i| !has_edge(ring[a], ring[(a + i) % k]))).unwrap_or(0);
+        ring.rotate_left(apex);
         // The fan reuses the loop's reversed edges, so orientation stays consistent.
-        for i in 1..ring.len().saturating_sub(1) {
+        for i in 1..k.saturating_sub(1) {
             out.push([ring[0], ring[i + 1], ring[i]]);
         }
     }

@@ -1,0 +1,169 @@
+"""Cartesian SH fits over a spherical parametrisation, for meshes that are not star-shaped.
+
+The radial fit describes a surface as ``r(θ, φ)`` along rays from a centre, which only
+works when every ray meets the surface once. Here every vertex instead gets a direction
+``u_i`` from a bijective, area-balanced map of the mesh onto the unit sphere
+(:func:`spherical_map`, computed in Rust), and x, y and z are each fitted as an SH series
+over those directions from one factorisation with three right-hand sides. See
+``docs/nonstar.md``.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any, Optional
+
+import numpy as np
+
+from . import _core
+from .errors import MeshError, StarShapeWarning
+
+METHODS = ("radial", "spherical-map", "auto")
+
+
+@dataclass
+class SphericalMap:
+    """A map of a genus-0 mesh onto the unit sphere (see :func:`spherical_map`).
+
+    Attributes
+    ----------
+    points : (n, 3) float ndarray
+        Unit vector of each input vertex (vertices at the same position share one).
+    flipped : int
+        Triangles whose orientation is reversed on the sphere; 0 for a bijective map.
+    distortion, conformal_distortion : dict
+        ``p5``, ``p95`` and ``mean_abs_log`` of the per-face ratio of sphere-area share to
+        mesh-area share, for the returned map and for the first (near-conformal) map.
+    holes : int
+        Boundary loops capped (by fans, without new vertices) before mapping.
+    welded_points : (w, 3) float ndarray
+        Unit vectors of the welded vertices.
+    faces : (f, 3) int ndarray
+        The closed welded mesh the map is defined on: input faces, then hole fillers.
+    original_faces : int
+        ``faces[original_faces:]`` are hole fillers.
+    vertex_map : (n,) int ndarray
+        Welded index of each input vertex.
+    iterations, best_iteration : int
+        Area-correction steps run, and the one returned.
+    seconds : float
+        Wall time.
+    """
+
+    points: np.ndarray
+    flipped: int
+    distortion: dict
+    conformal_distortion: dict
+    holes: int
+    welded_points: np.ndarray
+    faces: np.ndarray
+    original_faces: int
+    vertex_map: np.ndarray
+    iterations: int
+    best_iteration: int
+    seconds: float = 0.0
+    extra: dict = field(default_factory=dict)
+
+    def summary(self) -> dict:
+        """The scalar facts, JSON-serialisable."""
+        return {
+            "flipped": int(self.flipped), "holes": int(self.holes), "distortion": dict(self.distortion),
+            "conformal_distortion": dict(self.conformal_distortion), "iterations": int(self.iterations),
+            "best_iteration": int(self.best_iteration), "seconds": float(self.seconds),
+        }
+
+    def filled(self, directions: np.ndarray) -> np.ndarray:
+        """(V,) bool: whether each (V, 3) direction falls in a hole filler on the sphere."""
+        if self.original_faces >= len(self.faces):
+            return np.zeros(len(directions), dtype=bool)
+        found = _core.locate_on_sphere(self.welded_points, self.faces, np.ascontiguousarray(directions, dtype=np.float64))
+        return found >= self.original_faces
+
+
+def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 60) -> SphericalMap:
+    """Map a genus-0 mesh (holes allowed) bijectively onto the unit sphere with balanced area.
+
+    Parameters
+    ----------
+    vertices : (n, 3) float ndarray
+    faces : (m, 3) int ndarray
+        Consistently oriented triangles. Vertices with identical coordinates (texture
+        seams) are welded first; boundary loops are capped by fans.
+    max_iterations : int, default 60
+        Area-correction steps; 0 gives the near-conformal starting map.
+
+    Returns
+    -------
+    SphericalMap
+
+    Raises
+    ------
+    MeshError
+        The mesh is not one manifold genus-0 surface once its holes are capped, or it has
+        vertices in no face.
+    """
+    if faces is None or len(faces) == 0:
+        raise MeshError("the spherical map needs a mesh with faces; a point set can only be fitted radially")
+    start = time.perf_counter()
+    out = _core.spherical_map(np.ascontiguousarray(vertices, dtype=np.float64),
+                              np.ascontiguousarray(faces, dtype=np.int64), max_iterations=int(max_iterations))
+    seconds = time.perf_counter() - start
+    return SphericalMap(
+        points=out["points"], flipped=int(out["flipped"]), distortion=dict(out["distortion"]),
+        conformal_distortion=dict(out["conformal_distortion"]), holes=int(out["holes"]),
+        welded_points=out["welded_points"], faces=out["faces"], original_faces=int(out["original_faces"]),
+        vertex_map=out["vertex_map"], iterations=int(out["iterations"]), best_iteration=int(out["best_iteration"]),
+        seconds=seconds,
+    )
+
+
+def directions_to_angles(directions: np.ndarray):
+    """(θ, φ) of (n, 3) unit vectors: polar angle from +z and azimuth from +x."""
+    d = np.asarray(directions, dtype=np.float64)
+    theta = np.arctan2(np.hypot(d[:, 0], d[:, 1]), d[:, 2])
+    phi = np.arctan2(d[:, 1], d[:, 0])
+    return np.ascontiguousarray(theta), np.ascontiguousarray(phi)
+
+
+def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, tolerance: float):
+    """(method, reason) for ``fit(method=...)``; ``fold_area`` is the radial fold area share."""
+    if method not in METHODS:
+        from .errors import ParameterError
+
+        raise ParameterError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+    if method != "auto":
+        return method, "requested"
+    if faces is None:
+        return "radial", "auto: a point set has no faces to map onto the sphere, so the radial fit is the only choice"
+    share = f"{100 * fold_area:.2f}% of the surface area faces away from the centre (tolerance {100 * tolerance:g}%)"
+    if fold_area <= tolerance:
+        return "radial", f"auto: star-shaped about its centre: {share}"
+    return "spherical-map", f"auto: not star-shaped about its centre: {share}, so rays would cross the surface more than once"
+
+
+def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: float, regulariser: str,
+                  point_weights: Optional[np.ndarray], mapping: Optional[SphericalMap] = None):
+    """Fit x, y, z over a spherical map; returns (map, fit dict from the core, seconds of the fit)."""
+    if mapping is None:
+        mapping = spherical_map(vertices, faces)
+    if mapping.flipped:
+        warnings.warn(
+            f"the spherical map has {mapping.flipped} flipped triangle(s), so it is not bijective there and the "
+            "fitted surface may fold; repair thin or degenerate triangles in the input",
+            StarShapeWarning,
+            stacklevel=4,
+        )
+    theta, phi = directions_to_angles(mapping.points)
+    start = time.perf_counter()
+    result = _core.fit_directions(theta, phi, np.ascontiguousarray(vertices, dtype=np.float64), lmax, nu,
+                                  regulariser, point_weights)
+    return mapping, result, theta, phi, time.perf_counter() - start
+
+
+def cartesian_points(coefficients: np.ndarray, lmax: int, directions: Any) -> np.ndarray:
+    """(V, 3) surface points of a Cartesian fit at (V, 3) directions on the sphere."""
+    d = np.ascontiguousarray(directions, dtype=np.float64)
+    theta, phi = directions_to_angles(d)
+    return _core.synthesize(theta, phi, np.ascontiguousarray(coefficients), lmax)

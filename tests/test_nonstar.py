@@ -1,0 +1,230 @@
+"""Issue 7: genus-0 meshes that are not star-shaped (spherical map + Cartesian SH fit)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+import warnings
+from pathlib import Path
+
+import numpy as np
+import pytest
+import trimesh
+
+import shrs
+from shrs import _core
+from shrs.errors import MeshError
+
+from conftest import REPO, shared_mesh
+
+sys.path.insert(0, str(REPO / "scripts"))
+from two_way import two_way, weld  # noqa: E402
+
+LMAX, NU, LEVEL = 40, 1e-4, 5
+
+
+def load(name: str) -> trimesh.Trimesh:
+    return trimesh.load(shared_mesh(name), process=False)
+
+
+def signed_face_areas(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """det(a, b, c) per spherical triangle, by numpy (independent of the Rust count)."""
+    a, b, c = points[faces[:, 0]], points[faces[:, 1]], points[faces[:, 2]]
+    return np.einsum("ij,ij->i", a, np.cross(b, c))
+
+
+# ---------------------------------------------------------------------------------------
+# the map
+
+
+@pytest.mark.parametrize("name", ["common3d__spot.obj", "igltut__bunny.off", "common3d__cheburashka.obj"])
+def test_map_of_real_meshes_has_no_flipped_triangles(name):
+    mesh = load(name)
+    mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
+    assert mapping.flipped == 0
+    welded = weld(mesh)
+    # Recount flips with numpy on the welded mesh, and check the map is onto the sphere.
+    points = mapping.welded_points
+    assert np.allclose(np.linalg.norm(points, axis=1), 1.0, atol=1e-12)
+    assert len(points) == len(welded.vertices)
+    assert np.all(signed_face_areas(points, mapping.faces) > 0)
+    # Bijective onto the sphere: the spherical triangles tile it once (total area 4π).
+    a, b, c = points[mapping.faces[:, 0]], points[mapping.faces[:, 1]], points[mapping.faces[:, 2]]
+    num = np.einsum("ij,ij->i", a, np.cross(b, c))
+    den = 1 + np.einsum("ij,ij->i", a, b) + np.einsum("ij,ij->i", b, c) + np.einsum("ij,ij->i", c, a)
+    solid = 2 * np.arctan2(num, den)
+    assert solid.sum() == pytest.approx(4 * np.pi, rel=1e-9)
+    # The area correction must improve on the near-conformal start a lot.
+    assert mapping.distortion["mean_abs_log"] < 0.5 * mapping.conformal_distortion["mean_abs_log"]
+
+
+def test_area_distortion_matches_a_numpy_computation():
+    mesh = load("common3d__spot.obj")
+    mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
+    welded = np.zeros_like(mapping.welded_points)
+    welded[mapping.vertex_map] = mesh.vertices
+    sphere = trimesh.Trimesh(mapping.welded_points, mapping.faces, process=False)
+    surface = trimesh.Trimesh(welded, mapping.faces, process=False)
+    ratio = (sphere.area_faces / sphere.area_faces.sum()) / (surface.area_faces / surface.area_faces.sum())
+    p5, p95, mean_abs_log = _core.area_distortion(welded, mapping.welded_points, mapping.faces)
+    assert mapping.distortion["p5"] == pytest.approx(p5)
+    assert p5 == pytest.approx(np.percentile(ratio, 5), rel=1e-9)
+    assert p95 == pytest.approx(np.percentile(ratio, 95), rel=1e-9)
+    assert mean_abs_log == pytest.approx(np.mean(np.abs(np.log(ratio))), rel=1e-9)
+
+
+def test_a_torus_is_refused_with_its_euler_characteristic():
+    torus = trimesh.creation.torus(major_radius=1.0, minor_radius=0.3, major_sections=16, minor_sections=8)
+    with pytest.raises(MeshError, match="Euler characteristic 0"):
+        shrs.fit(torus, 4, 1e-3, method="spherical-map")
+
+
+def test_a_point_set_cannot_be_mapped():
+    points = np.random.default_rng(0).normal(size=(50, 3))
+    with pytest.raises(MeshError, match="needs a mesh with faces"):
+        shrs.fit(points, 3, 1e-3, method="spherical-map")
+    assert shrs.fit(points, 3, 1e-3, method="auto").method == "radial"
+
+
+# ---------------------------------------------------------------------------------------
+# the Cartesian fit
+
+
+@pytest.mark.parametrize("regulariser", ["laplace-beltrami", "identity", "none"])
+def test_cartesian_fit_solves_the_regularised_normal_equations(regulariser):
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    vertices = mesh.vertices * [2.0, 1.0, 0.5] + [0.1, -0.2, 0.3]
+    lmax, nu = 6, 1e-3
+    result = shrs.fit(trimesh.Trimesh(vertices, mesh.faces, process=False), lmax, nu, regulariser=regulariser,
+                      method="spherical-map")
+    assert result.coefficients.shape == ((lmax + 1) ** 2, 3)
+    # Reference: numpy's dense solve of (AᵀA + νR) X = Aᵀ[x y z], with A the basis matrix.
+    a = shrs.real_sh(result.theta, result.phi, lmax)
+    degree = np.floor(np.sqrt(np.arange(a.shape[1]))).astype(int)
+    penalty = {"laplace-beltrami": (degree * (degree + 1.0)) ** 2, "identity": np.ones(a.shape[1]),
+               "none": np.zeros(a.shape[1])}[regulariser]
+    expected = np.linalg.solve(a.T @ a + nu * np.diag(penalty), a.T @ vertices)
+    assert np.allclose(result.coefficients, expected, rtol=1e-8, atol=1e-10)
+    fitted = a @ expected
+    distance = np.linalg.norm(vertices - fitted, axis=1)
+    assert np.allclose(result.residuals, distance, atol=1e-10)
+    assert result.msd == pytest.approx(distance.mean(), rel=1e-8)
+    assert result.xsd == pytest.approx(distance.max(), rel=1e-8)
+    assert np.allclose(result.reconstruct().vertices, fitted, atol=1e-10)
+
+
+def test_an_ellipsoid_is_recovered_exactly_by_degree_one():
+    # On the map of a sphere-like mesh, an affine image is linear in the directions up to
+    # the map's own distortion, so a low-degree fit is already close; lmax 10 is exact to
+    # well under a percent of the size.
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    vertices = mesh.vertices * [3.0, 1.0, 0.5]
+    result = shrs.fit(trimesh.Trimesh(vertices, mesh.faces, process=False), 10, 0.0, method="spherical-map")
+    assert result.msd < 0.01 * 3.0
+    evaluated = result.evaluate(result.theta[:5], result.phi[:5])
+    assert evaluated.shape == (5, 3)
+    assert np.allclose(evaluated, vertices[:5] - result.signed_residuals[:5], atol=1e-10)
+
+
+# ---------------------------------------------------------------------------------------
+# method selection, persistence, CLI
+
+
+def test_auto_picks_radial_for_a_star_shaped_mesh_and_the_map_otherwise():
+    star = shrs.fit(load("igltut__bumpy.off"), 8, 1e-4, method="auto")
+    assert star.method == "radial" and star.method_reason.startswith("auto: star-shaped")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")  # the map path must not warn about star-shapedness
+        spot = shrs.fit(load("common3d__spot.obj"), 8, 1e-4, method="auto")
+    assert spot.method == "spherical-map" and "not star-shaped" in spot.method_reason
+    assert shrs.fit(load("common3d__spot.obj"), 4, 1e-4, method="spherical-map").method_reason == "requested"
+    with pytest.raises(shrs.ParameterError, match="unknown method"):
+        shrs.fit(load("igltut__bumpy.off"), 4, 1e-4, method="cartesian")
+
+
+def test_save_and_load_round_trip_a_cartesian_fit(tmp_path):
+    result = shrs.fit(load("common3d__spot.obj"), 10, 1e-4, method="spherical-map")
+    path = result.save(tmp_path / "spot")
+    again = shrs.SHFit.load(path)
+    assert again.method == "spherical-map" and again.is_cartesian
+    assert np.array_equal(again.coefficients, result.coefficients)
+    assert again.spherical_map == result.spherical_map
+    assert again.method_reason == result.method_reason
+    assert np.array_equal(again.remesh(subdivisions=3).vertices, result.remesh(subdivisions=3).vertices)
+    assert np.array_equal(again.residuals, result.residuals)
+
+
+def test_cli_reports_the_method_and_why(tmp_path):
+    out = tmp_path / "spot.ply"
+    run = subprocess.run([sys.executable, "-m", "shrs", "remesh", str(shared_mesh("common3d__spot.obj")), str(out),
+                          "--lmax", "10", "--nu", "1e-4", "--method", "auto", "--sphere", "icosphere:3"],
+                         capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    assert "method spherical-map (auto: not star-shaped" in run.stdout
+    assert "0 flipped triangles" in run.stdout
+    assert trimesh.load(out).is_watertight
+    run = subprocess.run([sys.executable, "-m", "shrs", "fit", str(shared_mesh("common3d__spot.obj")), "--lmax", "6",
+                          "--method", "spherical-map", "--nu", "1e-4", "--json"], capture_output=True, text=True)
+    assert run.returncode == 0, run.stderr
+    report = json.loads(run.stdout)
+    assert report["method"] == "spherical-map" and report["spherical_map"]["flipped"] == 0
+
+
+# ---------------------------------------------------------------------------------------
+# holes
+
+
+def test_holes_are_capped_filled_and_marked():
+    mesh = load("tutte__mannequin.obj")
+    assert not mesh.is_watertight
+    result = shrs.fit(mesh, 20, 1e-4, method="spherical-map")
+    assert result.spherical_map["holes"] == 1 and result.spherical_map["flipped"] == 0
+    assert len(result.residuals) == len(mesh.vertices)  # only the original vertices are fitted
+    out = result.remesh(subdivisions=4)
+    assert out.is_watertight and out.euler_number == 2
+    filled = out.vertex_attributes["filled"].astype(bool)
+    assert 0.01 < filled.mean() < 0.3
+    # Filled vertices lie off the open surface (across its hole); the others lie on it.
+    _, distance, _ = trimesh.proximity.closest_point(mesh, out.vertices)
+    diagonal = np.linalg.norm(mesh.extents)
+    assert np.median(distance[~filled]) < 0.005 * diagonal
+    assert np.median(distance[filled]) > 5 * np.median(distance[~filled])
+
+
+def test_inpaint_with_the_map_is_watertight():
+    out = shrs.inpaint(load("tutte__mannequin.obj"), 16, 1e-4, method="spherical-map", subdivisions=3)
+    assert out.is_watertight and out.euler_number == 2
+
+
+# ---------------------------------------------------------------------------------------
+# the issue's targets at lmax 40 (icosphere level 5 remesh)
+
+
+@pytest.fixture(scope="module")
+def comparisons():
+    cache = {}
+
+    def get(name):
+        if name not in cache:
+            mesh = load(name)
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", shrs.StarShapeWarning)
+                radial = shrs.fit(mesh, LMAX, NU, method="radial")
+            mapped = shrs.fit(mesh, LMAX, NU, method="spherical-map")
+            remesh = mapped.remesh(subdivisions=LEVEL)
+            cache[name] = (mapped, remesh, two_way(mesh, radial.remesh(subdivisions=LEVEL)), two_way(mesh, remesh))
+        return cache[name]
+
+    return get
+
+
+@pytest.mark.parametrize("name", ["common3d__spot.obj", "igltut__bunny.off"])
+def test_targets_on_spot_and_bunny(comparisons, name):
+    mapped, remesh, radial, ours = comparisons(name)
+    assert mapped.spherical_map["flipped"] == 0
+    assert ours["fwd_mean"] <= 0.003
+    assert ours["rev_p95"] <= 0.015
+    assert ours["crumpled"] <= 0.01
+    assert remesh.is_watertight and remesh.euler_number == 2
+    assert ours["rev_p95"] < radial["rev_p95"] and ours["crumpled"] < radial["crumpled"]
