@@ -78,7 +78,7 @@ impl<'a> Locator<'a> {
     }
 }
 
-fn csr(rows: usize, entries: impl Iterator<Item = (usize, u32)> + Clone) -> (Vec<u32>, Vec<u32>) {
+pub(crate) fn csr(rows: usize, entries: impl Iterator<Item = (usize, u32)> + Clone) -> (Vec<u32>, Vec<u32>) {
     let mut start = vec![0u32; rows + 1];
     for (r, _) in entries.clone() {
         start[r + 1] += 1;

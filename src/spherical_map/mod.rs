@@ -65,6 +65,8 @@ impl MapOptions {
     }
 }
 
+const UNTANGLE_PASSES: usize = 10;
+
 /// How unevenly a map spreads area: per face, `ratio = (sphere-area share) / (mesh-area share)`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct AreaDistortion {
@@ -101,6 +103,29 @@ pub struct SphericalMap {
     pub iterations: usize,
     /// The step returned (0 is the near-conformal map).
     pub best_iteration: usize,
+}
+
+/// A sum carried as an unevaluated pair `hi + lo` (Neumaier/TwoSum), about 106 bits.
+#[derive(Debug, Clone, Copy, Default)]
+struct Compensated {
+    hi: f64,
+    lo: f64,
+}
+
+impl Compensated {
+    #[inline]
+    fn add(&mut self, value: f64, tail: f64) {
+        let sum = self.hi + value;
+        let v = sum - self.hi;
+        let error = (self.hi - (sum - v)) + (value - v);
+        self.hi = sum;
+        self.lo += error + tail;
+    }
+
+    #[inline]
+    fn value(&self) -> f64 {
+        self.hi + self.lo
+    }
 }
 
 /// Triangle areas.
@@ -164,6 +189,48 @@ pub fn area_distortion(points: &[[f64; 3]], sphere: &[[f64; 3]], faces: &[[u32; 
 /// Faces whose orientation on the sphere is reversed or degenerate.
 pub fn flipped_faces(sphere: &[[f64; 3]], faces: &[[u32; 3]]) -> usize {
     orientations(sphere, faces).iter().filter(|&&d| !(d > 0.0)).count()
+}
+
+/// Unfold isolated flipped triangles by moving their corners to the mean of their 1-rings.
+///
+/// The planar map is flip-free, but stereographic projection bends straight edges into
+/// circles, so a planar sliver can come out reversed as a chord triangle on the sphere.
+/// A corner moves only if that reduces the flipped faces around it. Returns the faces
+/// still flipped.
+fn untangle(sphere: &mut [[f64; 3]], faces: &[[u32; 3]], skip: usize, vertex_faces: &(Vec<u32>, Vec<u32>)) -> usize {
+    let (start, around) = vertex_faces;
+    let det = |s: &[[f64; 3]], f: usize, moved: usize, at: DVec3| {
+        let [a, b, c] = faces[f].map(|i| if i as usize == moved { at } else { DVec3::from_array(s[i as usize]) });
+        a.dot(b.cross(c))
+    };
+    let flipped = |s: &[[f64; 3]]| (0..faces.len()).filter(|&f| f != skip && !(det(s, f, usize::MAX, DVec3::ZERO) > 0.0)).collect::<Vec<_>>();
+    let mut bad = flipped(sphere);
+    for _ in 0..UNTANGLE_PASSES {
+        if bad.is_empty() {
+            break;
+        }
+        for &f in &bad {
+            for &v in &faces[f] {
+                let v = v as usize;
+                let ring = &around[start[v] as usize..start[v + 1] as usize];
+                let mean = ring
+                    .iter()
+                    .flat_map(|&g| faces[g as usize])
+                    .filter(|&w| w as usize != v)
+                    .fold(DVec3::ZERO, |acc, w| acc + DVec3::from_array(sphere[w as usize]));
+                let candidate = mean.normalize_or_zero();
+                if candidate == DVec3::ZERO {
+                    continue;
+                }
+                let count = |at: DVec3| ring.iter().filter(|&&g| g as usize != skip && !(det(sphere, g as usize, v, at) > 0.0)).count();
+                if count(candidate) < count(DVec3::from_array(sphere[v])) {
+                    sphere[v] = candidate.to_array();
+                }
+            }
+        }
+        bad = flipped(sphere);
+    }
+    bad.len()
 }
 
 /// The inverse stereographic projection of plane point `(x, y)` onto the unit sphere.
@@ -257,7 +324,9 @@ fn map_closed(
     // Unknowns: every vertex but the three on the cut.
     const FIXED: u32 = u32::MAX;
     const REFINEMENT_STEPS: usize = 2;
-    const WEIGHT_RANGE: f64 = 1e5;
+    let vertex_faces =
+        locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+    const WEIGHT_RANGE: f64 = 1e12;
     let mut unknown = vec![0u32; n];
     let mut count = 0u32;
     for (v, slot) in unknown.iter_mut().enumerate() {
@@ -365,11 +434,12 @@ fn map_closed(
             }
         };
         store(&mut plane, &rhs, false);
-        // Area correction drives the weights over many orders of magnitude, and then the
-        // rounding error of one solve is enough to fold the smallest triangles; iterative
-        // refinement with the same factor recovers the lost digits.
+        // Area correction drives the weights over many orders of magnitude; the forward
+        // error of one solve then folds the smallest triangles. Iterative refinement with
+        // residuals accumulated in double-double arithmetic recovers the lost digits.
+        let mut residual = vec![[Compensated::default(); 2]; nu];
         for _ in 0..REFINEMENT_STEPS {
-            rhs.fill(0.0);
+            residual.iter_mut().for_each(|r| *r = [Compensated::default(); 2]);
             for (f, face) in faces.iter().enumerate() {
                 if f == cut {
                     continue;
@@ -377,16 +447,23 @@ fn map_closed(
                 for k in 0..3 {
                     let w = weights[3 * f + k];
                     let (va, vb) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
-                    let d = [plane[vb][0] - plane[va][0], plane[vb][1] - plane[va][1]];
-                    if unknown[va] != FIXED {
-                        rhs[(unknown[va] as usize, 0)] += w * d[0];
-                        rhs[(unknown[va] as usize, 1)] += w * d[1];
-                    }
-                    if unknown[vb] != FIXED {
-                        rhs[(unknown[vb] as usize, 0)] -= w * d[0];
-                        rhs[(unknown[vb] as usize, 1)] -= w * d[1];
+                    for c in 0..2 {
+                        // Nearby coordinates subtract exactly; the product's error is exact by FMA.
+                        let d = plane[vb][c] - plane[va][c];
+                        let product = w * d;
+                        let error = w.mul_add(d, -product);
+                        if unknown[va] != FIXED {
+                            residual[unknown[va] as usize][c].add(product, error);
+                        }
+                        if unknown[vb] != FIXED {
+                            residual[unknown[vb] as usize][c].add(-product, -error);
+                        }
                     }
                 }
+            }
+            for (u, r) in residual.iter().enumerate() {
+                rhs[(u, 0)] = r[0].value();
+                rhs[(u, 1)] = r[1].value();
             }
             faer::linalg::solvers::Solve::solve_in_place(&llt, rhs.as_mut());
             store(&mut plane, &rhs, true);
@@ -394,13 +471,11 @@ fn map_closed(
         if let Some(v) = plane.iter().position(|q| !(q[0].is_finite() && q[1].is_finite())) {
             return Err(ShrsError::NonFiniteResult { what: "spherical map", index: v });
         }
-        let sphere: Vec<[f64; 3]> = plane.par_iter().map(|q| from_plane(q[0], q[1])).collect();
+        let mut sphere: Vec<[f64; 3]> = plane.par_iter().map(|q| from_plane(q[0], q[1])).collect();
+        let flips = untangle(&mut sphere, faces, cut, &vertex_faces);
         let sphere_areas: Vec<f64> = face_areas(&sphere, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect();
         let ratios = area_ratios(&sphere_areas, &mesh_areas, keep);
-        let orient = orientations(&sphere, faces);
-        let flips = orient.iter().enumerate().filter(|&(f, &d)| f != cut && !(d > 0.0)).count();
         let stats = summarise(&ratios);
-        if std::env::var_os("SHRS_DEBUG_MAP").is_some() { let (lo, hi) = weights.iter().fold((f64::INFINITY, 0.0f64), |(l, h), &w| (l.min(w), h.max(w))); eprintln!("step {step} flips {flips} mean_abs_log {:.4} exponent {exponent:.4} weights {lo:.2e}..{hi:.2e}", stats.mean_abs_log); }
         if step == 0 {
             conformal_distortion = stats;
         }

@@ -1,0 +1,130 @@
+"""Radial vs spherical-map fits on four non-star-shaped genus-0 meshes (docs/nonstar.md).
+
+Run from the repository root:  python scripts/nonstar_table.py [--quick]
+Writes docs/nonstar_results.json, docs/nonstar_table.md and docs/images/nonstar_*.png.
+Distances come from trimesh's closest-point queries (see scripts/two_way.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+import warnings
+from pathlib import Path
+
+import numpy as np
+import trimesh
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO / "scripts"))
+import shrs  # noqa: E402
+from shrs import _core  # noqa: E402
+from two_way import two_way  # noqa: E402
+
+MESHES = ["common3d__spot.obj", "igltut__bunny.off", "common3d__cheburashka.obj", "igltut__armadillo.obj"]
+NU = 1e-4
+LEVEL = 5
+
+
+def radial_parametrisation(mesh: trimesh.Trimesh, result) -> dict:
+    """Flips and area distortion of the radial projection about the fit's centre."""
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    faces = np.ascontiguousarray(mesh.faces, dtype=np.int64)
+    directions = vertices - result.centre
+    directions /= np.linalg.norm(directions, axis=1, keepdims=True)
+    p5, p95, mean_abs_log = _core.area_distortion(vertices, np.ascontiguousarray(directions), faces)
+    return {"flipped": int(_core.flipped_faces(np.ascontiguousarray(directions), faces)),
+            "distortion": {"p5": p5, "p95": p95, "mean_abs_log": mean_abs_log}, "seconds": 0.0}
+
+
+def run(names, lmaxes, images: Path):
+    rows = []
+    for name in names:
+        mesh = trimesh.load(REPO.parent / "shared" / "meshes" / name, process=False)
+        for lmax in lmaxes:
+            for method in ("radial", "spherical-map"):
+                start = time.perf_counter()
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", shrs.StarShapeWarning)
+                    result = shrs.fit(mesh, lmax, NU, method=method)
+                total = time.perf_counter() - start
+                if method == "radial":
+                    param = radial_parametrisation(mesh, result)
+                    fit_seconds = result.seconds
+                else:
+                    param = result.spherical_map
+                    fit_seconds = param["fit_seconds"]
+                remesh = result.remesh(subdivisions=LEVEL)
+                metrics = two_way(mesh, remesh)
+                row = {"mesh": name, "n": len(mesh.vertices), "lmax": lmax, "nu": NU, "method": method,
+                       "flipped": param["flipped"], "distortion": param["distortion"],
+                       "map_seconds": param["seconds"], "fit_seconds": fit_seconds, "total_seconds": total,
+                       "watertight": bool(remesh.is_watertight), **metrics}
+                rows.append(row)
+                print(json.dumps(row), flush=True)
+                if lmax == 40:
+                    picture(remesh, images / f"nonstar_{name.split('__')[1].split('.')[0]}_{method}.png",
+                            f"{name} {method} lmax {lmax}")
+    return rows
+
+
+def picture(mesh: trimesh.Trimesh, path: Path, title: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from mpl_toolkits.mplot3d.art3d import Poly3DCollection
+
+    v, f = mesh.vertices, mesh.faces
+    light = np.array([0.3, -0.5, 0.8]) / np.linalg.norm([0.3, -0.5, 0.8])
+    shade = np.clip(mesh.face_normals @ light, 0, 1) * 0.8 + 0.2
+    fig = plt.figure(figsize=(4, 4), dpi=110)
+    ax = fig.add_subplot(projection="3d")
+    ax.add_collection3d(Poly3DCollection(v[f], facecolors=plt.cm.Greys_r(shade * 0.9)[:, :3], linewidths=0))
+    lo, hi = v.min(0), v.max(0)
+    c, r = (lo + hi) / 2, (hi - lo).max() / 2
+    ax.set_xlim(c[0] - r, c[0] + r), ax.set_ylim(c[1] - r, c[1] + r), ax.set_zlim(c[2] - r, c[2] + r)
+    ax.set_axis_off()
+    ax.view_init(elev=15, azim=-60)
+    ax.set_title(title, fontsize=8)
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, bbox_inches="tight")
+    plt.close(fig)
+
+
+def table(rows) -> str:
+    lines = ["| mesh | lmax | method | flipped | area p5 | area p95 | mean abs log | fwd mean % | fwd p95 % | fwd max % "
+             "| rev mean % | rev p95 % | rev max % | crumpled % | map s | fit s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    for r in rows:
+        d = r["distortion"]
+        lines.append(
+            f"| {r['mesh']} | {r['lmax']} | {r['method']} | {r['flipped']} | {d['p5']:.3g} | {d['p95']:.3g} | "
+            f"{d['mean_abs_log']:.3g} | {100 * r['fwd_mean']:.3f} | {100 * r['fwd_p95']:.3f} | {100 * r['fwd_max']:.2f} | "
+            f"{100 * r['rev_mean']:.3f} | {100 * r['rev_p95']:.3f} | {100 * r['rev_max']:.2f} | "
+            f"{100 * r['crumpled']:.2f} | {r['map_seconds']:.2f} | {r['fit_seconds']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__)
+    parser.add_argument("--quick", action="store_true", help="spot and bunny at lmax 40 only")
+    parser.add_argument("--meshes", nargs="*", default=None)
+    args = parser.parse_args()
+    names = args.meshes or (MESHES[:2] if args.quick else MESHES)
+    lmaxes = [40] if args.quick else [20, 40, 60]
+    docs = REPO / "docs"
+    rows = run(names, lmaxes, docs / "images")
+    results = docs / "nonstar_results.json"
+    previous = json.loads(results.read_text()) if results.exists() and args.meshes else []
+    keep = [r for r in previous if r["mesh"] not in names]
+    rows = keep + rows
+    rows.sort(key=lambda r: (MESHES.index(r["mesh"]) if r["mesh"] in MESHES else 99, r["lmax"], r["method"] != "radial"))
+    results.write_text(json.dumps(rows, indent=1))
+    (docs / "nonstar_table.md").write_text(table(rows))
+
+
+if __name__ == "__main__":
+    main()
