@@ -228,3 +228,14 @@ def test_targets_on_spot_and_bunny(comparisons, name):
     assert ours["crumpled"] <= 0.01
     assert remesh.is_watertight and remesh.euler_number == 2
     assert ours["rev_p95"] < radial["rev_p95"] and ours["crumpled"] < radial["crumpled"]
+
+
+@pytest.mark.slow
+@pytest.mark.xfail(strict=True, reason="cheburashka's ears stay squeezed on the map (area ratio p5 0.003), so at "
+                                       "lmax 40 the map folds more faces than the radial fit (5.4% vs 3.4%); "
+                                       "see docs/nonstar.md")
+def test_cheburashka_beats_radial_on_crumpled_at_lmax_40(comparisons):
+    mapped, remesh, radial, ours = comparisons("common3d__cheburashka.obj")
+    assert mapped.spherical_map["flipped"] == 0 and remesh.is_watertight
+    assert ours["rev_p95"] < radial["rev_p95"]
+    assert ours["crumpled"] < radial["crumpled"]
