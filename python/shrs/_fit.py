@@ -287,8 +287,19 @@ class SHFit:
         return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
 
     def surface_points(self, directions: Any) -> np.ndarray:
-        """(V, 3) points on the fitted surface for (V, 3) directions ``u``: ``centre + r(u)·u``,
-        or for a spherical-map fit the fitted (x, y, z) at ``u``."""
+        """Points on the fitted surface along directions ``u``.
+
+        Parameters
+        ----------
+        directions : (V, 3) array_like of float
+            Directions from :attr:`centre` (radial fits) or on the parametrisation's
+            sphere (spherical-map fits); any non-zero length.
+
+        Returns
+        -------
+        (V, 3) float ndarray
+            ``centre + r(u)·u``, or for a spherical-map fit the fitted (x, y, z) at ``u``.
+        """
         d = _float_array(directions, "directions", 2)
         if self.is_cartesian:
             from ._spherical_map import cartesian_points

@@ -67,7 +67,14 @@ class SphericalMap:
     extra: dict = field(default_factory=dict)
 
     def summary(self) -> dict:
-        """The scalar facts, JSON-serialisable."""
+        """The scalar facts of the map.
+
+        Returns
+        -------
+        dict
+            ``flipped``, ``holes``, ``distortion``, ``conformal_distortion``,
+            ``iterations``, ``best_iteration`` and ``seconds``; JSON-serialisable.
+        """
         return {
             "flipped": int(self.flipped), "holes": int(self.holes), "distortion": dict(self.distortion),
             "conformal_distortion": dict(self.conformal_distortion), "iterations": int(self.iterations),
@@ -75,7 +82,17 @@ class SphericalMap:
         }
 
     def filled(self, directions: np.ndarray) -> np.ndarray:
-        """(V,) bool: whether each (V, 3) direction falls in a hole filler on the sphere."""
+        """Whether directions fall in the spherical triangles of hole fillers.
+
+        Parameters
+        ----------
+        directions : (V, 3) float ndarray
+            Directions on the sphere (any non-zero length).
+
+        Returns
+        -------
+        (V,) bool ndarray
+        """
         if self.original_faces >= len(self.faces):
             return np.zeros(len(directions), dtype=bool)
         found = _core.locate_on_sphere(self.welded_points, self.faces, np.ascontiguousarray(directions, dtype=np.float64))

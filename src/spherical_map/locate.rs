@@ -47,7 +47,7 @@ impl<'a> Locator<'a> {
         let centre = Self::cell(self.cells, q);
         let (cx, cy, cz) = ((centre / (self.cells * self.cells)) as i64, ((centre / self.cells) % self.cells) as i64, (centre % self.cells) as i64);
         let mut nearest = (f64::INFINITY, 0u32);
-        for radius in 1..=(n as i64) {
+        for radius in 1..=n {
             for x in (cx - radius).max(0)..=(cx + radius).min(n - 1) {
                 for y in (cy - radius).max(0)..=(cy + radius).min(n - 1) {
                     for z in (cz - radius).max(0)..=(cz + radius).min(n - 1) {

@@ -21,6 +21,9 @@
 //! Each step is one sparse Cholesky solve (faer) with two right-hand sides; the symbolic
 //! factorisation is computed once.
 
+// `!(x > 0.0)` is deliberate throughout: NaN must count as degenerate.
+#![allow(clippy::neg_cmp_op_on_partial_ord)]
+
 pub mod locate;
 pub mod topology;
 
