@@ -239,3 +239,15 @@ def test_cheburashka_beats_radial_on_crumpled_at_lmax_40(comparisons):
     assert mapped.spherical_map["flipped"] == 0 and remesh.is_watertight
     assert ours["rev_p95"] < radial["rev_p95"]
     assert ours["crumpled"] < radial["crumpled"]
+
+
+def test_the_python_example_in_docs_nonstar_runs(monkeypatch):
+    shared_mesh("igltut__bunny.off")
+    text = (REPO / "docs" / "nonstar.md").read_text()
+    block = text.split("```python\n", 1)[1].split("```", 1)[0].replace("fit.remesh(subdivisions=5)",
+                                                                          "fit.remesh(subdivisions=3)")
+    monkeypatch.chdir(REPO)
+    namespace: dict = {}
+    exec(compile(block, "docs/nonstar.md", "exec"), namespace)
+    assert namespace["fit"].method == "spherical-map" and namespace["points"].shape == (2, 3)
+    assert namespace["out"].is_watertight
