@@ -35,6 +35,7 @@ pub mod quality;
 pub mod remesh;
 pub mod sh;
 pub mod sphere;
+pub mod spherical_map;
 
 #[cfg(feature = "python")]
 mod python;

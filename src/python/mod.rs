@@ -19,6 +19,7 @@ use crate::{geometry, memory, parallel, sh, sphere};
 
 mod reliability;
 mod coverage;
+mod spherical_map;
 
 pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
@@ -324,5 +325,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     reliability::register(m)?;
     coverage::register(m)?;
+    spherical_map::register(m)?;
     Ok(())
 }
