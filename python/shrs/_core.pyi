@@ -4,7 +4,7 @@ Arrays are float64 and C-contiguous unless noted; index arrays are int64. Shapes
 the comments: n input points, k = (lmax + 1)² coefficients, V output directions.
 """
 
-from typing import Dict, List, Optional, Sequence, Tuple, Union
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
 
 import numpy as np
 import numpy.typing as npt
@@ -21,6 +21,7 @@ __all__ = [
     "spherical_coordinates", "validate_mesh", "vertex_areas", "area_centroid", "radial_folds", "icosphere",
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
     "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
+    "spherical_map", "area_distortion", "flipped_faces", "locate_on_sphere",
 ]
 
 MAX_LMAX: int
@@ -84,3 +85,18 @@ def fit_bytes(n: int, lmax: int, ncomp: int) -> int: ...
 def set_num_threads(threads: int) -> None: ...
 def get_num_threads() -> int: ...
 def _panic_for_test() -> None: ...
+
+# Bijective area-balanced spherical map of a genus-0 mesh: a dict with points (n, 3),
+# welded_points, vertex_map, faces, original_faces, holes, flipped, distortion,
+# conformal_distortion, iterations, best_iteration.
+def spherical_map(
+    vertices: _F2, faces: _I2, max_iterations: int = 60, stiffness_exponent: float = 0.3,
+    boundary_scale: float = 0.25,
+) -> Dict[str, Any]: ...
+
+# (p5, p95, mean |log|) of per-face sphere-area share over mesh-area share.
+def area_distortion(vertices: _F2, sphere: _F2, faces: _I2) -> Tuple[float, float, float]: ...
+def flipped_faces(sphere: _F2, faces: _I2) -> int: ...
+
+# (m,) index of the spherical-mesh face containing each query direction.
+def locate_on_sphere(sphere: _F2, faces: _I2, queries: _F2) -> _I1: ...
