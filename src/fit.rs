@@ -275,6 +275,11 @@ impl NormalEquations {
         Ok(NormalEquations { lmax, ncomp, gram, rhs, effective_points })
     }
 
+    /// Wrap an `AᵀWA` (at least its lower triangle) and `AᵀWb` assembled by another route.
+    pub fn from_parts(lmax: usize, ncomp: usize, gram: Mat<f64>, rhs: Mat<f64>, effective_points: usize) -> Self {
+        NormalEquations { lmax, ncomp, gram, rhs, effective_points }
+    }
+
     /// The degree the system was assembled to.
     pub fn lmax(&self) -> usize {
         self.lmax
@@ -359,12 +364,10 @@ pub struct Fit {
     pub condition_estimate: f64,
 }
 
-/// Fit an SH series to `samples`.
+/// Fit an SH series to `samples` by the route [`crate::routes::choose`] picks.
 pub fn fit(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Fit> {
     options.validate()?;
-    let system = NormalEquations::assemble(samples, options.lmax, interrupt)?;
-    let solution = system.solve(options)?;
-    finish(samples, options, solution, interrupt)
+    crate::routes::fit(samples, options, None, interrupt).map(|(fit, _)| fit)
 }
 
 /// Residuals and summary figures of a solution on its own samples.
@@ -464,7 +467,7 @@ pub fn sweep(
     if nus.is_empty() {
         return Err(ShrsError::param("nu", "the sweep needs at least one nu"));
     }
-    let system = NormalEquations::assemble(samples, top, interrupt)?;
+    let system = crate::routes::assemble_normal_equations(samples, top, interrupt)?;
     let mut msd = Vec::with_capacity(lmaxes.len() * nus.len());
     let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
     for &lmax in lmaxes {

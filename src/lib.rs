@@ -31,6 +31,7 @@ pub mod geometry;
 pub mod memory;
 pub mod parallel;
 pub mod remesh;
+pub mod routes;
 pub mod sh;
 pub mod sphere;
 

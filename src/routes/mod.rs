@@ -1,0 +1,455 @@
+//! Exact solution routes for the regularised least-squares fit, and the dispatcher that
+//! picks the cheapest for a problem.
+//!
+//! Every route solves the same system `(AᵀWA + νR) x = AᵀWb` exactly (up to rounding);
+//! they differ only in what they form on the way:
+//!
+//! * [`Route::NormalEquations`]: the reference, [`fit::NormalEquations`]: `AᵀWA` assembled
+//!   block by block from rows of `A`, `O(n k²)`.
+//! * [`Route::GramFromMoments`]: `AᵀWA` from the weighted moments of the sample directions
+//!   by exact quadrature ([`moments`]), `O(n lmax² + lmax⁵)`: for `n ≫ k`.
+//! * [`Route::KernelForm`]: the `n × n` dual system ([`kernel`]), `O(n² lmax + n³)`:
+//!   for `n < k` with a penalty on every non-constant coefficient (ν > 0).
+//!
+//! [`choose`] estimates each route's time with a flop model and takes the cheapest one
+//! that applies; [`fit`] runs it and reports which it took.
+
+pub mod kernel;
+pub mod moments;
+pub mod quadrature;
+
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::reborrow::ReborrowMut;
+use faer::{Mat, MatMut, Par};
+use rayon::prelude::*;
+
+use crate::error::{Result, ShrsError};
+use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samples, Solution};
+use crate::memory;
+use crate::parallel;
+use crate::sh::{self, Legendre};
+
+/// One way of solving the fit's linear system.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Route {
+    /// `AᵀWA` from rows of `A`, then Cholesky.
+    NormalEquations,
+    /// `AᵀWA` from sample moments by exact quadrature, then Cholesky.
+    GramFromMoments,
+    /// The dual `n × n` system `K + W⁻¹` (a truncated spherical smoothing spline).
+    KernelForm,
+}
+
+impl Route {
+    /// Every route, in the order the dispatcher prefers on a tie.
+    pub const ALL: [Route; 3] = [Route::NormalEquations, Route::GramFromMoments, Route::KernelForm];
+
+    /// The name recorded in a fit (`SHFit.solver`) and accepted by [`Route::from_name`].
+    pub fn name(self) -> &'static str {
+        match self {
+            Route::NormalEquations => "normal-equations",
+            Route::GramFromMoments => "gram-moments",
+            Route::KernelForm => "kernel-form",
+        }
+    }
+
+    /// Parse a route name; `"auto"` gives `None` (let the dispatcher choose).
+    pub fn from_name(name: &str) -> Result<Option<Self>> {
+        if name == "auto" {
+            return Ok(None);
+        }
+        Route::ALL.into_iter().find(|r| r.name() == name).map(Some).ok_or_else(|| {
+            ShrsError::param(
+                "solver",
+                format!("{name:?} is unknown; use \"auto\", \"normal-equations\", \"gram-moments\" or \"kernel-form\""),
+            )
+        })
+    }
+
+    /// Whether the route can solve this problem at all (not whether it is fast).
+    pub fn applies(self, options: &FitOptions) -> bool {
+        match self {
+            Route::NormalEquations | Route::GramFromMoments => true,
+            Route::KernelForm => kernel::applies(options),
+        }
+    }
+}
+
+/// Rough per-operation costs on one core, from measurements on a 2-core x86-64 machine.
+/// Only their ratios matter: they decide between routes, they promise no time.
+mod cost {
+    /// Seconds per flop of a large GEMM or Cholesky (faer, one core).
+    pub const GEMM: f64 = 1.0 / 30e9;
+    /// Seconds per flop of the many small GEMMs of the moment assembly.
+    pub const SMALL_GEMM: f64 = 1.0 / 12e9;
+    /// Seconds per basis entry built by the recurrence (one point × one coefficient).
+    pub const BASIS: f64 = 1.2e-9;
+    /// Seconds per entry of the adjoint accumulation (moments).
+    pub const ADJOINT: f64 = 0.8e-9;
+    /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
+    pub const KERNEL_STEP: f64 = 0.25e-9;
+}
+
+/// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
+/// components, on `threads` threads; `None` where the route does not apply.
+pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: usize, threads: usize) -> Option<f64> {
+    if !route.applies(options) {
+        return None;
+    }
+    let (n, l, c) = (n as f64, options.lmax as f64, ncomp as f64);
+    let k = (l + 1.0) * (l + 1.0);
+    let t = threads.max(1) as f64;
+    let cholesky = k * k * k / 3.0 * cost::GEMM / t;
+    let seconds = match route {
+        Route::NormalEquations => n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GEMM / t + cholesky,
+        Route::GramFromMoments => {
+            let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
+            (n * (k2 + k * c) * cost::ADJOINT + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
+        }
+        Route::KernelForm => {
+            0.5 * n * n * l * cost::KERNEL_STEP / t + n * n * n / 3.0 * cost::GEMM / t + n * k * c * cost::ADJOINT / t
+        }
+    };
+    Some(seconds)
+}
+
+/// The route [`fit`] takes for `n` points with positive weight.
+///
+/// Among the routes that apply, the one with the smallest [`estimated_seconds`], except
+/// that the moment route is kept for problems with at least twice as many points as
+/// coefficients or a penalty: when `AᵀWA` is nearly singular its cheaper rounding
+/// (relative to `‖AᵀWA‖`, not entry by entry) could show in the coefficients.
+pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
+    let threads = parallel::num_threads();
+    let k = sh::num_coefficients(options.lmax);
+    let regularised = options.nu > 0.0 && options.regulariser != Regulariser::None;
+    Route::ALL
+        .into_iter()
+        .filter(|&r| r != Route::GramFromMoments || regularised || n >= 2 * k)
+        .filter_map(|r| estimated_seconds(r, n, options, ncomp, threads).map(|s| (r, s)))
+        .min_by(|a, b| a.1.total_cmp(&b.1))
+        .map_or(Route::NormalEquations, |(r, _)| r)
+}
+
+/// Fit by the route `route`, or by the dispatcher's choice when `None`; returns the fit
+/// and the route taken.
+pub fn fit(
+    samples: &Samples<'_>,
+    options: &FitOptions,
+    route: Option<Route>,
+    interrupt: Interrupt<'_>,
+) -> Result<(fit::Fit, Route)> {
+    options.validate()?;
+    let effective = samples.validate()?;
+    let route = match route {
+        Some(r) if !r.applies(options) => {
+            return Err(ShrsError::param(
+                "solver",
+                format!("{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"", r.name()),
+            ))
+        }
+        Some(r) => r,
+        None => choose(effective, options, samples.ncomp),
+    };
+    let solution = solve(route, samples, options, interrupt)?;
+    Ok((fit::finish(samples, options, solution, interrupt)?, route))
+}
+
+/// The coefficients by `route` (which must apply).
+pub fn solve(route: Route, samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Solution> {
+    match route {
+        Route::NormalEquations => NormalEquations::assemble(samples, options.lmax, interrupt)?.solve(options),
+        Route::GramFromMoments => moments::assemble(samples, options.lmax, interrupt)?.solve(options),
+        Route::KernelForm => kernel::solve(samples, options, interrupt),
+    }
+}
+
+/// The normal equations up to `lmax` by whichever assembly is cheaper; one assembly serves
+/// a whole sweep, so only the assembly cost is compared.
+pub fn assemble_normal_equations(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<NormalEquations> {
+    let effective = samples.validate()?;
+    let probe = FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None };
+    match choose(effective, &probe, samples.ncomp) {
+        Route::GramFromMoments => moments::assemble(samples, lmax, interrupt),
+        _ => NormalEquations::assemble(samples, lmax, interrupt),
+    }
+}
+
+/// `Aᵀ V`: for row-major `n × ncomp` values `V` at directions `(θ_i, φ_i)`, the row-major
+/// `k × ncomp` sums `Σ_i Y_j(θ_i, φ_i) V_ic` for every `j < (lmax + 1)²`, in parallel,
+/// without forming `A`. Polls `interrupt` between blocks of points.
+pub fn adjoint(
+    theta: &[f64],
+    phi: &[f64],
+    values: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<f64>> {
+    let n = theta.len();
+    if phi.len() != n || values.len() != n * ncomp || ncomp == 0 {
+        return Err(ShrsError::Internal(format!(
+            "adjoint called with {n} thetas, {} phis, {} values for {ncomp} components",
+            phi.len(),
+            values.len()
+        )));
+    }
+    let k = sh::num_coefficients(lmax);
+    let threads = parallel::num_threads();
+    memory::check("the adjoint accumulators", memory::f64_bytes((threads as u128 + 2) * (k * ncomp) as u128))?;
+    let legendre = Legendre::new(lmax);
+    let offsets = order_offsets(lmax);
+    // Order-major accumulators keep each order's degrees contiguous, so the inner loop
+    // over degrees streams through memory; they are mapped to j-order at the end.
+    let mut total = vec![0.0; k * ncomp];
+    const OUTER: usize = 16384;
+    for start in (0..n).step_by(OUTER) {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
+        }
+        let end = (start + OUTER).min(n);
+        let partial = parallel::install(|| {
+            (start..end)
+                .into_par_iter()
+                .with_min_len(64)
+                .fold(
+                    || (vec![0.0; k * ncomp], vec![0.0; lmax + 1], vec![0.0; 2 * ncomp]),
+                    |(mut acc, mut scratch, mut weighted), p| {
+                        accumulate_point(&legendre, &offsets, theta[p], phi[p], &values[p * ncomp..(p + 1) * ncomp], &mut acc, &mut scratch, &mut weighted);
+                        (acc, scratch, weighted)
+                    },
+                )
+                .map(|(acc, _, _)| acc)
+                .reduce(|| vec![0.0; k * ncomp], |mut a, b| {
+                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
+                    a
+                })
+        });
+        total.iter_mut().zip(&partial).for_each(|(x, y)| *x += y);
+    }
+    let mut out = vec![0.0; k * ncomp];
+    for m in 0..=lmax {
+        let len = lmax + 1 - m;
+        for i in 0..len {
+            let l = m + i;
+            let centre = l * l + l;
+            for c in 0..ncomp {
+                out[(centre + m) * ncomp + c] = total[offsets[m] * ncomp + i * ncomp + c];
+                if m > 0 {
+                    out[(centre - m) * ncomp + c] = total[offsets[m] * ncomp + (len + i) * ncomp + c];
+                }
+            }
+        }
+    }
+    Ok(out)
+}
+
+/// Start of order `m`'s rows (of `ncomp` values each) in the order-major layout of
+/// [`adjoint`]: order 0 holds `lmax + 1` cosine rows, every other order its cosine then
+/// its sine rows.
+fn order_offsets(lmax: usize) -> Vec<usize> {
+    let mut offsets = Vec::with_capacity(lmax + 1);
+    let mut next = 0;
+    for m in 0..=lmax {
+        offsets.push(next);
+        next += if m == 0 { lmax + 1 } else { 2 * (lmax + 1 - m) };
+    }
+    offsets
+}
+
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn accumulate_point(
+    legendre: &Legendre,
+    offsets: &[usize],
+    theta: f64,
+    phi: f64,
+    value: &[f64],
+    acc: &mut [f64],
+    scratch: &mut [f64],
+    weighted: &mut [f64],
+) {
+    let ncomp = value.len();
+    let lmax = legendre.lmax();
+    // cos(mφ), sin(mφ) by rotation, re-seeded exactly every 32 orders so the rounding
+    // drift stays below 32 ulps whatever lmax is.
+    let (s1, c1) = phi.sin_cos();
+    let (mut sm, mut cm) = (0.0f64, 1.0f64);
+    legendre.for_each_column(theta, scratch, |m, column| {
+        if m > 0 {
+            if m % 32 == 0 {
+                let (s, c) = (m as f64 * phi).sin_cos();
+                sm = s;
+                cm = c;
+            } else {
+                let c = cm * c1 - sm * s1;
+                sm = sm * c1 + cm * s1;
+                cm = c;
+            }
+        }
+        let base = offsets[m] * ncomp;
+        let len = lmax + 1 - m;
+        if m == 0 {
+            let block = &mut acc[base..base + len * ncomp];
+            if ncomp == 1 {
+                let v = value[0];
+                block.iter_mut().zip(column).for_each(|(a, &p)| *a += p * v);
+            } else {
+                for (row, &p) in block.chunks_exact_mut(ncomp).zip(column) {
+                    row.iter_mut().zip(value).for_each(|(a, &v)| *a += p * v);
+                }
+            }
+        } else {
+            let (cos_w, sin_w) = weighted.split_at_mut(ncomp);
+            for c in 0..ncomp {
+                cos_w[c] = std::f64::consts::SQRT_2 * cm * value[c];
+                sin_w[c] = std::f64::consts::SQRT_2 * sm * value[c];
+            }
+            let (cos_block, sin_block) = acc[base..base + 2 * len * ncomp].split_at_mut(len * ncomp);
+            if ncomp == 1 {
+                let (vc, vs) = (cos_w[0], sin_w[0]);
+                for ((a, b), &p) in cos_block.iter_mut().zip(sin_block.iter_mut()).zip(column) {
+                    *a += p * vc;
+                    *b += p * vs;
+                }
+            } else {
+                for ((a, b), &p) in cos_block.chunks_exact_mut(ncomp).zip(sin_block.chunks_exact_mut(ncomp)).zip(column) {
+                    for c in 0..ncomp {
+                        a[c] += p * cos_w[c];
+                        b[c] += p * sin_w[c];
+                    }
+                }
+            }
+        }
+    });
+}
+
+/// Factor the SPD matrix whose lower triangle `matrix` holds, in place (its lower
+/// triangle becomes `L`); the error names the first pivot that is not positive.
+pub(crate) fn cholesky_in_place(matrix: MatMut<'_, f64>, par: Par) -> std::result::Result<(), usize> {
+    use faer::linalg::cholesky::llt::factor;
+    let n = matrix.nrows();
+    let mut buffer = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+    let stack = MemStack::new(&mut buffer);
+    factor::cholesky_in_place(matrix, Default::default(), par, stack, Default::default())
+        .map(|_| ())
+        .map_err(|e| match e {
+            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
+        })
+}
+
+/// Solve `L Lᵀ X = B` in place for a factor from [`cholesky_in_place`].
+pub(crate) fn cholesky_solve_in_place(factor: &Mat<f64>, rhs: MatMut<'_, f64>, par: Par) {
+    use faer::linalg::triangular_solve;
+    let mut rhs = rhs;
+    triangular_solve::solve_lower_triangular_in_place(factor.as_ref(), rhs.rb_mut(), par);
+    triangular_solve::solve_upper_triangular_in_place(factor.as_ref().transpose(), rhs.rb_mut(), par);
+}
+
+/// `(max L_jj / min L_jj)²` of a Cholesky factor (see [`Solution::condition_estimate`]).
+pub(crate) fn condition_estimate(factor: &Mat<f64>) -> f64 {
+    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+    for j in 0..factor.nrows() {
+        let d = factor[(j, j)];
+        lo = lo.min(d);
+        hi = hi.max(d);
+    }
+    (hi / lo).powi(2)
+}
+
+#[cfg(test)]
+pub(crate) mod test_support {
+    use super::*;
+
+    /// Jittered Fibonacci directions: irregular, but covering the sphere.
+    pub fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut uniform = move || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64) / (1u64 << 53) as f64 - 0.5
+        };
+        (0..n)
+            .map(|i| {
+                let z = (1.0 - 2.0 * (i as f64 + 0.5 + 0.4 * uniform()) / n as f64).clamp(-1.0, 1.0);
+                let phi = (golden * i as f64 + 0.3 * uniform()).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+                (z.acos(), phi)
+            })
+            .unzip()
+    }
+
+    /// A smooth star-shaped radius function with some high-degree detail.
+    pub fn radii(theta: &[f64], phi: &[f64]) -> Vec<f64> {
+        theta
+            .iter()
+            .zip(phi)
+            .map(|(&t, &p)| 1.0 + 0.3 * (2.0 * t).cos() * p.sin() + 0.05 * (7.0 * t).sin() * (5.0 * p).cos() + 0.01 * (19.0 * p).sin() * t.sin())
+            .collect()
+    }
+
+    /// Relative max-norm difference.
+    pub fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
+        let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
+        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::test_support::*;
+    use super::*;
+
+    #[test]
+    fn adjoint_equals_transposed_basis_matrix() {
+        let lmax = 17;
+        let (theta, phi) = directions(300, 1);
+        let k = sh::num_coefficients(lmax);
+        let values: Vec<f64> = (0..600).map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8).collect();
+        let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
+        let got = adjoint(&theta, &phi, &values, 2, lmax, &fit::never).unwrap();
+        let mut want = vec![0.0; k * 2];
+        for i in 0..300 {
+            for j in 0..k {
+                for c in 0..2 {
+                    want[j * 2 + c] += a[i * k + j] * values[i * 2 + c];
+                }
+            }
+        }
+        assert!(relative_difference(&got, &want) < 1e-13, "{}", relative_difference(&got, &want));
+    }
+
+    #[test]
+    fn adjoint_keeps_high_orders_accurate() {
+        // The rotated cos/sin(mφ) must not drift at high order.
+        let lmax = 300;
+        let (theta, phi) = (vec![1.1, 2.0], vec![2.9, -3.1]);
+        let values = vec![1.0, -0.5];
+        let k = sh::num_coefficients(lmax);
+        let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
+        let got = adjoint(&theta, &phi, &values, 1, lmax, &fit::never).unwrap();
+        let want: Vec<f64> = (0..k).map(|j| a[j] - 0.5 * a[k + j]).collect();
+        let err = got.iter().zip(&want).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        assert!(err < 1e-12, "{err}");
+    }
+
+    #[test]
+    fn route_names_round_trip_and_unknown_names_are_refused() {
+        for r in Route::ALL {
+            assert_eq!(Route::from_name(r.name()).unwrap(), Some(r));
+        }
+        assert_eq!(Route::from_name("auto").unwrap(), None);
+        assert!(Route::from_name("lsqr").is_err());
+    }
+
+    #[test]
+    fn dispatcher_prefers_the_kernel_for_few_points_and_moments_for_many() {
+        let options = FitOptions { lmax: 60, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
+        assert_eq!(choose(1000, &options, 1), Route::KernelForm);
+        assert_eq!(choose(160_000, &options, 1), Route::GramFromMoments);
+        let unregularised = FitOptions { nu: 0.0, ..options };
+        assert_ne!(choose(1000, &unregularised, 1), Route::KernelForm);
+        assert_eq!(choose(160_000, &unregularised, 1), Route::GramFromMoments);
+        // Nearly square and unregularised: the reference route.
+        assert_eq!(choose(4000, &unregularised, 1), Route::NormalEquations);
+    }
+}
