@@ -377,6 +377,7 @@ def fit(
     centre: Union[str, Sequence[float]] = "centroid",
     weights: Any = None,
     star_check: str = "warn",
+    solver: str = "auto",
 ) -> SHFit:
     """Fit real spherical harmonics up to degree ``lmax`` to a surface's radial function.
 
@@ -400,6 +401,9 @@ def fit(
         or your own (``>= 0``).
     star_check : {"warn", "error", "ignore"}
         What to do when more than 1% of the mesh's area faces away from the centre.
+    solver : {"auto", "normal-equations", "gram-moments", "kernel-form"}
+        The exact route that solves the system; ``"auto"`` picks the fastest by a cost
+        model (see docs/performance.md). All give the same coefficients to rounding.
 
     Returns
     -------
@@ -419,6 +423,8 @@ def fit(
     lmax = check_lmax(lmax)
     nu = check_nu(nu)
     regulariser = check_regulariser(regulariser)
+    if not isinstance(solver, str):
+        raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
     if star_check not in STAR_CHECKS:
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
@@ -432,7 +438,7 @@ def fit(
         fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
         _check_star(fold_fraction, fold_area, star_check)
     result = _core.fit_directions(
-        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
+        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights, solver
     )
     seconds = time.perf_counter() - start
     signed = result["residuals"][:, 0]
@@ -455,7 +461,7 @@ def fit(
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float(fold_fraction),
         radial_fold_area_fraction=float(fold_area),
-        solver="normal-equations",
+        solver=result["solver"],
         method="radial",
         seconds=seconds,
         metadata=metadata,

@@ -106,9 +106,10 @@ fn synthesize<'py>(
 }
 
 /// Least-squares fit; returns a dict of coefficients (k, ncomp), residuals (n, ncomp),
-/// residual_norms (n,), msd, xsd and condition_estimate.
+/// residual_norms (n,), msd, xsd, condition_estimate and solver (the route taken; `solver`
+/// "auto" lets the dispatcher choose).
 #[pyfunction]
-#[pyo3(signature = (theta, phi, values, lmax, nu, regulariser, weights=None))]
+#[pyo3(signature = (theta, phi, values, lmax, nu, regulariser, weights=None, solver="auto"))]
 #[allow(clippy::too_many_arguments)]
 fn fit_directions<'py>(
     py: Python<'py>,
@@ -119,6 +120,7 @@ fn fit_directions<'py>(
     nu: f64,
     regulariser: &str,
     weights: Option<PyReadonlyArray1<'py, f64>>,
+    solver: &str,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
     let ncomp = values.shape()[1];
@@ -130,7 +132,8 @@ fn fit_directions<'py>(
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let options = FitOptions { lmax, nu, regulariser };
     let samples = Samples { theta: t, phi: p, values: v, ncomp, weights: w };
-    let result = run(py, |interrupt| fit::fit(&samples, &options, interrupt))?;
+    let route = crate::routes::Route::from_name(solver).map_err(to_pyerr)?;
+    let (result, route) = run(py, |interrupt| crate::routes::fit(&samples, &options, route, interrupt))?;
     let n = t.len();
     let k = sh::num_coefficients(lmax);
     let out = PyDict::new(py);
@@ -140,6 +143,7 @@ fn fit_directions<'py>(
     out.set_item("msd", result.msd)?;
     out.set_item("xsd", result.xsd)?;
     out.set_item("condition_estimate", result.condition_estimate)?;
+    out.set_item("solver", route.name())?;
     Ok(out)
 }
 
