@@ -416,20 +416,7 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
         ));
     }
     memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
-    let legendre = Legendre::new(lmax);
-    let mut out = vec![0.0; theta.len() * ncomp];
-    parallel::install(|| {
-        out.par_chunks_mut(ncomp * 64).enumerate().for_each_init(
-            || (vec![0.0; lmax + 1], vec![0.0; 2 * ncomp]),
-            |(scratch, acc), (chunk, values)| {
-                for (i, value) in values.chunks_mut(ncomp).enumerate() {
-                    let p = chunk * 64 + i;
-                    sh::synthesize_point(&legendre, theta[p], phi[p], coefficients, ncomp, value, scratch, acc);
-                }
-            },
-        )
-    });
-    Ok(out)
+    Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax))
 }
 
 /// The dense basis matrix `A_ij = Y_j(θ_i, φ_i)`, row-major `n × k`, built in parallel.

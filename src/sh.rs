@@ -58,11 +58,11 @@ pub fn order(j: usize) -> i64 {
     j as i64 - (l * l + l) as i64
 }
 
-const SCALE_EXP: i32 = 400;
+pub(crate) const SCALE_EXP: i32 = 400;
 // 2^400 and 2^-400: far from overflow/underflow, and exact powers of two, so rescaling
 // loses nothing.
-const SCALE_UP: f64 = f64::from_bits(((1023 + SCALE_EXP) as u64) << 52);
-const SCALE_DOWN: f64 = f64::from_bits(((1023 - SCALE_EXP) as u64) << 52);
+pub(crate) const SCALE_UP: f64 = f64::from_bits(((1023 + SCALE_EXP) as u64) << 52);
+pub(crate) const SCALE_DOWN: f64 = f64::from_bits(((1023 - SCALE_EXP) as u64) << 52);
 
 #[inline]
 fn unscale(value: f64, exponent: i32) -> f64 {
@@ -81,15 +81,15 @@ fn unscale(value: f64, exponent: i32) -> f64 {
 pub struct Legendre {
     lmax: usize,
     /// Start of order `m`'s column in `ab`.
-    offsets: Vec<usize>,
+    pub(crate) offsets: Vec<usize>,
     /// For each (m, l ≥ m + 2): (a_lm, b_lm) of `P̄_lm = a (x P̄_{l−1,m} − b P̄_{l−2,m})`.
-    ab: Vec<(f64, f64)>,
+    pub(crate) ab: Vec<(f64, f64)>,
     /// `√((2m+1)/(2m))`, the sectoral step, indexed by m (entry 0 unused).
-    sectoral: Vec<f64>,
+    pub(crate) sectoral: Vec<f64>,
     /// `√(2m+3)`, the first step off the sectoral, indexed by m.
-    first: Vec<f64>,
+    pub(crate) first: Vec<f64>,
     /// `√((2l+1)/(4π))`, the normalisation of the zonal functions, indexed by l.
-    zonal_norm: Vec<f64>,
+    pub(crate) zonal_norm: Vec<f64>,
 }
 
 impl Legendre {
@@ -186,7 +186,7 @@ impl Legendre {
     }
 
     #[inline]
-    fn fill_column(&self, m: usize, u: f64, seed: f64, seed_exp: i32, out: &mut [f64]) {
+    pub(crate) fn fill_column(&self, m: usize, u: f64, seed: f64, seed_exp: i32, out: &mut [f64]) {
         if m == 0 {
             return self.fill_zonal(u, out);
         }

@@ -14,6 +14,7 @@
 //! [`choose`] estimates each route's time with a flop model and takes the cheapest one
 //! that applies; [`fit`] runs it and reports which it took.
 
+pub mod batch;
 pub mod kernel;
 pub mod moments;
 pub mod quadrature;
@@ -21,13 +22,13 @@ pub mod quadrature;
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::reborrow::ReborrowMut;
 use faer::{Mat, MatMut, Par};
-use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
 use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samples, Solution};
-use crate::memory;
 use crate::parallel;
-use crate::sh::{self, Legendre};
+use crate::sh;
+
+pub use batch::adjoint;
 
 /// One way of solving the fit's linear system.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
@@ -42,7 +43,11 @@ pub enum Route {
 
 impl Route {
     /// Every route, in the order the dispatcher prefers on a tie.
-    pub const ALL: [Route; 3] = [Route::NormalEquations, Route::GramFromMoments, Route::KernelForm];
+    pub const ALL: [Route; 3] = [
+        Route::NormalEquations,
+        Route::GramFromMoments,
+        Route::KernelForm,
+    ];
 
     /// The name recorded in a fit (`SHFit.solver`) and accepted by [`Route::from_name`].
     pub fn name(self) -> &'static str {
@@ -92,7 +97,13 @@ mod cost {
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
 /// components, on `threads` threads; `None` where the route does not apply.
-pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: usize, threads: usize) -> Option<f64> {
+pub fn estimated_seconds(
+    route: Route,
+    n: usize,
+    options: &FitOptions,
+    ncomp: usize,
+    threads: usize,
+) -> Option<f64> {
     if !route.applies(options) {
         return None;
     }
@@ -101,13 +112,17 @@ pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: us
     let t = threads.max(1) as f64;
     let cholesky = k * k * k / 3.0 * cost::GEMM / t;
     let seconds = match route {
-        Route::NormalEquations => n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GEMM / t + cholesky,
+        Route::NormalEquations => {
+            n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GEMM / t + cholesky
+        }
         Route::GramFromMoments => {
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
             (n * (k2 + k * c) * cost::ADJOINT + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
         }
         Route::KernelForm => {
-            0.5 * n * n * l * cost::KERNEL_STEP / t + n * n * n / 3.0 * cost::GEMM / t + n * k * c * cost::ADJOINT / t
+            0.5 * n * n * l * cost::KERNEL_STEP / t
+                + n * n * n / 3.0 * cost::GEMM / t
+                + n * k * c * cost::ADJOINT / t
         }
     };
     Some(seconds)
@@ -145,7 +160,10 @@ pub fn fit(
         Some(r) if !r.applies(options) => {
             return Err(ShrsError::param(
                 "solver",
-                format!("{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"", r.name()),
+                format!(
+                    "{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"",
+                    r.name()
+                ),
             ))
         }
         Some(r) => r,
@@ -156,180 +174,55 @@ pub fn fit(
 }
 
 /// The coefficients by `route` (which must apply).
-pub fn solve(route: Route, samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Solution> {
+pub fn solve(
+    route: Route,
+    samples: &Samples<'_>,
+    options: &FitOptions,
+    interrupt: Interrupt<'_>,
+) -> Result<Solution> {
     match route {
-        Route::NormalEquations => NormalEquations::assemble(samples, options.lmax, interrupt)?.solve(options),
-        Route::GramFromMoments => moments::assemble(samples, options.lmax, interrupt)?.solve(options),
+        Route::NormalEquations => {
+            NormalEquations::assemble(samples, options.lmax, interrupt)?.solve(options)
+        }
+        Route::GramFromMoments => {
+            moments::assemble(samples, options.lmax, interrupt)?.solve(options)
+        }
         Route::KernelForm => kernel::solve(samples, options, interrupt),
     }
 }
 
 /// The normal equations up to `lmax` by whichever assembly is cheaper; one assembly serves
 /// a whole sweep, so only the assembly cost is compared.
-pub fn assemble_normal_equations(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<NormalEquations> {
+pub fn assemble_normal_equations(
+    samples: &Samples<'_>,
+    lmax: usize,
+    interrupt: Interrupt<'_>,
+) -> Result<NormalEquations> {
     let effective = samples.validate()?;
-    let probe = FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None };
+    let probe = FitOptions {
+        lmax,
+        nu: 0.0,
+        regulariser: Regulariser::None,
+    };
     match choose(effective, &probe, samples.ncomp) {
         Route::GramFromMoments => moments::assemble(samples, lmax, interrupt),
         _ => NormalEquations::assemble(samples, lmax, interrupt),
     }
 }
 
-/// `Aᵀ V`: for row-major `n × ncomp` values `V` at directions `(θ_i, φ_i)`, the row-major
-/// `k × ncomp` sums `Σ_i Y_j(θ_i, φ_i) V_ic` for every `j < (lmax + 1)²`, in parallel,
-/// without forming `A`. Polls `interrupt` between blocks of points.
-pub fn adjoint(
-    theta: &[f64],
-    phi: &[f64],
-    values: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    interrupt: Interrupt<'_>,
-) -> Result<Vec<f64>> {
-    let n = theta.len();
-    if phi.len() != n || values.len() != n * ncomp || ncomp == 0 {
-        return Err(ShrsError::Internal(format!(
-            "adjoint called with {n} thetas, {} phis, {} values for {ncomp} components",
-            phi.len(),
-            values.len()
-        )));
-    }
-    let k = sh::num_coefficients(lmax);
-    let threads = parallel::num_threads();
-    memory::check("the adjoint accumulators", memory::f64_bytes((threads as u128 + 2) * (k * ncomp) as u128))?;
-    let legendre = Legendre::new(lmax);
-    let offsets = order_offsets(lmax);
-    // Order-major accumulators keep each order's degrees contiguous, so the inner loop
-    // over degrees streams through memory; they are mapped to j-order at the end.
-    let mut total = vec![0.0; k * ncomp];
-    const OUTER: usize = 16384;
-    for start in (0..n).step_by(OUTER) {
-        if interrupt() {
-            return Err(ShrsError::Interrupted);
-        }
-        let end = (start + OUTER).min(n);
-        let partial = parallel::install(|| {
-            (start..end)
-                .into_par_iter()
-                .with_min_len(64)
-                .fold(
-                    || (vec![0.0; k * ncomp], vec![0.0; lmax + 1], vec![0.0; 2 * ncomp]),
-                    |(mut acc, mut scratch, mut weighted), p| {
-                        accumulate_point(&legendre, &offsets, theta[p], phi[p], &values[p * ncomp..(p + 1) * ncomp], &mut acc, &mut scratch, &mut weighted);
-                        (acc, scratch, weighted)
-                    },
-                )
-                .map(|(acc, _, _)| acc)
-                .reduce(|| vec![0.0; k * ncomp], |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                })
-        });
-        total.iter_mut().zip(&partial).for_each(|(x, y)| *x += y);
-    }
-    let mut out = vec![0.0; k * ncomp];
-    for m in 0..=lmax {
-        let len = lmax + 1 - m;
-        for i in 0..len {
-            let l = m + i;
-            let centre = l * l + l;
-            for c in 0..ncomp {
-                out[(centre + m) * ncomp + c] = total[offsets[m] * ncomp + i * ncomp + c];
-                if m > 0 {
-                    out[(centre - m) * ncomp + c] = total[offsets[m] * ncomp + (len + i) * ncomp + c];
-                }
-            }
-        }
-    }
-    Ok(out)
-}
-
-/// Start of order `m`'s rows (of `ncomp` values each) in the order-major layout of
-/// [`adjoint`]: order 0 holds `lmax + 1` cosine rows, every other order its cosine then
-/// its sine rows.
-fn order_offsets(lmax: usize) -> Vec<usize> {
-    let mut offsets = Vec::with_capacity(lmax + 1);
-    let mut next = 0;
-    for m in 0..=lmax {
-        offsets.push(next);
-        next += if m == 0 { lmax + 1 } else { 2 * (lmax + 1 - m) };
-    }
-    offsets
-}
-
-#[allow(clippy::too_many_arguments)]
-#[inline]
-fn accumulate_point(
-    legendre: &Legendre,
-    offsets: &[usize],
-    theta: f64,
-    phi: f64,
-    value: &[f64],
-    acc: &mut [f64],
-    scratch: &mut [f64],
-    weighted: &mut [f64],
-) {
-    let ncomp = value.len();
-    let lmax = legendre.lmax();
-    // cos(mφ), sin(mφ) by rotation, re-seeded exactly every 32 orders so the rounding
-    // drift stays below 32 ulps whatever lmax is.
-    let (s1, c1) = phi.sin_cos();
-    let (mut sm, mut cm) = (0.0f64, 1.0f64);
-    legendre.for_each_column(theta, scratch, |m, column| {
-        if m > 0 {
-            if m % 32 == 0 {
-                let (s, c) = (m as f64 * phi).sin_cos();
-                sm = s;
-                cm = c;
-            } else {
-                let c = cm * c1 - sm * s1;
-                sm = sm * c1 + cm * s1;
-                cm = c;
-            }
-        }
-        let base = offsets[m] * ncomp;
-        let len = lmax + 1 - m;
-        if m == 0 {
-            let block = &mut acc[base..base + len * ncomp];
-            if ncomp == 1 {
-                let v = value[0];
-                block.iter_mut().zip(column).for_each(|(a, &p)| *a += p * v);
-            } else {
-                for (row, &p) in block.chunks_exact_mut(ncomp).zip(column) {
-                    row.iter_mut().zip(value).for_each(|(a, &v)| *a += p * v);
-                }
-            }
-        } else {
-            let (cos_w, sin_w) = weighted.split_at_mut(ncomp);
-            for c in 0..ncomp {
-                cos_w[c] = std::f64::consts::SQRT_2 * cm * value[c];
-                sin_w[c] = std::f64::consts::SQRT_2 * sm * value[c];
-            }
-            let (cos_block, sin_block) = acc[base..base + 2 * len * ncomp].split_at_mut(len * ncomp);
-            if ncomp == 1 {
-                let (vc, vs) = (cos_w[0], sin_w[0]);
-                for ((a, b), &p) in cos_block.iter_mut().zip(sin_block.iter_mut()).zip(column) {
-                    *a += p * vc;
-                    *b += p * vs;
-                }
-            } else {
-                for ((a, b), &p) in cos_block.chunks_exact_mut(ncomp).zip(sin_block.chunks_exact_mut(ncomp)).zip(column) {
-                    for c in 0..ncomp {
-                        a[c] += p * cos_w[c];
-                        b[c] += p * sin_w[c];
-                    }
-                }
-            }
-        }
-    });
-}
-
 /// Factor the SPD matrix whose lower triangle `matrix` holds, in place (its lower
 /// triangle becomes `L`); the error names the first pivot that is not positive.
-pub(crate) fn cholesky_in_place(matrix: MatMut<'_, f64>, par: Par) -> std::result::Result<(), usize> {
+pub(crate) fn cholesky_in_place(
+    matrix: MatMut<'_, f64>,
+    par: Par,
+) -> std::result::Result<(), usize> {
     use faer::linalg::cholesky::llt::factor;
     let n = matrix.nrows();
-    let mut buffer = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
+    let mut buffer = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(
+        n,
+        par,
+        Default::default(),
+    ));
     let stack = MemStack::new(&mut buffer);
     factor::cholesky_in_place(matrix, Default::default(), par, stack, Default::default())
         .map(|_| ())
@@ -343,7 +236,11 @@ pub(crate) fn cholesky_solve_in_place(factor: &Mat<f64>, rhs: MatMut<'_, f64>, p
     use faer::linalg::triangular_solve;
     let mut rhs = rhs;
     triangular_solve::solve_lower_triangular_in_place(factor.as_ref(), rhs.rb_mut(), par);
-    triangular_solve::solve_upper_triangular_in_place(factor.as_ref().transpose(), rhs.rb_mut(), par);
+    triangular_solve::solve_upper_triangular_in_place(
+        factor.as_ref().transpose(),
+        rhs.rb_mut(),
+        par,
+    );
 }
 
 /// `(max L_jj / min L_jj)²` of a Cholesky factor (see [`Solution::condition_estimate`]).
@@ -364,15 +261,22 @@ pub(crate) mod test_support {
     /// Jittered Fibonacci directions: irregular, but covering the sphere.
     pub fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+        let mut state = seed
+            .wrapping_mul(6364136223846793005)
+            .wrapping_add(1442695040888963407);
         let mut uniform = move || {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            state = state
+                .wrapping_mul(6364136223846793005)
+                .wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / (1u64 << 53) as f64 - 0.5
         };
         (0..n)
             .map(|i| {
-                let z = (1.0 - 2.0 * (i as f64 + 0.5 + 0.4 * uniform()) / n as f64).clamp(-1.0, 1.0);
-                let phi = (golden * i as f64 + 0.3 * uniform()).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
+                let z =
+                    (1.0 - 2.0 * (i as f64 + 0.5 + 0.4 * uniform()) / n as f64).clamp(-1.0, 1.0);
+                let phi = (golden * i as f64 + 0.3 * uniform())
+                    .rem_euclid(2.0 * std::f64::consts::PI)
+                    - std::f64::consts::PI;
                 (z.acos(), phi)
             })
             .unzip()
@@ -383,14 +287,21 @@ pub(crate) mod test_support {
         theta
             .iter()
             .zip(phi)
-            .map(|(&t, &p)| 1.0 + 0.3 * (2.0 * t).cos() * p.sin() + 0.05 * (7.0 * t).sin() * (5.0 * p).cos() + 0.01 * (19.0 * p).sin() * t.sin())
+            .map(|(&t, &p)| {
+                1.0 + 0.3 * (2.0 * t).cos() * p.sin()
+                    + 0.05 * (7.0 * t).sin() * (5.0 * p).cos()
+                    + 0.01 * (19.0 * p).sin() * t.sin()
+            })
             .collect()
     }
 
     /// Relative max-norm difference.
     pub fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
         let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
+        a.iter()
+            .zip(b)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
+            / scale
     }
 }
 
@@ -404,7 +315,9 @@ mod tests {
         let lmax = 17;
         let (theta, phi) = directions(300, 1);
         let k = sh::num_coefficients(lmax);
-        let values: Vec<f64> = (0..600).map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8).collect();
+        let values: Vec<f64> = (0..600)
+            .map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8)
+            .collect();
         let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
         let got = adjoint(&theta, &phi, &values, 2, lmax, &fit::never).unwrap();
         let mut want = vec![0.0; k * 2];
@@ -415,7 +328,11 @@ mod tests {
                 }
             }
         }
-        assert!(relative_difference(&got, &want) < 1e-13, "{}", relative_difference(&got, &want));
+        assert!(
+            relative_difference(&got, &want) < 1e-13,
+            "{}",
+            relative_difference(&got, &want)
+        );
     }
 
     #[test]
@@ -428,7 +345,10 @@ mod tests {
         let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
         let got = adjoint(&theta, &phi, &values, 1, lmax, &fit::never).unwrap();
         let want: Vec<f64> = (0..k).map(|j| a[j] - 0.5 * a[k + j]).collect();
-        let err = got.iter().zip(&want).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let err = got
+            .iter()
+            .zip(&want)
+            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
         assert!(err < 1e-12, "{err}");
     }
 
@@ -443,7 +363,11 @@ mod tests {
 
     #[test]
     fn dispatcher_prefers_the_kernel_for_few_points_and_moments_for_many() {
-        let options = FitOptions { lmax: 60, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
+        let options = FitOptions {
+            lmax: 60,
+            nu: 5e-5,
+            regulariser: Regulariser::LaplaceBeltrami,
+        };
         assert_eq!(choose(1000, &options, 1), Route::KernelForm);
         assert_eq!(choose(160_000, &options, 1), Route::GramFromMoments);
         let unregularised = FitOptions { nu: 0.0, ..options };
