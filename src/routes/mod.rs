@@ -80,19 +80,22 @@ impl Route {
     }
 }
 
-/// Rough per-operation costs on one core, from measurements on a 2-core x86-64 machine.
-/// Only their ratios matter: they decide between routes, they promise no time.
+/// Rough per-operation costs on one core, measured (CPU time, one thread) on the 2-core
+/// AMD EPYC development machine. Only their ratios matter: they decide between routes,
+/// they promise no time.
 mod cost {
-    /// Seconds per flop of a large GEMM or Cholesky (faer, one core).
-    pub const GEMM: f64 = 1.0 / 30e9;
+    /// Seconds per flop of a large dense Cholesky (faer).
+    pub const CHOLESKY: f64 = 1.0 / 15e9;
+    /// Seconds per `n·k²` of the reference assembly (the triangular product of blocks of A).
+    pub const GRAM_PRODUCT: f64 = 1.0 / 9e9;
     /// Seconds per flop of the many small GEMMs of the moment assembly.
-    pub const SMALL_GEMM: f64 = 1.0 / 12e9;
-    /// Seconds per basis entry built by the recurrence (one point × one coefficient).
-    pub const BASIS: f64 = 1.2e-9;
-    /// Seconds per entry of the adjoint accumulation (moments).
-    pub const ADJOINT: f64 = 0.8e-9;
+    pub const SMALL_GEMM: f64 = 1.0 / 5e9;
+    /// Seconds per basis entry built by the scalar recurrence (one point × one coefficient).
+    pub const BASIS: f64 = 1.5e-9;
+    /// Seconds per point × coefficient of the batched adjoint (the moments).
+    pub const ADJOINT: f64 = 0.5e-9;
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
-    pub const KERNEL_STEP: f64 = 0.25e-9;
+    pub const KERNEL_STEP: f64 = 0.3e-9;
 }
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
@@ -110,10 +113,10 @@ pub fn estimated_seconds(
     let (n, l, c) = (n as f64, options.lmax as f64, ncomp as f64);
     let k = (l + 1.0) * (l + 1.0);
     let t = threads.max(1) as f64;
-    let cholesky = k * k * k / 3.0 * cost::GEMM / t;
+    let cholesky = k * k * k / 3.0 * cost::CHOLESKY / t;
     let seconds = match route {
         Route::NormalEquations => {
-            n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GEMM / t + cholesky
+            n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GRAM_PRODUCT / t + cholesky
         }
         Route::GramFromMoments => {
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
@@ -121,7 +124,7 @@ pub fn estimated_seconds(
         }
         Route::KernelForm => {
             0.5 * n * n * l * cost::KERNEL_STEP / t
-                + n * n * n / 3.0 * cost::GEMM / t
+                + n * n * n / 3.0 * cost::CHOLESKY / t
                 + n * k * c * cost::ADJOINT / t
         }
     };
