@@ -139,3 +139,20 @@ def test_thread_count_does_not_change_the_answer(solver):
 def test_real_sh_matches_scipy():
     theta, phi = fibonacci_directions(300, jitter=0.05, seed=1)
     np.testing.assert_allclose(shrs.real_sh(theta, phi, 15), scipy_real_basis(theta, phi, 15), atol=1e-12)
+
+
+def test_batched_evaluation_matches_scipy_at_poles_and_both_hemispheres():
+    theta, phi = fibonacci_directions(203, jitter=0.01, seed=9)  # leaves a partial batch
+    theta = np.concatenate([theta, [0.0, 1e-7, np.pi / 2, np.pi - 1e-7, np.pi]])
+    phi = np.concatenate([phi, [0.3, -2.0, 1.0, 2.5, -0.1]])
+    lmax = 24
+    rng = np.random.default_rng(2)
+    x = rng.normal(size=((lmax + 1) ** 2, 1))
+    want = scipy_real_basis(theta, phi, lmax) @ x
+    got = shrs._core.synthesize(theta, phi, x, lmax)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(x).sum())
+    # Several components take the general path.
+    x3 = rng.normal(size=((lmax + 1) ** 2, 3))
+    np.testing.assert_allclose(
+        shrs._core.synthesize(theta, phi, x3, lmax), scipy_real_basis(theta, phi, lmax) @ x3, rtol=0, atol=1e-12 * np.abs(x3).sum()
+    )

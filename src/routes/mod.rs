@@ -12,7 +12,7 @@
 //!   for `n < k` with a penalty on every non-constant coefficient (ν > 0).
 //!
 //! [`choose`] estimates each route's time with a flop model and takes the cheapest one
-//! that applies; [`fit`] runs it and reports which it took.
+//! that applies; [`fit()`] runs it and reports which it took.
 
 pub mod batch;
 pub mod kernel;
@@ -131,7 +131,7 @@ pub fn estimated_seconds(
     Some(seconds)
 }
 
-/// The route [`fit`] takes for `n` points with positive weight.
+/// The route [`fit()`] takes for `n` points with positive weight.
 ///
 /// Among the routes that apply, the one with the smallest [`estimated_seconds`], except
 /// that the moment route is kept for problems with at least twice as many points as
