@@ -204,11 +204,12 @@ def agree(reference_fit, x, theta, phi, radii, lmax, tolerance):
     ref = reference_fit.coefficients
     diff = np.abs(x - ref).max() / np.abs(ref).max()
     msd, xsd = residual_stats(theta, phi, radii, x, lmax)
-    summary_tolerance = max(10 * tolerance, 1e-9)
+    # msd and xsd are lengths: compare them on the scale of the radii they come from.
+    scale = np.abs(radii).max()
     ok = (
         diff <= tolerance
-        and abs(msd - reference_fit.msd) <= summary_tolerance * reference_fit.msd + 1e-15
-        and abs(xsd - reference_fit.xsd) <= summary_tolerance * reference_fit.xsd + 1e-15
+        and abs(msd - reference_fit.msd) <= tolerance * scale
+        and abs(xsd - reference_fit.xsd) <= tolerance * scale
     )
     return diff, ok
 
@@ -313,15 +314,18 @@ def mesh_case(case, name, lmax, nu, pyshtools_peer=False, numpy_peer=True):
 
 
 def peak_memory_of_fit(name, lmax, nu):
-    """Peak RSS (MB) of a fresh process that loads the mesh and fits it."""
-    code = (
-        "import resource, shrs, sys; m = shrs.load(sys.argv[1]); "
-        f"shrs.fit(m, {lmax}, nu={nu}, star_check='ignore'); "
-        "print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)"
-    )
-    out = subprocess.run([sys.executable, "-c", code, str(MESHES / name)], capture_output=True, text=True, check=True)
-    baseline = subprocess.run([sys.executable, "-c", "import resource, shrs, sys; m = shrs.load(sys.argv[1]); print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024)", str(MESHES / name)], capture_output=True, text=True, check=True)
-    return float(out.stdout.split()[-1]), float(baseline.stdout.split()[-1])
+    """Peak resident memory (MB) of a fresh process that loads the mesh and fits it, and of
+    one that only loads it. VmHWM starts afresh at exec, unlike ru_maxrss, which a child
+    inherits from this (large) process."""
+    def peak(fit):
+        code = (
+            "import shrs, sys; m = shrs.load(sys.argv[1]); "
+            + (f"shrs.fit(m, {lmax}, nu={nu}, star_check='ignore'); " if fit else "")
+            + "print([l.split()[1] for l in open('/proc/self/status') if l.startswith('VmHWM')][0])"
+        )
+        out = subprocess.run([sys.executable, "-c", code, str(MESHES / name)], capture_output=True, text=True, check=True)
+        return float(out.stdout.split()[-1]) / 1024
+    return peak(True), peak(False)
 
 
 def ratio(a, b):
@@ -409,7 +413,7 @@ def machine():
 
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("--quick", action="store_true", help="smaller numpy peers and scaling grid")
+    parser.add_argument("--quick", action="store_true", help="numpy evaluation on a subset, smaller scaling grid")
     parser.add_argument("--output", default=str(REPO / "docs" / "benchmarks.md"))
     args = parser.parse_args()
     if os.environ.get("OPENBLAS_CORETYPE") or os.environ.get("OPENBLAS_L2_SIZE"):
@@ -423,7 +427,7 @@ def main():
     case_evaluate(quick)
 
     theta, phi = irregular_directions(7)
-    big, big_fit = fit_case("fit ν = 0, lmax 60", "163,842 irregular directions", theta, phi, 60, 0.0, numpy_peer=not quick)
+    big, big_fit = fit_case("fit ν = 0, lmax 60", "163,842 irregular directions", theta, phi, 60, 0.0)
     target("fit ν = 0, lmax 60", "163,842 irregular", "≤ 2× ducc0, exact to 1e-9", f"{ratio(big['shrs'], big.get('ducc0')):.1f}× ducc0", ratio(big["shrs"], big.get("ducc0")) <= 2)
 
     theta, phi = irregular_directions(6)
@@ -443,7 +447,7 @@ def main():
     if small:
         target("fit lmax 100, ν 5e-5", "bunny (3,485; the paper's size)", "≥ 10× numpy", f"{ratio(small.get('numpy'), small['shrs']):.1f}×", ratio(small.get("numpy"), small["shrs"]) >= 10)
 
-    igea, igea_fit = mesh_case("fit lmax 60, ν 5e-5", "derived__igea.ply", 60, 5e-5, numpy_peer=not quick)
+    igea, igea_fit = mesh_case("fit lmax 60, ν 5e-5", "derived__igea.ply", 60, 5e-5)
     if igea:
         peak, base = peak_memory_of_fit("derived__igea.ply", 60, 5e-5)
         record("fit lmax 60, ν 5e-5", "derived__igea.ply", "shrs peak memory", float("nan"), f"peak RSS {peak:.0f} MB (loading the mesh alone: {base:.0f} MB)")
@@ -481,7 +485,8 @@ def main():
 def write_report(path, where, vers, lines, seconds, quick):
     now = datetime.datetime.now(datetime.timezone.utc).strftime("%Y-%m-%d %H:%M UTC")
     out = [
-        "# Benchmarks",
+        BEGIN,
+        "## shrs against its peers",
         "",
         "Written by `benches/compare.py`" + (" (`--quick`)" if quick else "") + f" on {now} in {seconds / 60:.1f} min.",
         "Every peer ran in the same process on the same data; a time is printed only after that",
@@ -510,12 +515,25 @@ def write_report(path, where, vers, lines, seconds, quick):
     out += [f"| {c} | {d} | {m} | {'—' if s != s else f'{s:.3f}'} | {n} |" for c, d, m, s, n in ROWS]
     out += ["", "## Scaling", "", "![fit time against n](img/scaling.png)", "", "| lmax | n | shrs s | ducc0 s | numpy s |", "|---|---|---|---|---|"]
     out += [f"| {l} | {n:,} | {a:.3f} | {b:.3f} | {c:.3f} |" for l, n, a, b, c in lines]
-    out += ["", "numpy is left out where n·k² would take minutes.", ""]
-    extra = REPO / "docs" / "benchmarks-notes.md"
-    if extra.exists():
-        out += [extra.read_text()]
-    Path(path).write_text("\n".join(out) + "\n")
+    out += ["", "numpy is left out where n·k² would take minutes.", "", END]
+    splice(Path(path), "\n".join(out))
     print(f"wrote {path}")
+
+
+BEGIN = "<!-- benches/compare.py: begin (generated; edit the script, not this section) -->"
+END = "<!-- benches/compare.py: end -->"
+
+
+def splice(path, section):
+    """Replace the generated section of `path`, keeping everything else in the file."""
+    text = path.read_text() if path.exists() else "# Benchmarks\n"
+    if BEGIN in text and END in text:
+        head, rest = text.split(BEGIN, 1)
+        text = head + section + rest.split(END, 1)[1]
+    else:
+        text = text.rstrip("\n") + "\n\n" + section + "\n"
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(text)
 
 
 if __name__ == "__main__":
