@@ -1,0 +1,104 @@
+"""Type stubs for the Rust extension ``shrs._core`` (hand-written; checked by ``mypy.stubtest``).
+
+Arrays are float64 and C-contiguous unless noted; index arrays are int64. Shapes are in
+the comments: n input points, k = (lmax + 1)² coefficients, V output directions.
+"""
+
+from typing import Any, Dict, List, Optional, Sequence, Tuple, Union
+
+import numpy as np
+import numpy.typing as npt
+
+_F1 = npt.NDArray[np.float64]
+_F2 = npt.NDArray[np.float64]
+_I1 = npt.NDArray[np.int64]
+_I2 = npt.NDArray[np.int64]
+_Point = Union[Sequence[float], Tuple[float, float, float], npt.NDArray[np.float64]]
+
+# pyo3 lists every function and constant it adds, in the order they are registered.
+__all__ = [
+    "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "fit_directions", "sweep",
+    "spherical_coordinates", "validate_mesh", "vertex_areas", "area_centroid", "radial_folds", "icosphere",
+    "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
+    "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
+    "spherical_map", "area_distortion", "flipped_faces", "locate_on_sphere",
+]
+
+MAX_LMAX: int
+MAX_ICOSPHERE_SUBDIVISIONS: int
+
+# Basis (n, k) at (n,) theta and phi.
+def real_sh(theta: _F1, phi: _F1, lmax: int) -> _F2: ...
+
+# (n, ncomp) values of series with (k, ncomp) coefficients.
+def synthesize(theta: _F1, phi: _F1, coefficients: _F2, lmax: int) -> _F2: ...
+
+# Keys: coefficients (k, ncomp), residuals (n, ncomp), residual_norms (n,), msd, xsd, condition_estimate,
+# solver (the route taken; `solver` "auto" lets the dispatcher choose).
+def fit_directions(
+    theta: _F1,
+    phi: _F1,
+    values: _F2,
+    lmax: int,
+    nu: float,
+    regulariser: str,
+    weights: Optional[_F1] = None,
+    solver: str = "auto",
+) -> Dict[str, Union[_F1, _F2, float, str]]: ...
+
+# (msd, xsd), each (len(lmaxes), len(nus)).
+def sweep(
+    theta: _F1,
+    phi: _F1,
+    radii: _F1,
+    lmaxes: Sequence[int],
+    nus: Sequence[float],
+    regulariser: str,
+    weights: Optional[_F1] = None,
+) -> Tuple[_F2, _F2]: ...
+
+# (r, theta, phi), each (n,), of (n, 3) points about a centre.
+def spherical_coordinates(points: _F2, centre: _Point) -> Tuple[_F1, _F1, _F1]: ...
+def validate_mesh(vertices: _F2, faces: _I2) -> None: ...
+
+# (n,) barycentric vertex areas.
+def vertex_areas(vertices: _F2, faces: _I2) -> _F1: ...
+def area_centroid(vertices: _F2, faces: _I2) -> List[float]: ...
+
+# (face fraction, area fraction) turned away from the centre.
+def radial_folds(vertices: _F2, faces: _I2, centre: _Point) -> Tuple[float, float]: ...
+
+# (vertices (V, 3), faces (F, 3) int64).
+def icosphere(subdivisions: int) -> Tuple[_F2, _I2]: ...
+def uv_sphere(n_lat: int, n_lon: int) -> Tuple[_F2, _I2]: ...
+
+# (V, 3) points centre + r(u)·u for (k,) coefficients.
+def radial_surface(coefficients: _F1, lmax: int, centre: _Point, directions: _F2) -> _F2: ...
+
+# (face (V,) int64, -1 where no input face meets the ray; barycentric (V, 3)).
+def ray_coverage(
+    vertices: _F2, faces: _I2, centre: _Point, directions: _F2, neighbours: int = 8
+) -> Tuple[_I1, _F2]: ...
+# (degenerate faces, duplicate vertices, unreferenced vertices).
+def mesh_defects(vertices: _F2, faces: _I2) -> Tuple[int, int, int]: ...
+def check_memory(what: str, requested: int) -> None: ...
+def memory_budget() -> Tuple[int, str]: ...
+def fit_bytes(n: int, lmax: int, ncomp: int) -> int: ...
+def set_num_threads(threads: int) -> None: ...
+def get_num_threads() -> int: ...
+def _panic_for_test() -> None: ...
+
+# Bijective area-balanced spherical map of a genus-0 mesh: a dict with points (n, 3),
+# welded_points, vertex_map, faces, original_faces, holes, flipped, distortion,
+# conformal_distortion, iterations, best_iteration.
+def spherical_map(
+    vertices: _F2, faces: _I2, max_iterations: int = 60, stiffness_exponent: float = 0.3,
+    boundary_scale: float = 0.25,
+) -> Dict[str, Any]: ...
+
+# (p5, p95, mean |log|) of per-face sphere-area share over mesh-area share.
+def area_distortion(vertices: _F2, sphere: _F2, faces: _I2) -> Tuple[float, float, float]: ...
+def flipped_faces(sphere: _F2, faces: _I2) -> int: ...
+
+# (m,) index of the spherical-mesh face containing each query direction.
+def locate_on_sphere(sphere: _F2, faces: _I2, queries: _F2) -> _I1: ...
