@@ -311,6 +311,11 @@ impl NormalEquations {
         Ok(NormalEquations { lmax, ncomp, gram, rhs, effective_points })
     }
 
+    /// Wrap an `AᵀWA` (at least its lower triangle) and `AᵀWb` assembled by another route.
+    pub fn from_parts(lmax: usize, ncomp: usize, gram: Mat<f64>, rhs: Mat<f64>, effective_points: usize) -> Self {
+        NormalEquations { lmax, ncomp, gram, rhs, effective_points }
+    }
+
     /// The degree the system was assembled to.
     pub fn lmax(&self) -> usize {
         self.lmax
@@ -421,17 +426,10 @@ pub struct Fit {
     pub condition_estimate: f64,
 }
 
-/// Fit an SH series to `samples`.
+/// Fit an SH series to `samples` by the route [`crate::routes::choose`] picks.
 pub fn fit(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Fit> {
     options.validate()?;
-    let system = NormalEquations::assemble(samples, options.lmax, interrupt)?;
-    // The Cholesky factorisation cannot be interrupted (it is one faer call), so this is
-    // the last chance before it.
-    if interrupt() {
-        return Err(ShrsError::Interrupted);
-    }
-    let solution = system.solve(options)?;
-    finish(samples, options, solution, interrupt)
+    crate::routes::fit(samples, options, None, interrupt).map(|(fit, _)| fit)
 }
 
 /// Residuals and summary figures of a solution on its own samples.
@@ -478,20 +476,7 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
         ));
     }
     memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
-    let legendre = Legendre::new(lmax);
-    let mut out = vec![0.0; theta.len() * ncomp];
-    parallel::install(|| {
-        out.par_chunks_mut(ncomp * 64).enumerate().for_each_init(
-            || (vec![0.0; lmax + 1], vec![0.0; 2 * ncomp]),
-            |(scratch, acc), (chunk, values)| {
-                for (i, value) in values.chunks_mut(ncomp).enumerate() {
-                    let p = chunk * 64 + i;
-                    sh::synthesize_point(&legendre, theta[p], phi[p], coefficients, ncomp, value, scratch, acc);
-                }
-            },
-        )
-    });
-    Ok(out)
+    Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax))
 }
 
 /// Matching, finite directions and a supported degree (checked first, since (lmax + 1)²
@@ -541,7 +526,7 @@ pub fn sweep(
     if nus.is_empty() {
         return Err(ShrsError::param("nu", "the sweep needs at least one nu"));
     }
-    let system = NormalEquations::assemble(samples, top, interrupt)?;
+    let system = crate::routes::assemble_normal_equations(samples, top, interrupt)?;
     let mut msd = Vec::with_capacity(lmaxes.len() * nus.len());
     let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
     for &lmax in lmaxes {

@@ -33,6 +33,7 @@ pub mod memory;
 pub mod parallel;
 pub mod quality;
 pub mod remesh;
+pub mod routes;
 pub mod sh;
 pub mod sphere;
 pub mod spherical_map;

@@ -33,7 +33,8 @@ def real_sh(theta: _F1, phi: _F1, lmax: int) -> _F2: ...
 # (n, ncomp) values of series with (k, ncomp) coefficients.
 def synthesize(theta: _F1, phi: _F1, coefficients: _F2, lmax: int) -> _F2: ...
 
-# Keys: coefficients (k, ncomp), residuals (n, ncomp), residual_norms (n,), msd, xsd, condition_estimate.
+# Keys: coefficients (k, ncomp), residuals (n, ncomp), residual_norms (n,), msd, xsd, condition_estimate,
+# solver (the route taken; `solver` "auto" lets the dispatcher choose).
 def fit_directions(
     theta: _F1,
     phi: _F1,
@@ -42,7 +43,8 @@ def fit_directions(
     nu: float,
     regulariser: str,
     weights: Optional[_F1] = None,
-) -> Dict[str, Union[_F1, _F2, float]]: ...
+    solver: str = "auto",
+) -> Dict[str, Union[_F1, _F2, float, str]]: ...
 
 # (msd, xsd), each (len(lmaxes), len(nus)).
 def sweep(

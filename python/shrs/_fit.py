@@ -566,6 +566,7 @@ def fit(
     weights: Any = None,
     star_check: str = "warn",
     method: str = "radial",
+    solver: str = "auto",
 ) -> SHFit:
     """Fit real spherical harmonics up to degree ``lmax`` to a surface's radial function.
 
@@ -597,6 +598,9 @@ def fit(
         ``"auto"`` uses radial when at most ``STAR_TOLERANCE`` of the area faces away from
         the centre and the map otherwise; ``SHFit.method`` and ``SHFit.method_reason``
         record the choice.
+    solver : {"auto", "normal-equations", "gram-moments", "kernel-form"}
+        The exact route that solves the system; ``"auto"`` picks the fastest by a cost
+        model (see docs/performance.md). All give the same coefficients to rounding.
 
     Returns
     -------
@@ -616,6 +620,8 @@ def fit(
     lmax = check_lmax(lmax)
     nu = check_nu(nu)
     regulariser = check_regulariser(regulariser)
+    if not isinstance(solver, str):
+        raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
     if star_check not in STAR_CHECKS:
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
@@ -631,7 +637,7 @@ def fit(
         method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
         if method == "spherical-map":
             return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre,
-                                      point_weights, weights_kind, reason)
+                                      point_weights, weights_kind, reason, solver)
     else:
         reason = "requested"
     _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
@@ -643,7 +649,7 @@ def fit(
         fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
         _check_star(fold_fraction, fold_area, star_check)
     result = _core.fit_directions(
-        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
+        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights, solver
     )
     seconds = time.perf_counter() - start
     signed = result["residuals"][:, 0]
@@ -666,7 +672,7 @@ def fit(
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float(fold_fraction),
         radial_fold_area_fraction=float(fold_area),
-        solver="normal-equations",
+        solver=result["solver"],
         method="radial",
         method_reason=reason,
         seconds=seconds,
@@ -675,7 +681,7 @@ def fit(
 
 
 def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre, point_weights, weights_kind,
-                       reason) -> SHFit:
+                       reason, solver="auto") -> SHFit:
     from ._spherical_map import fit_cartesian
 
     if faces is None:
@@ -683,7 +689,8 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
     _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 3))
     centre_point = np.asarray(_centre(centre, vertices, faces), dtype=np.float64)
     start = time.perf_counter()
-    mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights)
+    mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights,
+                                                             solver=solver)
     seconds = time.perf_counter() - start
     signed = result["residuals"]
     summary = mapping.summary()
@@ -706,7 +713,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float("nan"),
         radial_fold_area_fraction=float("nan"),
-        solver="normal-equations",
+        solver=result["solver"],
         method="spherical-map",
         method_reason=reason,
         seconds=seconds,

@@ -161,7 +161,7 @@ def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, to
 
 
 def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: float, regulariser: str,
-                  point_weights: Optional[np.ndarray], mapping: Optional[SphericalMap] = None):
+                  point_weights: Optional[np.ndarray], mapping: Optional[SphericalMap] = None, solver: str = "auto"):
     """Fit x, y, z over a spherical map; returns (map, fit dict from the core, seconds of the fit)."""
     if mapping is None:
         mapping = spherical_map(vertices, faces)
@@ -175,7 +175,7 @@ def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: float,
     theta, phi = directions_to_angles(mapping.points)
     start = time.perf_counter()
     result = _core.fit_directions(theta, phi, np.ascontiguousarray(vertices, dtype=np.float64), lmax, nu,
-                                  regulariser, point_weights)
+                                  regulariser, point_weights, solver)
     return mapping, result, theta, phi, time.perf_counter() - start
 
 
