@@ -493,7 +493,8 @@ def cli_mesh(tmp_path_factory):
 def test_cli_exit_codes_are_the_documented_ones():
     assert {cls.__name__: code for cls, code in EXIT_CODES.items()} == {
         "OutputExistsError": 7, "NotStarShapedError": 3, "MeshFileError": 3, "MeshError": 3,
-        "ParameterError": 4, "SolveError": 5, "MemoryLimitError": 6, "InternalError": 70, "ShrsError": 1,
+        "ParameterError": 4, "SolveError": 5, "MemoryLimitError": 6, "BatchError": 8, "InternalError": 70,
+        "ShrsError": 1,
     }
 
 
