@@ -280,6 +280,22 @@ impl NormalEquations {
         self.lmax
     }
 
+    /// `AᵀWA`, `k × k` with only its lower triangle filled, for analyses that reuse one
+    /// assembly (the ν search).
+    pub fn gram(&self) -> MatRef<'_, f64> {
+        self.gram.as_ref()
+    }
+
+    /// `AᵀWb`, `k × ncomp`.
+    pub fn rhs(&self) -> MatRef<'_, f64> {
+        self.rhs.as_ref()
+    }
+
+    /// Points with weight > 0.
+    pub fn effective_points(&self) -> usize {
+        self.effective_points
+    }
+
     /// Solve for degree `options.lmax ≤ self.lmax()`; returns row-major `k × ncomp`
     /// coefficients.
     pub fn solve(&self, options: &FitOptions) -> Result<Solution> {

@@ -29,6 +29,7 @@ pub mod error;
 pub mod fit;
 pub mod geometry;
 pub mod memory;
+pub mod nu_select;
 pub mod parallel;
 pub mod remesh;
 pub mod sh;

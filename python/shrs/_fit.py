@@ -24,6 +24,8 @@ from .errors import (
 
 REGULARISERS = ("laplace-beltrami", "identity", "none")
 STAR_CHECKS = ("warn", "error", "ignore")
+#: Rules that choose ν automatically (``fit(..., nu="gcv")``).
+NU_RULES = ("gcv", "lcurve")
 #: Flipped-area share above which a mesh counts as "not star-shaped" for warnings.
 STAR_TOLERANCE = 0.01
 _FORMAT_VERSION = 1
@@ -56,6 +58,15 @@ def check_nu(nu: Any) -> float:
     if not np.isfinite(nu) or nu < 0:
         raise ParameterError(f"nu must be finite and >= 0, got {nu}")
     return nu
+
+
+def check_nu_or_rule(nu: Any):
+    """Return ``(ν, None)`` for a number or ``(None, rule)`` for ``"gcv"``/``"lcurve"``."""
+    if isinstance(nu, str):
+        if nu not in NU_RULES:
+            raise ParameterError(f'nu must be a number >= 0, "gcv" or "lcurve", got {nu!r}')
+        return None, nu
+    return check_nu(nu), None
 
 
 def check_regulariser(regulariser: Any) -> str:
@@ -180,7 +191,16 @@ class SHFit:
     lmax : int
         Highest degree.
     nu : float
-        Regularisation weight ν.
+        Regularisation weight ν (the chosen one when a rule picked it).
+    nu_rule : str
+        ``"fixed"`` when ν was given, else the rule that chose it (``"gcv"``, ``"lcurve"``).
+    nu_grid, nu_scores : (g,) float ndarray
+        The rule's curve: the ν values it scored (log-spaced) and its score at each (GCV
+        score, or L-curve curvature); empty for a fixed ν.
+    dof : float
+        Effective degrees of freedom ``trace H`` at the chosen ν; NaN for a fixed ν.
+    nu_scale : float
+        ``trace(AᵀWA) / trace(R)``; ``nu / nu_scale`` is the scale-free ν (NaN for a fixed ν).
     regulariser : str
         ``"laplace-beltrami"``, ``"identity"`` or ``"none"``.
     centre : (3,) float ndarray
@@ -212,15 +232,20 @@ class SHFit:
         The input mesh's metadata, if any.
     """
 
-    _ARRAYS = ("coefficients", "centre", "residuals", "signed_residuals", "theta", "phi", "radii")
+    _ARRAYS = ("coefficients", "centre", "residuals", "signed_residuals", "theta", "phi", "radii",
+               "nu_grid", "nu_scores")
     _SCALARS = (
         "lmax", "nu", "regulariser", "msd", "xsd", "weights", "condition_estimate",
         "radial_fold_fraction", "radial_fold_area_fraction", "solver", "method", "seconds",
+        "nu_rule", "dof", "nu_scale",
     )
+    #: Fields added after format 1 files were first written, with the value old files imply.
+    _DEFAULTS = {"nu_grid": np.zeros(0), "nu_scores": np.zeros(0), "nu_rule": "fixed",
+                 "dof": float("nan"), "nu_scale": float("nan")}
 
     def __init__(self, **fields: Any):
         for name in self._ARRAYS + self._SCALARS + ("faces", "metadata"):
-            setattr(self, name, fields.get(name))
+            setattr(self, name, fields.get(name, self._DEFAULTS.get(name)))
         if self.metadata is None:
             self.metadata = {}
 
@@ -357,10 +382,12 @@ class SHFit:
                 version = int(data["format_version"])
                 if version > _FORMAT_VERSION:
                     raise MeshFileError(f"{path}: written by a newer shrs (format {version})")
-                fields = {name: np.array(data[name]) for name in cls._ARRAYS}
+                present = [name for name in cls._ARRAYS + cls._SCALARS
+                           if name in data.files or name not in cls._DEFAULTS]
+                fields = {name: np.array(data[name]) for name in cls._ARRAYS if name in present}
                 for name in cls._SCALARS:
-                    value = data[name].item()
-                    fields[name] = value
+                    if name in present:
+                        fields[name] = data[name].item()
                 fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
                 fields["metadata"] = json.loads(str(data["metadata_json"]))
         except (OSError, KeyError, ValueError) as exc:
@@ -372,7 +399,7 @@ class SHFit:
 def fit(
     mesh: Any,
     lmax: int,
-    nu: float = 0.0,
+    nu: Union[float, str] = 0.0,
     regulariser: str = "laplace-beltrami",
     centre: Union[str, Sequence[float]] = "centroid",
     weights: Any = None,
@@ -388,9 +415,12 @@ def fit(
         The surface: a mesh, a mesh file, or points.
     lmax : int
         Highest degree, ``>= 0``; ``k = (lmax + 1)²`` coefficients.
-    nu : float, default 0.0
+    nu : float or {"gcv", "lcurve"}, default 0.0
         Regularisation weight ``ν >= 0``; 0 is ordinary least squares. It applies to the
-        orthonormal basis and the mesh's own units, as in the paper.
+        orthonormal basis and the mesh's own units, as in the paper (divide by
+        ``SHFit.nu_scale`` for a scale-free value). ``"gcv"`` chooses ν by generalised
+        cross-validation, ``"lcurve"`` at the L-curve's corner; both score 30 log-spaced
+        ν from one eigendecomposition, refine, and record the curve in the result.
     regulariser : {"laplace-beltrami", "identity", "none"}
         ``R = diag(l²(l+1)²)``, ``R = I``, or no penalty.
     centre : {"centroid", "area"} or (3,) array_like of float
@@ -417,8 +447,10 @@ def fit(
         The normal matrix would not fit in memory.
     """
     lmax = check_lmax(lmax)
-    nu = check_nu(nu)
+    nu, nu_rule = check_nu_or_rule(nu)
     regulariser = check_regulariser(regulariser)
+    if nu_rule is not None and regulariser == "none":
+        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
     if star_check not in STAR_CHECKS:
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
@@ -431,9 +463,16 @@ def fit(
     if faces is not None:
         fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
         _check_star(fold_fraction, fold_area, star_check)
-    result = _core.fit_directions(
-        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
-    )
+    if nu_rule is None:
+        result = _core.fit_directions(
+            theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
+        )
+        search = {"nu_rule": "fixed"}
+    else:
+        result = _core.fit_auto_nu(theta, phi, radii, lmax, regulariser, nu_rule, 30, point_weights)
+        nu = float(result["nu"])
+        search = {"nu_rule": nu_rule, "nu_grid": result["nus"], "nu_scores": result["scores"],
+                  "dof": float(result["dof"]), "nu_scale": float(result["nu_scale"])}
     seconds = time.perf_counter() - start
     signed = result["residuals"][:, 0]
     metadata = dict(getattr(source_mesh, "metadata", {}) or {})
@@ -459,6 +498,7 @@ def fit(
         method="radial",
         seconds=seconds,
         metadata=metadata,
+        **search,
     )
 
 

@@ -59,12 +59,22 @@ def _float(text: str) -> float:
         raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
 
 
+def _nu(text: str):
+    if text in ("gcv", "lcurve"):
+        return text
+    try:
+        return float(text)
+    except ValueError:
+        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, gcv or lcurve") from None
+
+
 def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     fit_opts = argparse.ArgumentParser(add_help=False)
     fit_opts.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
-    fit_opts.add_argument("--nu", type=_float, default=0.0, help="regularisation weight nu >= 0 (default 0: least squares)")
+    fit_opts.add_argument("--nu", type=_nu, default=0.0,
+                          help="regularisation weight nu >= 0 (default 0: least squares), or gcv / lcurve to choose it")
     fit_opts.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
     fit_opts.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
     fit_opts.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
@@ -149,13 +159,17 @@ def _cmd_fit(args) -> int:
     seconds = time.perf_counter() - start
     report = {
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
-        "nu": result.nu, "regulariser": result.regulariser, "msd": result.msd, "xsd": result.xsd,
+        "nu": result.nu, "nu_rule": result.nu_rule, "dof": result.dof,
+        "regulariser": result.regulariser, "msd": result.msd, "xsd": result.xsd,
         "radial_fold_fraction": result.radial_fold_fraction, "solver": result.solver, "method": result.method,
         "fit_seconds": result.seconds, "seconds": seconds, "output": args.output,
     }
     if args.json:
         print(json.dumps(report))
     else:
+        if result.nu_rule != "fixed":
+            print(f"nu {result.nu:.6g} chosen by {result.nu_rule} (scale-free {result.nu / result.nu_scale:.3g}, "
+                  f"effective dof {result.dof:.1f})")
         print(f"n {report['n']}  k {report['k']}  msd {result.msd:.6g}  xsd {result.xsd:.6g}  "
               f"time {seconds:.3f} s (fit {result.seconds:.3f} s)")
     return 0

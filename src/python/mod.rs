@@ -17,7 +17,9 @@ use crate::error::{ErrorKind, ShrsError};
 use crate::fit::{self, FitOptions, Regulariser, Samples};
 use crate::{geometry, memory, parallel, sh, sphere};
 
-fn to_pyerr(error: ShrsError) -> PyErr {
+mod nu_select;
+
+pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
     let class = match error.kind() {
         ErrorKind::Mesh => "MeshError",
@@ -36,7 +38,7 @@ fn to_pyerr(error: ShrsError) -> PyErr {
 }
 
 /// Run `work` with the GIL released, interruptible by signals, with panics contained.
-fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
+pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
     let outcome = py.detach(|| {
         let interrupt = || Python::attach(|py| py.check_signals().is_err());
         std::panic::catch_unwind(AssertUnwindSafe(|| work(&interrupt)))
@@ -54,11 +56,11 @@ fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::
     }
 }
 
-fn slice<'a>(array: &'a PyReadonlyArray1<'_, f64>, name: &'static str) -> PyResult<&'a [f64]> {
+pub(crate) fn slice<'a>(array: &'a PyReadonlyArray1<'_, f64>, name: &'static str) -> PyResult<&'a [f64]> {
     array.as_slice().map_err(|_| to_pyerr(ShrsError::param(name, "must be a contiguous float64 array")))
 }
 
-fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T>, name: &'static str) -> PyResult<&'a [[T; N]]> {
+pub(crate) fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T>, name: &'static str) -> PyResult<&'a [[T; N]]> {
     if array.shape()[1] != N {
         return Err(to_pyerr(ShrsError::param(name, format!("must have shape (n, {N}), got {:?}", array.shape()))));
     }
@@ -66,7 +68,7 @@ fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T
     Ok(flat.as_chunks::<N>().0)
 }
 
-fn array2<'py>(py: Python<'py>, data: Vec<f64>, shape: [usize; 2]) -> PyResult<Bound<'py, PyAny>> {
+pub(crate) fn array2<'py>(py: Python<'py>, data: Vec<f64>, shape: [usize; 2]) -> PyResult<Bound<'py, PyAny>> {
     Ok(PyArray1::from_vec(py, data).reshape(shape)?.into_any())
 }
 
@@ -192,7 +194,7 @@ fn validate_mesh<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, fac
     })
 }
 
-fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate::Result<Vec<[u32; 3]>> {
+pub(crate) fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate::Result<Vec<[u32; 3]>> {
     geometry::validate_points(vertices, "mesh")?;
     geometry::validate_faces(faces, vertices.len())
 }
@@ -318,5 +320,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
+    nu_select::register(m)?;
     Ok(())
 }

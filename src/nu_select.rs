@@ -1,0 +1,472 @@
+//! Automatic choice of the regularisation weight ν: generalised cross-validation (GCV)
+//! and the L-curve corner, both from one symmetric eigendecomposition.
+//!
+//! A fit minimises `‖W^½(Ax − b)‖² + ν‖Γx‖²` with `ΓᵀΓ = R` diagonal. Scoring a ν needs
+//! the residual norm, the penalty norm `‖Γx‖` and the trace of the influence matrix
+//! `H = W^½A(AᵀWA + νR)⁻¹AᵀW^½`. Solving afresh for every ν would cost one Cholesky each;
+//! instead one eigendecomposition turns every score into an `O(k)` sum.
+//!
+//! The Laplace–Beltrami `R` is singular: `R₀₀ = 0`, the constant is never penalised, so
+//! the usual standard-form transform `y = R^½x` is not invertible. The unpenalised
+//! columns `U` are therefore eliminated first, exactly, by the Schur complement of their
+//! block in `G = AᵀWA`:
+//!
+//! ```text
+//! S = G_pp − G_pu G_uu⁻¹ G_up,    ĥ = h_p − G_pu G_uu⁻¹ h_u,
+//! ```
+//!
+//! which is the normal matrix of the penalised columns after projecting the constant out
+//! of the data (in the W inner product). For the penalised block `R_p` is positive, so
+//! `y = R_p^½ x_p` gives the standard form `(R_p^-½ S R_p^-½ + νI) y = R_p^-½ ĥ`. With the
+//! eigendecomposition `R_p^-½ S R_p^-½ = V diag(σ) Vᵀ` and `c = Vᵀ R_p^-½ ĥ`:
+//!
+//! ```text
+//! trace H = |U| + Σ σ_i/(σ_i+ν)
+//! ‖Γx‖²   = Σ c_i²/(σ_i+ν)²
+//! RSS(ν)  = RSS(0) + Σ (ν/(σ_i+ν))² c_i²/σ_i
+//! ```
+//!
+//! This works whether or not `G` itself is invertible (n < k, or samples with gaps):
+//! only `G_uu` (a scalar, the total weight) must be, and zero σ_i drop out.
+
+use faer::linalg::evd::{self, ComputeEigenvectors};
+use faer::diag::Diag;
+use faer::{Mat, MatRef};
+use faer::dyn_stack::{MemBuffer, MemStack};
+
+use crate::error::{Result, ShrsError};
+use crate::fit::{self, FitOptions, NormalEquations, Regulariser, Samples};
+use crate::parallel;
+use crate::sh;
+
+/// How ν is chosen.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Criterion {
+    /// Minimise the generalised cross-validation score `n·RSS/(n − trace H)²`.
+    Gcv,
+    /// Maximise the curvature of `(log ‖residual‖, log ‖Γx‖)` over log ν.
+    LCurve,
+}
+
+impl Criterion {
+    /// Parse the names the Python API and the CLI use.
+    pub fn from_name(name: &str) -> Result<Self> {
+        match name {
+            "gcv" => Ok(Criterion::Gcv),
+            "lcurve" => Ok(Criterion::LCurve),
+            other => Err(ShrsError::param("nu", format!("{other:?} is not a number or a known rule; use \"gcv\" or \"lcurve\""))),
+        }
+    }
+
+    /// The name [`Criterion::from_name`] accepts.
+    pub fn name(self) -> &'static str {
+        match self {
+            Criterion::Gcv => "gcv",
+            Criterion::LCurve => "lcurve",
+        }
+    }
+}
+
+/// The spectral form of one regularised least-squares problem: every ν scored in `O(k)`.
+#[derive(Debug, Clone)]
+pub struct Spectrum {
+    /// Eigenvalues σ_i ≥ 0 of the standard-form normal matrix (ascending).
+    sigma: Vec<f64>,
+    /// `c = Vᵀ R_p^-½ ĥ`.
+    projected: Vec<f64>,
+    /// The weighted residual sum of squares at ν → 0 (least squares, or its minimum-norm
+    /// limit when the points do not determine every coefficient).
+    rss_floor: f64,
+    /// Number of unpenalised coefficients eliminated (1 for Laplace–Beltrami, else 0).
+    unpenalised: usize,
+    /// Points with weight > 0.
+    points: usize,
+    /// `trace(AᵀWA) / trace(R)` over the coefficients: ν divided by this is scale-free.
+    nu_scale: f64,
+}
+
+/// Weighted `‖b‖²` of single-component samples.
+fn weighted_norm_squared(samples: &Samples<'_>) -> f64 {
+    match samples.weights {
+        Some(w) => samples.values.iter().zip(w).map(|(b, w)| w * b * b).sum(),
+        None => samples.values.iter().map(|b| b * b).sum(),
+    }
+}
+
+impl Spectrum {
+    /// Build the spectrum of the degree-`lmax` leading block of an assembled system.
+    ///
+    /// `samples` must be the ones `system` was assembled from (for `‖b‖²_W`).
+    pub fn new(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
+        if samples.ncomp != 1 {
+            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
+        }
+        if regulariser == Regulariser::None {
+            return Err(ShrsError::param(
+                "regulariser",
+                "\"none\" has no penalty, so there is no nu to choose; use \"laplace-beltrami\" or \"identity\"",
+            ));
+        }
+        if lmax > system.lmax() {
+            return Err(ShrsError::param("lmax", format!("{lmax} exceeds the assembled degree {}", system.lmax())));
+        }
+        let k = sh::num_coefficients(lmax);
+        let gram = system.gram();
+        let rhs = system.rhs();
+        // The gram matrix holds its lower triangle only.
+        let g = |i: usize, j: usize| if i >= j { gram[(i, j)] } else { gram[(j, i)] };
+        let penalty: Vec<f64> = (0..k).map(|j| regulariser.penalty(sh::degree(j))).collect();
+        let unpenalised: Vec<usize> = (0..k).filter(|&j| penalty[j] == 0.0).collect();
+        let penalised: Vec<usize> = (0..k).filter(|&j| penalty[j] > 0.0).collect();
+        if unpenalised.len() > 1 {
+            return Err(ShrsError::Internal(format!("{} unpenalised coefficients; expected at most one", unpenalised.len())));
+        }
+        let mut base = weighted_norm_squared(samples);
+        // Eliminate the unpenalised coefficient u: S = G_pp − g gᵀ / G_uu.
+        let (guu, gup, hu) = match unpenalised.first() {
+            Some(&u) => {
+                let guu = g(u, u);
+                if !(guu > 0.0) {
+                    return Err(ShrsError::EmptyInput { what: "point set with positive weight" });
+                }
+                (guu, penalised.iter().map(|&p| g(p, u)).collect::<Vec<_>>(), rhs[(u, 0)])
+            }
+            None => (1.0, vec![0.0; penalised.len()], 0.0),
+        };
+        base -= hu * hu / guu;
+        let m = penalised.len();
+        let scale: Vec<f64> = penalised.iter().map(|&p| 1.0 / penalty[p].sqrt()).collect();
+        let mut standard = Mat::<f64>::zeros(m, m);
+        for b in 0..m {
+            for a in b..m {
+                let v = (g(penalised[a], penalised[b]) - gup[a] * gup[b] / guu) * scale[a] * scale[b];
+                standard[(a, b)] = v;
+                standard[(b, a)] = v;
+            }
+        }
+        let reduced_rhs: Vec<f64> =
+            (0..m).map(|a| (rhs[(penalised[a], 0)] - gup[a] * hu / guu) * scale[a]).collect();
+        let (sigma, vectors) = parallel::install(|| eigen(standard.as_ref()))?;
+        let mut projected = vec![0.0; m];
+        for (i, c) in projected.iter_mut().enumerate() {
+            *c = (0..m).map(|a| vectors[(a, i)] * reduced_rhs[a]).sum();
+        }
+        // Eigenvalues at round-off level belong to directions the points do not see; their
+        // c_i are round-off too, so they are dropped rather than divided by.
+        let top = sigma.iter().cloned().fold(0.0f64, f64::max);
+        let floor = top * f64::EPSILON * m.max(1) as f64;
+        let mut sigma_kept = Vec::with_capacity(m);
+        let mut projected_kept = Vec::with_capacity(m);
+        let mut explained = 0.0;
+        for (s, c) in sigma.iter().zip(&projected) {
+            if *s > floor {
+                explained += c * c / s;
+                sigma_kept.push(*s);
+                projected_kept.push(*c);
+            }
+        }
+        let trace_gram: f64 = (0..k).map(|j| g(j, j)).sum();
+        let trace_penalty: f64 = penalty.iter().sum();
+        Ok(Spectrum {
+            sigma: sigma_kept,
+            projected: projected_kept,
+            rss_floor: (base - explained).max(0.0),
+            unpenalised: unpenalised.len(),
+            points: system.effective_points(),
+            nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+        })
+    }
+
+    /// The effective degrees of freedom `trace H` at ν.
+    pub fn dof(&self, nu: f64) -> f64 {
+        self.unpenalised as f64 + self.sigma.iter().map(|s| s / (s + nu)).sum::<f64>()
+    }
+
+    /// The weighted residual sum of squares `‖W^½(Ax − b)‖²` at ν.
+    pub fn rss(&self, nu: f64) -> f64 {
+        self.rss_floor
+            + self.sigma.iter().zip(&self.projected).map(|(s, c)| (nu / (s + nu)).powi(2) * c * c / s).sum::<f64>()
+    }
+
+    /// The squared penalty norm `‖Γx‖² = xᵀRx` at ν.
+    pub fn penalty_squared(&self, nu: f64) -> f64 {
+        self.sigma.iter().zip(&self.projected).map(|(s, c)| (c / (s + nu)).powi(2)).sum()
+    }
+
+    /// The GCV score `n·RSS/(n − trace H)²`; infinite where the fit interpolates.
+    pub fn gcv(&self, nu: f64) -> f64 {
+        let n = self.points as f64;
+        let free = n - self.dof(nu);
+        if free < 0.5 {
+            f64::INFINITY
+        } else {
+            n * self.rss(nu) / (free * free)
+        }
+    }
+
+    /// `trace(AᵀWA)/trace(R)`: ν over this number is independent of mesh units, vertex
+    /// count and basis scaling.
+    pub fn nu_scale(&self) -> f64 {
+        self.nu_scale
+    }
+
+    /// The ν range where the scores change: from the smallest to the largest eigenvalue
+    /// (below it every ν fits like least squares, above it like the constant alone).
+    pub fn nu_range(&self) -> (f64, f64) {
+        let top = self.sigma.last().copied().unwrap_or(1.0).max(f64::MIN_POSITIVE);
+        let bottom = self.sigma.first().copied().unwrap_or(top).max(top * 1e-14);
+        (bottom * 1e-2, top * 1e2)
+    }
+}
+
+fn eigen(matrix: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>)> {
+    let n = matrix.nrows();
+    let par = parallel::faer_par();
+    let mut values = Diag::<f64>::zeros(n);
+    let mut vectors = Mat::<f64>::zeros(n, n);
+    let scratch = evd::self_adjoint_evd_scratch::<f64>(n, ComputeEigenvectors::Yes, par, Default::default());
+    evd::self_adjoint_evd(
+        matrix,
+        values.as_mut(),
+        Some(vectors.as_mut()),
+        par,
+        MemStack::new(&mut MemBuffer::new(scratch)),
+        Default::default(),
+    )
+    .map_err(|_| ShrsError::Internal("the symmetric eigensolver did not converge".into()))?;
+    let values: Vec<f64> = (0..n).map(|i| values[i].max(0.0)).collect();
+    if values.iter().any(|v| !v.is_finite()) {
+        return Err(ShrsError::NonFiniteResult { what: "eigenvalue", index: 0 });
+    }
+    Ok((values, vectors))
+}
+
+/// The outcome of a ν search.
+#[derive(Debug, Clone)]
+pub struct NuSearch {
+    /// The rule used.
+    pub criterion: Criterion,
+    /// The chosen ν.
+    pub nu: f64,
+    /// The grid of ν the curve was recorded on (log-spaced, ascending).
+    pub nus: Vec<f64>,
+    /// The criterion on that grid: the GCV score, or the L-curve's curvature.
+    pub scores: Vec<f64>,
+    /// Weighted residual norm `‖W^½(Ax − b)‖` on the grid.
+    pub residual_norms: Vec<f64>,
+    /// Penalty norm `‖Γx‖` on the grid.
+    pub penalty_norms: Vec<f64>,
+    /// Effective degrees of freedom `trace H` on the grid.
+    pub dofs: Vec<f64>,
+    /// Effective degrees of freedom at the chosen ν.
+    pub dof: f64,
+    /// See [`Spectrum::nu_scale`].
+    pub nu_scale: f64,
+}
+
+fn log_grid(lo: f64, hi: f64, count: usize) -> Vec<f64> {
+    let (a, b) = (lo.ln(), hi.ln());
+    (0..count).map(|i| (a + (b - a) * i as f64 / (count.max(2) - 1) as f64).exp()).collect()
+}
+
+/// Curvature of `(½ ln RSS, ½ ln ‖Γx‖²)` as a function of `t = ln ν`, by central
+/// differences on a log grid; positive at the L's corner.
+fn curvatures(spectrum: &Spectrum, nus: &[f64]) -> Vec<f64> {
+    let x: Vec<f64> = nus.iter().map(|&v| 0.5 * spectrum.rss(v).max(f64::MIN_POSITIVE).ln()).collect();
+    let y: Vec<f64> = nus.iter().map(|&v| 0.5 * spectrum.penalty_squared(v).max(f64::MIN_POSITIVE).ln()).collect();
+    let mut out = vec![f64::NEG_INFINITY; nus.len()];
+    for i in 1..nus.len().saturating_sub(1) {
+        let h1 = nus[i].ln() - nus[i - 1].ln();
+        let h2 = nus[i + 1].ln() - nus[i].ln();
+        let d1 = |f: &[f64]| (f[i + 1] - f[i - 1]) / (h1 + h2);
+        let d2 = |f: &[f64]| 2.0 * ((f[i + 1] - f[i]) / h2 - (f[i] - f[i - 1]) / h1) / (h1 + h2);
+        let (xp, yp, xpp, ypp) = (d1(&x), d1(&y), d2(&x), d2(&y));
+        let speed = (xp * xp + yp * yp).powf(1.5);
+        out[i] = if speed > 0.0 { (xp * ypp - yp * xpp) / speed } else { f64::NEG_INFINITY };
+    }
+    out
+}
+
+fn argmax(values: &[f64]) -> usize {
+    values.iter().enumerate().fold(0, |best, (i, v)| if *v > values[best] { i } else { best })
+}
+
+/// Golden-section minimisation of `f` over `ln ν ∈ [ln lo, ln hi]`.
+fn golden_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
+    let ratio = 0.5 * (5f64.sqrt() - 1.0);
+    let (mut a, mut b) = (lo.ln(), hi.ln());
+    let mut c = b - ratio * (b - a);
+    let mut d = a + ratio * (b - a);
+    let (mut fc, mut fd) = (f(c.exp()), f(d.exp()));
+    for _ in 0..60 {
+        if fc < fd {
+            b = d;
+            d = c;
+            fd = fc;
+            c = b - ratio * (b - a);
+            fc = f(c.exp());
+        } else {
+            a = c;
+            c = d;
+            fc = fd;
+            d = a + ratio * (b - a);
+            fd = f(d.exp());
+        }
+    }
+    (0.5 * (a + b)).exp()
+}
+
+/// Choose ν for the degree-`lmax` fit of an assembled system by `criterion`, recording the
+/// criterion on `grid_points` log-spaced values of ν.
+pub fn choose_nu(
+    system: &NormalEquations,
+    samples: &Samples<'_>,
+    lmax: usize,
+    regulariser: Regulariser,
+    criterion: Criterion,
+    grid_points: usize,
+) -> Result<NuSearch> {
+    if grid_points < 5 {
+        return Err(ShrsError::param("grid_points", format!("{grid_points}: the nu search needs at least 5 points")));
+    }
+    let spectrum = Spectrum::new(system, samples, lmax, regulariser)?;
+    let (lo, hi) = spectrum.nu_range();
+    let nus = log_grid(lo, hi, grid_points);
+    let (nu, scores) = match criterion {
+        Criterion::Gcv => {
+            let scores: Vec<f64> = nus.iter().map(|&v| spectrum.gcv(v)).collect();
+            let best = scores.iter().enumerate().fold(0, |b, (i, s)| if *s < scores[b] { i } else { b });
+            let (a, b) = (nus[best.saturating_sub(1)], nus[(best + 1).min(nus.len() - 1)]);
+            (golden_minimum(|v| spectrum.gcv(v), a, b), scores)
+        }
+        Criterion::LCurve => {
+            // The corner is picked on a dense grid; the recorded curve is the coarse one.
+            let dense = log_grid(lo, hi, 40 * grid_points);
+            let kappa = curvatures(&spectrum, &dense);
+            (dense[argmax(&kappa)], curvatures_on(&spectrum, &nus))
+        }
+    };
+    Ok(NuSearch {
+        criterion,
+        nu,
+        residual_norms: nus.iter().map(|&v| spectrum.rss(v).sqrt()).collect(),
+        penalty_norms: nus.iter().map(|&v| spectrum.penalty_squared(v).sqrt()).collect(),
+        dofs: nus.iter().map(|&v| spectrum.dof(v)).collect(),
+        dof: spectrum.dof(nu),
+        nu_scale: spectrum.nu_scale(),
+        scores,
+        nus,
+    })
+}
+
+/// Curvature at each grid ν, each from its own close neighbours (so the ends are defined).
+fn curvatures_on(spectrum: &Spectrum, nus: &[f64]) -> Vec<f64> {
+    nus.iter().map(|&v| curvatures(spectrum, &[v / 1.01, v, v * 1.01])[1]).collect()
+}
+
+/// Fit with ν chosen by `criterion`: one assembly, one eigendecomposition, one solve.
+pub fn fit_auto(
+    samples: &Samples<'_>,
+    lmax: usize,
+    regulariser: Regulariser,
+    criterion: Criterion,
+    grid_points: usize,
+    interrupt: fit::Interrupt<'_>,
+) -> Result<(fit::Fit, NuSearch)> {
+    let system = NormalEquations::assemble(samples, lmax, interrupt)?;
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let search = choose_nu(&system, samples, lmax, regulariser, criterion, grid_points)?;
+    let options = FitOptions { lmax, nu: search.nu, regulariser };
+    let solution = system.solve(&options)?;
+    Ok((fit::finish(samples, &options, solution, interrupt)?, search))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn directions(n: usize) -> (Vec<f64>, Vec<f64>) {
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                (z.acos(), (golden * i as f64).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
+            })
+            .unzip()
+    }
+
+    /// The spectral scores must equal those of direct solves at the same ν.
+    #[test]
+    fn spectral_scores_match_direct_solves() {
+        let lmax = 6;
+        let (theta, phi) = directions(300);
+        let radii: Vec<f64> =
+            theta.iter().zip(&phi).enumerate().map(|(i, (t, p))| 2.0 + 0.3 * t.cos() * p.sin() + 0.05 * ((i * 7919) % 13) as f64 / 13.0).collect();
+        let weights: Vec<f64> = (0..300).map(|i| if i % 10 == 0 { 0.0 } else { 0.5 + (i % 3) as f64 }).collect();
+        for weights in [None, Some(&weights[..])] {
+            for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
+                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights };
+                let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
+                let spectrum = Spectrum::new(&system, &samples, lmax, regulariser).unwrap();
+                for nu in [1e-6, 1e-3, 0.1] {
+                    let options = FitOptions { lmax, nu, regulariser };
+                    let x = system.solve(&options).unwrap().coefficients;
+                    let fitted = fit::synthesize(&theta, &phi, &x, 1, lmax).unwrap();
+                    let w = |i: usize| weights.map_or(1.0, |w| w[i]);
+                    let rss: f64 = (0..300).map(|i| w(i) * (radii[i] - fitted[i]).powi(2)).sum();
+                    let pen: f64 = x.iter().enumerate().map(|(j, v)| regulariser.penalty(sh::degree(j)) * v * v).sum();
+                    assert!((spectrum.rss(nu) - rss).abs() <= 1e-9 * rss.max(1e-12), "rss {} vs {rss}", spectrum.rss(nu));
+                    assert!((spectrum.penalty_squared(nu) - pen).abs() <= 1e-8 * pen.max(1e-12));
+                    // trace H by probing with unit right-hand sides is too slow here; check its limits instead.
+                    let dof = spectrum.dof(nu);
+                    assert!(dof > 1.0 - 1e-12 && dof < 49.0 + 1e-12);
+                }
+                assert!((spectrum.dof(1e-14) - 49.0).abs() < 1e-3);
+                let floor = if regulariser == Regulariser::LaplaceBeltrami { 1.0 } else { 0.0 };
+                assert!((spectrum.dof(1e14) - floor).abs() < 1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn gcv_recovers_the_noise_level_roughly() {
+        // A smooth series plus deterministic pseudo-noise: the GCV fit must beat both
+        // extremes on the noise-free truth.
+        let lmax = 12;
+        let (theta, phi) = directions(1200);
+        let k = sh::num_coefficients(lmax);
+        let truth: Vec<f64> = (0..k).map(|j| if j == 0 { 6.0 } else if sh::degree(j) <= 4 { 0.2 / (1 + j) as f64 } else { 0.0 }).collect();
+        let clean = fit::synthesize(&theta, &phi, &truth, 1, lmax).unwrap();
+        let mut state = 12345u64;
+        let noisy: Vec<f64> = clean
+            .iter()
+            .map(|c| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                c + 0.02 * (((state >> 11) as f64 / (1u64 << 53) as f64) - 0.5)
+            })
+            .collect();
+        let samples = Samples::radial(&theta, &phi, &noisy);
+        let (fit_gcv, search) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Gcv, 30, &fit::never).unwrap();
+        let error = |x: &[f64]| {
+            let f = fit::synthesize(&theta, &phi, x, 1, lmax).unwrap();
+            f.iter().zip(&clean).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
+        };
+        let ls = fit::fit(&samples, &FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None }, &fit::never).unwrap();
+        assert!(error(&fit_gcv.coefficients) < 0.5 * error(&ls.coefficients));
+        assert!(search.dof > 1.0 && search.dof < k as f64);
+        assert_eq!(search.nus.len(), 30);
+        let (_, lcurve) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::LCurve, 30, &fit::never).unwrap();
+        assert!(lcurve.nu > search.nus[0] && lcurve.nu < search.nus[29]);
+    }
+
+    #[test]
+    fn no_penalty_means_no_nu_to_choose() {
+        let (theta, phi) = directions(50);
+        let r = vec![1.0; 50];
+        let samples = Samples::radial(&theta, &phi, &r);
+        let err = fit_auto(&samples, 3, Regulariser::None, Criterion::Gcv, 30, &fit::never).unwrap_err();
+        assert!(matches!(err, ShrsError::InvalidParameter { name: "regulariser", .. }));
+    }
+}

@@ -1,0 +1,178 @@
+"""Automatic ν (issue 5): GCV and L-curve from one eigendecomposition.
+
+References are independent: the influence matrix, residuals and penalty formed directly
+with numpy from the basis matrix, and held-out error of fits on 90% of a mesh's vertices.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+import scipy.linalg
+
+import shrs
+from shrs import _core
+
+from conftest import fibonacci_directions, shared_mesh
+
+
+def _penalty(lmax):
+    degree = np.floor(np.sqrt(np.arange((lmax + 1) ** 2)))
+    return (degree * (degree + 1)) ** 2
+
+
+def _direct_scores(theta, phi, radii, weights, lmax, nus, penalty):
+    """GCV score, dof, residual and penalty norms by forming H = A(AᵀWA + νR)⁻¹AᵀW."""
+    a = shrs.real_sh(theta, phi, lmax)
+    keep = weights > 0
+    sw = np.sqrt(weights[keep])
+    aw, bw = a[keep] * sw[:, None], radii[keep] * sw
+    out = []
+    for nu in nus:
+        m = aw.T @ aw + nu * np.diag(penalty)
+        hat = aw @ np.linalg.solve(m, aw.T)
+        x = np.linalg.solve(m, aw.T @ bw)
+        res = bw - aw @ x
+        n = keep.sum()
+        out.append((n * res @ res / (n - np.trace(hat)) ** 2, np.trace(hat), np.linalg.norm(res),
+                    np.sqrt(x @ (penalty * x))))
+    return np.array(out)
+
+
+@pytest.mark.parametrize("regulariser", ["laplace-beltrami", "identity"])
+def test_spectral_scores_equal_direct_influence_matrix(regulariser):
+    theta, phi = fibonacci_directions(400, jitter=0.05)
+    rng = np.random.default_rng(3)
+    radii = 3 + 0.4 * np.cos(theta) ** 2 + 0.2 * np.sin(3 * phi) * np.sin(theta) ** 3 + rng.normal(0, 0.01, 400)
+    weights = rng.uniform(0.5, 2.0, 400)
+    weights[::9] = 0.0
+    lmax = 9
+    result = _core.fit_auto_nu(theta, phi, radii, lmax, regulariser, "gcv", 30, weights)
+    penalty = _penalty(lmax) if regulariser == "laplace-beltrami" else np.ones((lmax + 1) ** 2)
+    picks = [5, 12, 20, 27]
+    direct = _direct_scores(theta, phi, radii, weights, lmax, result["nus"][picks], penalty)
+    np.testing.assert_allclose(result["scores"][picks], direct[:, 0], rtol=1e-7)
+    np.testing.assert_allclose(result["dofs"][picks], direct[:, 1], rtol=1e-8)
+    np.testing.assert_allclose(result["curve_residual_norms"][picks], direct[:, 2], rtol=1e-7)
+    np.testing.assert_allclose(result["curve_penalty_norms"][picks], direct[:, 3], rtol=1e-6)
+    # The chosen ν minimises the GCV score (checked on a dense grid with the direct formula).
+    dense = result["nu"] * np.logspace(-1, 1, 9)
+    scores = _direct_scores(theta, phi, radii, weights, lmax, dense, penalty)[:, 0]
+    # (It may sit at the low end of the search range when least squares is best.)
+    inside = dense >= result["nus"][0]
+    assert scores[4] <= scores[inside].min() * (1 + 1e-9)
+    # And the final fit is the ordinary fit at that ν.
+    plain = _core.fit_directions(theta, phi, radii.reshape(-1, 1), lmax, result["nu"], regulariser, weights)
+    np.testing.assert_allclose(result["coefficients"], plain["coefficients"], rtol=1e-9, atol=1e-12)
+
+
+def test_lcurve_corner_is_the_curvature_maximum():
+    theta, phi = fibonacci_directions(600, jitter=0.03)
+    rng = np.random.default_rng(5)
+    radii = 2 + 0.3 * np.cos(theta) + 0.1 * np.sin(2 * phi) * np.sin(theta) ** 2 + rng.normal(0, 0.02, 600)
+    lmax = 12
+    result = _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", "lcurve", 30, None)
+    nus = result["nu"] * np.exp(np.linspace(-1.5, 1.5, 61))
+    d = _direct_scores(theta, phi, radii, np.ones(600), lmax, nus, _penalty(lmax))
+    x, y, t = np.log(d[:, 2]), np.log(d[:, 3]), np.log(nus)
+    xp, yp = np.gradient(x, t), np.gradient(y, t)
+    xpp, ypp = np.gradient(xp, t), np.gradient(yp, t)
+    kappa = (xp * ypp - yp * xpp) / (xp**2 + yp**2) ** 1.5
+    # The direct curvature peaks within a grid step (a factor e^0.05) of the chosen ν.
+    assert abs(t[np.argmax(kappa[2:-2]) + 2] - np.log(result["nu"])) <= 0.11
+
+
+def test_fit_api_records_the_curve_and_round_trips(tmp_path):
+    mesh = shrs.load(shared_mesh("igltut__bumpy.off"))
+    result = shrs.fit(mesh, 12, nu="gcv")
+    assert result.nu_rule == "gcv" and result.nu > 0
+    assert result.nu_grid.shape == (30,) and result.nu_scores.shape == (30,)
+    assert 1 < result.dof < 169
+    assert result.nu_grid[0] <= result.nu <= result.nu_grid[-1]
+    again = shrs.SHFit.load(result.save(tmp_path / "fit.npz"))
+    assert again.nu == result.nu and again.nu_rule == "gcv" and again.dof == result.dof
+    np.testing.assert_array_equal(again.nu_grid, result.nu_grid)
+    fixed = shrs.fit(mesh, 12, nu=result.nu)
+    np.testing.assert_allclose(fixed.coefficients, result.coefficients, rtol=1e-10, atol=1e-13)
+    assert fixed.nu_rule == "fixed" and np.isnan(fixed.dof)
+
+
+def test_bad_rules_are_parameter_errors():
+    mesh = shrs.load(shared_mesh("igltut__bumpy.off"))
+    with pytest.raises(shrs.ParameterError, match="gcv"):
+        shrs.fit(mesh, 4, nu="aic")
+    with pytest.raises(shrs.ParameterError, match="penalty"):
+        shrs.fit(mesh, 4, nu="gcv", regulariser="none")
+
+
+def test_cli_nu_gcv(tmp_path, capsys):
+    from shrs.cli import main
+
+    code = main(["fit", str(shared_mesh("igltut__bumpy.off")), "--lmax", "8", "--nu", "gcv", "--json"])
+    assert code == 0
+    import json
+
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["nu_rule"] == "gcv" and report["nu"] > 0 and report["dof"] > 1
+
+
+# ---------------------------------------------------------------------------------------
+# GCV against held-out error on real meshes
+
+
+def _held_out_best_nu(theta, phi, radii, test, lmax, centre_nu):
+    """ν minimising the held-out msd over a 0.2-decade grid of ±1.6 decades, by numpy."""
+    train = ~test
+    k = (lmax + 1) ** 2
+    gram = np.zeros((k, k))
+    rhs = np.zeros(k)
+    index = np.flatnonzero(train)
+    for start in range(0, len(index), 2000):
+        rows = index[start:start + 2000]
+        a = shrs.real_sh(theta[rows], phi[rows], lmax)
+        gram += a.T @ a
+        rhs += a.T @ radii[rows]
+    a_test = shrs.real_sh(theta[test], phi[test], lmax)
+    penalty = _penalty(lmax)
+    grid = centre_nu * 10.0 ** np.arange(-1.6, 1.61, 0.2)
+    errors = []
+    for nu in grid:
+        x = scipy.linalg.cho_solve(scipy.linalg.cho_factor(gram + nu * np.diag(penalty)), rhs)
+        errors.append(np.abs(a_test @ x - radii[test]).mean())
+    best = int(np.argmin(errors))
+    assert 0 < best < len(grid) - 1, "held-out optimum at the grid's edge; widen the grid"
+    return grid[best]
+
+
+def _gcv_against_held_out(name, lmax):
+    mesh = shrs.load(shared_mesh(name))
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    radii, theta, phi = _core.spherical_coordinates(vertices, vertices.mean(axis=0))
+    test = np.random.default_rng(0).random(len(vertices)) < 0.1
+    chosen = _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", "gcv", 30, (~test).astype(float))
+    best = _held_out_best_nu(theta, phi, radii, test, lmax, chosen["nu"])
+    return chosen["nu"], best
+
+
+# GCV matches held-out error when there are several points per coefficient (n/k >= 3 in
+# these cases). When n is close to k (or below it) GCV, and exact leave-one-out too,
+# prefer about 10-50x more smoothing than the held-out vertices do: those cases are
+# recorded as strict expected failures (see docs/paper-reproduction.md).
+_NEAR_INTERPOLATION = pytest.mark.xfail(strict=True, reason="GCV oversmooths when n/k < 2")
+HELD_OUT = [
+    pytest.param("matthew__mannequin.off", 40),                      # n/k = 4.0
+    pytest.param("igltut__decimated-max.obj", 40),                   # n/k = 3.1
+    pytest.param("vhacd__egea.off", 40, marks=pytest.mark.slow),     # n/k = 4.9
+    pytest.param("vhacd__mannequin.off", 40, marks=pytest.mark.slow),  # n/k = 7.0
+    pytest.param("matthew__mannequin.off", 60, marks=pytest.mark.slow),  # n/k = 1.8
+    pytest.param("vhacd__mannequin.off", 60, marks=pytest.mark.slow),  # n/k = 3.1
+    pytest.param("vhacd__egea.off", 60, marks=pytest.mark.slow),     # n/k = 2.2
+    pytest.param("tutte__mannequin.obj", 40, marks=_NEAR_INTERPOLATION),  # n/k = 0.75
+    pytest.param("igltut__decimated-max.obj", 60, marks=[pytest.mark.slow, _NEAR_INTERPOLATION]),  # n/k = 1.4
+]
+
+
+@pytest.mark.parametrize("name,lmax", HELD_OUT)
+def test_gcv_nu_is_within_a_factor_4_of_the_held_out_optimum(name, lmax):
+    chosen, best = _gcv_against_held_out(name, lmax)
+    assert best / 4 <= chosen <= best * 4, f"GCV nu {chosen:.3g}, held-out best {best:.3g}"
