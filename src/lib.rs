@@ -25,6 +25,7 @@
 //! ```
 #![warn(missing_docs)]
 
+pub mod distance;
 pub mod error;
 pub mod fit;
 pub mod geometry;

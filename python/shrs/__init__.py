@@ -12,6 +12,7 @@ from __future__ import annotations
 from . import _core
 from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
 from ._io import load, save_mesh
+from ._quality import QualityReport, StarShapedness, quality, star_shapedness
 from ._sweep import SweepResult, sweep
 from .demo import demo_mesh, run_demo
 from .errors import (
@@ -49,7 +50,7 @@ def demo(outdir=None, **options):
 
 
 __all__ = [
-    "SHFit", "SweepResult", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
+    "SHFit", "SweepResult", "QualityReport", "StarShapedness", "quality", "star_shapedness", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
     "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "StarShapeWarning",

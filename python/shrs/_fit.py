@@ -222,6 +222,9 @@ class SHFit:
     radial_fold_fraction, radial_fold_area_fraction : float
         Share of input faces (by count, by area) that turn their back on the centre; 0 for
         a star-shaped mesh, NaN for a point set.
+    ray_multi_crossing_fraction : float
+        Share of 2,000 rays from the centre that cross the input surface more than once
+        (NaN for a point set or with ``star_check="ignore"``).
     solver : str
         The route that solved the system.
     method : str
@@ -237,11 +240,12 @@ class SHFit:
     _SCALARS = (
         "lmax", "nu", "regulariser", "msd", "xsd", "weights", "condition_estimate",
         "radial_fold_fraction", "radial_fold_area_fraction", "solver", "method", "seconds",
-        "nu_rule", "dof", "nu_scale",
+        "nu_rule", "dof", "nu_scale", "ray_multi_crossing_fraction",
     )
     #: Fields added after format 1 files were first written, with the value old files imply.
     _DEFAULTS = {"nu_grid": np.zeros(0), "nu_scores": np.zeros(0), "nu_rule": "fixed",
-                 "dof": float("nan"), "nu_scale": float("nan")}
+                 "dof": float("nan"), "nu_scale": float("nan"),
+                 "ray_multi_crossing_fraction": float("nan")}
 
     def __init__(self, **fields: Any):
         for name in self._ARRAYS + self._SCALARS + ("faces", "metadata"):
@@ -342,6 +346,7 @@ class SHFit:
             )
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = radius
+        mesh.vertex_attributes["signed_radius"] = signed
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser})
         return mesh
 
@@ -459,10 +464,14 @@ def fit(
     centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
-    fold_fraction, fold_area = (float("nan"), float("nan"))
+    fold_fraction, fold_area, multi_crossing = (float("nan"), float("nan"), float("nan"))
     if faces is not None:
         fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
-        _check_star(fold_fraction, fold_area, star_check)
+        if star_check != "ignore":
+            from ._quality import _star_arrays
+
+            multi_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
+        _check_star(fold_fraction, fold_area, star_check, multi_crossing)
     if nu_rule is None:
         result = _core.fit_directions(
             theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights
@@ -494,6 +503,7 @@ def fit(
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float(fold_fraction),
         radial_fold_area_fraction=float(fold_area),
+        ray_multi_crossing_fraction=float(multi_crossing),
         solver="normal-equations",
         method="radial",
         seconds=seconds,
@@ -502,13 +512,17 @@ def fit(
     )
 
 
-def _check_star(fold_fraction: float, fold_area: float, star_check: str) -> None:
-    if star_check == "ignore" or fold_area <= STAR_TOLERANCE:
+def _check_star(fold_fraction: float, fold_area: float, star_check: str,
+                multi_crossing: float = float("nan")) -> None:
+    crossing_bad = bool(multi_crossing > STAR_TOLERANCE)
+    if star_check == "ignore" or (fold_area <= STAR_TOLERANCE and not crossing_bad):
         return
+    rays = "" if np.isnan(multi_crossing) else (
+        f"; {100 * multi_crossing:.2f}% of 2000 rays from the centre cross the surface more than once")
     message = (
         f"the mesh is not star-shaped about its centre: {100 * fold_fraction:.2f}% of its faces "
-        f"({100 * fold_area:.2f}% of its area) face away from the centre, so rays from the centre "
-        "cross the surface more than once there and the radial fit folds"
+        f"({100 * fold_area:.2f}% of its area) face away from the centre{rays}, so the radial "
+        "function is multivalued there and the radial fit folds"
     )
     if star_check == "error":
         raise NotStarShapedError(message + '; pass star_check="warn" to fit anyway')

@@ -97,12 +97,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("mesh", help="input mesh (OBJ, PLY, OFF, STL)")
     p.add_argument("-o", "--output", help="write the fit to this .npz file")
     p.add_argument("--json", action="store_true", help="print one JSON object instead of text")
+    p.add_argument("--plot", help="write the mesh shaded by per-vertex residual (PNG) here")
 
     p = sub.add_parser("remesh", parents=[common, fit_opts, out_opts], help="fit a mesh and evaluate it on a regular sphere mesh")
     p.add_argument("mesh", help="input mesh")
     p.add_argument("out", help="output mesh (extension picks the format)")
     p.add_argument("--sphere", type=_sphere_spec, default={"sphere": "icosphere", "subdivisions": 4},
                    help="icosphere:S (default icosphere:4) or uv:NLATxNLON")
+    p.add_argument("--report", action="store_true",
+                   help="print the quality report: distances both ways, crumpled faces, triangle quality, topology")
+    p.add_argument("--plot", help="write the input and the remesh side by side (PNG) here")
 
     p = sub.add_parser("inpaint", parents=[common, fit_opts, out_opts], help="close a mesh's holes by remeshing its fit")
     p.add_argument("mesh", help="input mesh")
@@ -120,6 +124,16 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", help="write the grid as CSV here")
     p.add_argument("--plot", help="write msd/xsd heat maps (PNG) here")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
+
+    p = sub.add_parser("plot", parents=[common, fit_opts],
+                       help="fit a mesh and write the paper's pictures: residual shading, or remeshes at several lmax")
+    p.add_argument("mesh", help="input mesh")
+    p.add_argument("out", help="output PNG")
+    p.add_argument("--kind", choices=["residuals", "remesh"], default="residuals",
+                   help="residuals (Figure 5, default) or remesh (Figures 6/7: one panel per --lmax-list degree)")
+    p.add_argument("--lmax-list", default=None, help="comma-separated degrees for --kind remesh (default: --lmax)")
+    p.add_argument("--subdivisions", type=_nonnegative_int, default=4, help="icosphere level for --kind remesh")
+    p.add_argument("--force", action="store_true", help="replace an existing output file")
 
     p = sub.add_parser("demo", parents=[common], help="run the main job on a mesh shrs generates itself")
     p.add_argument("outdir", nargs="?", default="shrs-demo", help="output folder (default ./shrs-demo)")
@@ -145,6 +159,8 @@ def _load(args):
 def _cmd_fit(args) -> int:
     from ._fit import fit
 
+    if args.plot:
+        _check_png(args.plot, args.force)
     start = time.perf_counter()
     result = fit(_load(args), args.lmax, **_fit_kwargs(args))
     if args.output:
@@ -164,6 +180,10 @@ def _cmd_fit(args) -> int:
         "radial_fold_fraction": result.radial_fold_fraction, "solver": result.solver, "method": result.method,
         "fit_seconds": result.seconds, "seconds": seconds, "output": args.output,
     }
+    if args.plot:
+        from .plot import plot_residuals
+
+        plot_residuals(result, args.plot, force=True)
     if args.json:
         print(json.dumps(report))
     else:
@@ -184,12 +204,54 @@ def _cmd_remesh(args) -> int:
     from ._io import save_mesh
 
     _check_output(args)
-    result = fit(_load(args), args.lmax, **_fit_kwargs(args))
+    if args.plot:
+        _check_png(args.plot, args.force)
+    original = _load(args)
+    result = fit(original, args.lmax, **_fit_kwargs(args))
     spec = dict(args.sphere)
     out = result.remesh(spec.pop("sphere"), **spec)
     save_mesh(out, args.out, force=args.force, protect=_protect(args))
     print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, "
           f"watertight={out.is_watertight}; fit msd {result.msd:.6g} xsd {result.xsd:.6g}")
+    if args.report:
+        from ._quality import quality
+
+        if len(getattr(original, "faces", ())):
+            print(quality(original, out).summary())
+        else:
+            print("no quality report: the input has no faces", file=sys.stderr)
+    if args.plot:
+        from .plot import plot_meshes
+
+        plot_meshes([original, out], args.plot, titles=["input", f"remesh, lmax {result.lmax}, nu {result.nu:.3g}"],
+                    force=True)
+    return 0
+
+
+def _check_png(path: str, force: bool) -> None:
+    if Path(path).exists() and not force:
+        from .errors import OutputExistsError
+
+        raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
+
+
+def _cmd_plot(args) -> int:
+    from ._fit import check_lmax, fit
+    from .plot import plot_meshes, plot_residuals
+
+    _check_png(args.out, args.force)
+    mesh = _load(args)
+    if args.kind == "residuals":
+        plot_residuals(fit(mesh, args.lmax, **_fit_kwargs(args)), args.out, force=True)
+    else:
+        try:
+            degrees = [check_lmax(int(v)) for v in (args.lmax_list or str(args.lmax)).split(",")]
+        except ValueError:
+            raise ParameterError(f"--lmax-list {args.lmax_list!r}: use comma-separated integers") from None
+        remeshes = [fit(mesh, lmax, **_fit_kwargs(args)).remesh("icosphere", subdivisions=args.subdivisions)
+                    for lmax in degrees]
+        plot_meshes(remeshes, args.out, titles=[f"lmax {lmax}, nu {args.nu}" for lmax in degrees], force=True)
+    print(f"wrote {args.out}")
     return 0
 
 
@@ -221,6 +283,8 @@ def _check_output(args) -> None:
 def _cmd_sweep(args) -> int:
     from ._sweep import sweep
 
+    if args.csv and args.plot and Path(args.csv).resolve() == Path(args.plot).resolve():
+        raise ParameterError("--csv and --plot name the same file; give them different paths")
     for path in (args.csv, args.plot):
         if path and Path(path).exists() and not args.force:
             from .errors import OutputExistsError
@@ -242,7 +306,7 @@ def _cmd_demo(args) -> int:
     return 0
 
 
-COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "demo": _cmd_demo}
+COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "plot": _cmd_plot, "demo": _cmd_demo}
 
 
 def _exit_code(error: BaseException) -> int:

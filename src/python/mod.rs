@@ -17,6 +17,7 @@ use crate::error::{ErrorKind, ShrsError};
 use crate::fit::{self, FitOptions, Regulariser, Samples};
 use crate::{geometry, memory, parallel, sh, sphere};
 
+mod distance;
 mod nu_select;
 
 pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
@@ -321,5 +322,6 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
     nu_select::register(m)?;
+    distance::register(m)?;
     Ok(())
 }
