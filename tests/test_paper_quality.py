@@ -147,3 +147,20 @@ def test_cli_remesh_report(tmp_path, capsys):
     assert code == 0
     text = capsys.readouterr().out
     assert "original->remesh" in text and "crumpled" in text and "genus 0" in text
+
+
+def test_cli_pictures(tmp_path):
+    from shrs.cli import main
+
+    mesh = str(shared_mesh("igltut__bumpy.off"))
+    residuals = tmp_path / "res.png"
+    assert main(["fit", mesh, "--lmax", "6", "--plot", str(residuals)]) == 0
+    remeshes = tmp_path / "remeshes.png"
+    assert main(["plot", mesh, str(remeshes), "--lmax", "4", "--kind", "remesh", "--lmax-list", "2,4",
+                 "--subdivisions", "2"]) == 0
+    side = tmp_path / "side.png"
+    assert main(["remesh", mesh, str(tmp_path / "o.obj"), "--lmax", "4", "--sphere", "icosphere:2", "--plot", str(side)]) == 0
+    for path in (residuals, remeshes, side):
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+    # An existing picture is refused before any work, with the usual exit code.
+    assert main(["plot", mesh, str(remeshes), "--lmax", "4"]) == 7
