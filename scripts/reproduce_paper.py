@@ -52,7 +52,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--full", action="store_true", help="Table 2 up to lmax 100 (slow)")
     parser.add_argument("--meshes", default=str(REPO.parent / "shared" / "meshes"))
+    parser.add_argument("--bench-only", action="store_true",
+                        help="only re-measure the automatic-nu cost and rewrite its docs/benchmarks.md section")
     args = parser.parse_args()
+    if args.bench_only:
+        write_section(REPO / "docs" / "benchmarks.md", benchmark_nu(Path(args.meshes)))
+        print("wrote the automatic-nu section of docs/benchmarks.md")
+        return
     meshes_dir = Path(args.meshes)
     img = REPO / "docs" / "img"
     img.mkdir(parents=True, exist_ok=True)
@@ -127,7 +133,6 @@ def main() -> None:
 
     # ---------------- nu scale and automatic nu
     auto_rows = []
-    bench_rows = []
     for name in MESHES:
         mesh = loaded[name]
         for l in (40, 60):
@@ -136,16 +141,10 @@ def main() -> None:
             t1 = time.perf_counter()
             lc = shrs.fit(mesh, l, nu="lcurve", star_check="ignore")
             t2 = time.perf_counter()
-            try:
-                plain = shrs.fit(mesh, l, nu=gcv.nu, star_check="ignore")
-            except shrs.SolveError:
-                plain = None
-            t3 = time.perf_counter()
             scales[name] = gcv.nu_scale
             auto_rows.append([name, l, f"{gcv.nu:.3g}", f"{gcv.nu / gcv.nu_scale:.3g}", f"{gcv.dof:.0f}",
                               f"{gcv.msd:.4g}", f"{lc.nu:.3g}", f"{lc.nu / lc.nu_scale:.3g}", f"{lc.dof:.0f}",
                               f"{gcv.nu_scale:.3g}"])
-            bench_rows.append([name, len(mesh.vertices), l, f"{t3 - t2:.2f}", f"{t1 - t0:.2f}", f"{(t1 - t0) / (t3 - t2):.2f}"])
         print(f"{name}: automatic nu done ({time.perf_counter() - started:.0f} s)", flush=True)
     doc += ["## ν, raw and scale-free", "",
             "The API takes the **raw** ν of `(AᵀWA + νR)x = AᵀWb`, as the paper does: orthonormal basis, radii in mesh "
@@ -220,13 +219,34 @@ def main() -> None:
             "![Figure 8, egea](img/paper-fig8-sweep-egea.png)", "",
             f"Total run time: {time.perf_counter() - started:.0f} s.", ""]
     (REPO / "docs" / "paper-reproduction.md").write_text("\n".join(doc))
-    bench = ["## Automatic ν: cost of a 30-point search", "",
-             "Measured by `scripts/reproduce_paper.py` in one run (wall time, 2 shared cores, so noisy): one fit at a "
-             "fixed ν against `nu=\"gcv\"` (assembly, Schur complement, one symmetric eigendecomposition, 30-point "
-             "scoring plus refinement, final solve). The issue's bound is a ratio ≤ 5.", "",
-             table(["mesh", "V", "lmax", "one fit (s)", "GCV fit (s)", "ratio"], bench_rows), ""]
+    bench = benchmark_nu(meshes_dir)
     write_section(REPO / "docs" / "benchmarks.md", bench)
     print("wrote docs/paper-reproduction.md, docs/benchmarks.md (its automatic-ν section) and docs/img/paper-*.png")
+
+
+def benchmark_nu(meshes_dir: Path):
+    """Wall time of nu="gcv" against one fit at the GCV's ν, per mesh and lmax, in one run."""
+    warnings.simplefilter("ignore", shrs.StarShapeWarning)
+    rows = []
+    for name in MESHES:
+        mesh = shrs.load(meshes_dir / name)
+        for l in (40, 60):
+            t0 = time.perf_counter()
+            gcv = shrs.fit(mesh, l, nu="gcv", star_check="ignore")
+            t1 = time.perf_counter()
+            shrs.fit(mesh, l, nu=gcv.nu, star_check="ignore")
+            t2 = time.perf_counter()
+            route = "kernel n×n" if len(mesh.vertices) < (l + 1) ** 2 else "primal k×k"
+            rows.append([name, len(mesh.vertices), l, route, f"{t2 - t1:.2f}", f"{t1 - t0:.2f}", f"{(t1 - t0) / (t2 - t1):.2f}"])
+            print(rows[-1], flush=True)
+    return ["## Automatic ν: cost of a 30-point search", "",
+            "Measured by `scripts/reproduce_paper.py --bench-only` in one run (wall time on the 2 shared cores, so "
+            "noisy): one fit at a fixed ν against `nu=\"gcv\"` (assembly, Schur complement, one symmetric "
+            "eigendecomposition — of the k×k standard-form matrix, or of the n×n kernel matrix when n < k — 30-point "
+            "scoring plus refinement, final solve). The issue's bound is a ratio ≤ 5.", "",
+            table(["mesh", "V", "lmax", "eigenproblem", "one fit (s)", "GCV fit (s)", "ratio"], rows), "",
+            "Where n ≥ k the k×k eigendecomposition (about 9k³ flops) is the extra cost, so the ratio grows as n/k "
+            "falls: it is largest at lmax 60 on meshes with a few thousand vertices.", ""]
 
 
 def write_section(path: Path, lines) -> None:

@@ -28,14 +28,20 @@
 //!
 //! This works whether or not `G` itself is invertible (n < k, or samples with gaps):
 //! only `G_uu` (a scalar, the total weight) must be, and zero σ_i drop out.
+//!
+//! With fewer points than coefficients the same nonzero σ_i, and the same scores, come
+//! cheaper from the `n × n` kernel form (see [`Spectrum::from_kernel`]).
 
 use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::diag::Diag;
 use faer::{Mat, MatRef};
+use rayon::prelude::*;
 use faer::dyn_stack::{MemBuffer, MemStack};
 
 use crate::error::{Result, ShrsError};
 use crate::fit::{self, FitOptions, NormalEquations, Regulariser, Samples};
+use crate::geometry;
+use crate::memory;
 use crate::parallel;
 use crate::sh;
 
@@ -135,6 +141,8 @@ impl Spectrum {
         };
         base -= hu * hu / guu;
         let m = penalised.len();
+        // The standard-form matrix, its eigenvectors and the solver's workspace.
+        memory::check("the nu search's eigendecomposition", memory::f64_bytes(3 * (m as u128) * (m as u128)))?;
         let scale: Vec<f64> = penalised.iter().map(|&p| 1.0 / penalty[p].sqrt()).collect();
         let mut standard = Mat::<f64>::zeros(m, m);
         for b in 0..m {
@@ -173,6 +181,107 @@ impl Spectrum {
             rss_floor: (base - explained).max(0.0),
             unpenalised: unpenalised.len(),
             points: system.effective_points(),
+            nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+        })
+    }
+
+    /// The same spectrum from the kernel form, without `AᵀWA`: an `n × n` eigenproblem,
+    /// cheaper than the `k × k` one when there are fewer points `n` than coefficients `k`.
+    ///
+    /// With `Ã = W^½A_pR_p^-½` and `Π` the projection removing the (weighted) constant
+    /// column `t = W^½Y₀₀`, the nonzero eigenvalues of `ÃᵀΠÃ` are those of `ΠÃÃᵀΠ = ΠKΠ`,
+    /// and for eigenvectors `u_i` of the latter `c_i² = σ_i (u_iᵀΠW^½b)²`. By the addition
+    /// theorem `K_ij = √(w_i w_j) Σ_l (2l+1)/(4π R_l) P_l(u_i·u_j)`, so `A` is never formed.
+    pub fn from_kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
+        samples.validate()?;
+        if samples.ncomp != 1 {
+            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
+        }
+        if regulariser == Regulariser::None {
+            return Err(ShrsError::param("regulariser", "\"none\" has no penalty, so there is no nu to choose"));
+        }
+        let keep: Vec<usize> = (0..samples.len()).filter(|&i| samples.weights.map_or(true, |w| w[i] > 0.0)).collect();
+        let n = keep.len();
+        if n == 0 {
+            return Err(ShrsError::EmptyInput { what: "point set with positive weight" });
+        }
+        memory::check("the nu search's kernel matrix", memory::f64_bytes(3 * (n as u128) * (n as u128)))?;
+        let sw: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
+        let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| geometry::direction(samples.theta[i], samples.phi[i])).collect();
+        let b: Vec<f64> = keep.iter().zip(&sw).map(|(&i, s)| s * samples.values[i]).collect();
+        let four_pi = 4.0 * std::f64::consts::PI;
+        let weight: Vec<f64> = (0..=lmax)
+            .map(|l| {
+                let r = regulariser.penalty(l);
+                if r > 0.0 { (2 * l + 1) as f64 / (four_pi * r) } else { 0.0 }
+            })
+            .collect();
+        let unpenalised = usize::from(regulariser.penalty(0) == 0.0);
+        let mut kernel = Mat::<f64>::zeros(n, n);
+        parallel::install(|| {
+            let columns: Vec<Vec<f64>> = (0..n)
+                .into_par_iter()
+                .map(|j| {
+                    (0..n)
+                        .map(|i| {
+                            let x = dirs[i].dot(dirs[j]).clamp(-1.0, 1.0);
+                            let (mut p0, mut p1) = (1.0, x);
+                            let mut sum = weight[0] + if lmax >= 1 { weight[1] * x } else { 0.0 };
+                            for l in 1..lmax {
+                                let p2 = ((2 * l + 1) as f64 * x * p1 - l as f64 * p0) / (l + 1) as f64;
+                                sum += weight[l + 1] * p2;
+                                p0 = p1;
+                                p1 = p2;
+                            }
+                            sw[i] * sw[j] * sum
+                        })
+                        .collect()
+                })
+                .collect();
+            for (j, column) in columns.into_iter().enumerate() {
+                for (i, v) in column.into_iter().enumerate() {
+                    kernel[(i, j)] = v;
+                }
+            }
+        });
+        // Π = I − t tᵀ/τ removes the unpenalised constant (Laplace–Beltrami only).
+        let t: Vec<f64> = sw.iter().map(|s| if unpenalised == 1 { s / four_pi.sqrt() } else { 0.0 }).collect();
+        let tau: f64 = t.iter().map(|v| v * v).sum();
+        let mut projected_b = b.clone();
+        if unpenalised == 1 {
+            let kt: Vec<f64> = (0..n).map(|i| (0..n).map(|j| kernel[(i, j)] * t[j]).sum()).collect();
+            let tkt: f64 = kt.iter().zip(&t).map(|(a, b)| a * b).sum();
+            for j in 0..n {
+                for i in 0..n {
+                    kernel[(i, j)] += -kt[i] * t[j] / tau - t[i] * kt[j] / tau + t[i] * t[j] * tkt / (tau * tau);
+                }
+            }
+            let tb: f64 = t.iter().zip(&b).map(|(a, b)| a * b).sum();
+            projected_b.iter_mut().zip(&t).for_each(|(v, ti)| *v -= ti * tb / tau);
+        }
+        let base: f64 = projected_b.iter().map(|v| v * v).sum();
+        let (sigma, vectors) = parallel::install(|| eigen(kernel.as_ref()))?;
+        let top = sigma.iter().cloned().fold(0.0f64, f64::max);
+        let floor = top * f64::EPSILON * n as f64;
+        let (mut sigma_kept, mut projected_kept, mut explained) = (Vec::new(), Vec::new(), 0.0);
+        for (i, &s) in sigma.iter().enumerate() {
+            if s > floor {
+                let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a]).sum();
+                explained += d * d;
+                sigma_kept.push(s);
+                projected_kept.push(s.sqrt() * d);
+            }
+        }
+        let k = sh::num_coefficients(lmax);
+        let trace_penalty: f64 = (0..k).map(|j| regulariser.penalty(sh::degree(j))).sum();
+        // trace(AᵀWA) = Σ_i w_i Σ_j Y_j(u_i)² = Σ_i w_i k/(4π) by the addition theorem.
+        let trace_gram = sw.iter().map(|s| s * s).sum::<f64>() * k as f64 / four_pi;
+        Ok(Spectrum {
+            sigma: sigma_kept,
+            projected: projected_kept,
+            rss_floor: (base - explained).max(0.0),
+            unpenalised,
+            points: n,
             nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
         })
     }
@@ -317,7 +426,8 @@ fn golden_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
 }
 
 /// Choose ν for the degree-`lmax` fit of an assembled system by `criterion`, recording the
-/// criterion on `grid_points` log-spaced values of ν.
+/// criterion on `grid_points` log-spaced values of ν. The spectrum comes from the kernel
+/// form when there are fewer points than coefficients, else from `AᵀWA`.
 pub fn choose_nu(
     system: &NormalEquations,
     samples: &Samples<'_>,
@@ -329,7 +439,11 @@ pub fn choose_nu(
     if grid_points < 5 {
         return Err(ShrsError::param("grid_points", format!("{grid_points}: the nu search needs at least 5 points")));
     }
-    let spectrum = Spectrum::new(system, samples, lmax, regulariser)?;
+    let spectrum = if system.effective_points() < sh::num_coefficients(lmax) {
+        Spectrum::from_kernel(samples, lmax, regulariser)?
+    } else {
+        Spectrum::new(system, samples, lmax, regulariser)?
+    };
     let (lo, hi) = spectrum.nu_range();
     let nus = log_grid(lo, hi, grid_points);
     let (nu, scores) = match criterion {
@@ -426,6 +540,32 @@ mod tests {
                 assert!((spectrum.dof(1e-14) - 49.0).abs() < 1e-3);
                 let floor = if regulariser == Regulariser::LaplaceBeltrami { 1.0 } else { 0.0 };
                 assert!((spectrum.dof(1e14) - floor).abs() < 1e-3);
+            }
+        }
+    }
+
+    /// The kernel form must give the primal form's scores, with fewer and with more points
+    /// than coefficients.
+    #[test]
+    fn kernel_form_matches_the_primal_form() {
+        for (n, lmax) in [(70usize, 10usize), (400, 8)] {
+            let (theta, phi) = directions(n);
+            let radii: Vec<f64> = theta.iter().zip(&phi).map(|(t, p)| 1.5 + 0.2 * (2.0 * t).cos() + 0.1 * (3.0 * p).sin() * t.sin()).collect();
+            let weights: Vec<f64> = (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 + (i % 4) as f64 * 0.25 }).collect();
+            for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
+                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: Some(&weights) };
+                let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
+                let primal = Spectrum::new(&system, &samples, lmax, regulariser).unwrap();
+                let kernel = Spectrum::from_kernel(&samples, lmax, regulariser).unwrap();
+                assert!((primal.nu_scale() - kernel.nu_scale()).abs() < 1e-10 * primal.nu_scale());
+                for nu in [1e-5, 1e-3, 0.1, 10.0] {
+                    // Absolute slack for round-off in RSS(0) = ‖b‖² − Σ…, relative to ‖b‖².
+                    let slack = 1e-11 * weighted_norm_squared(&samples);
+                    let close = |a: f64, b: f64, what: &str| assert!((a - b).abs() <= 1e-7 * a.abs() + slack, "{what} {a} vs {b} (n {n}, nu {nu})");
+                    close(primal.rss(nu), kernel.rss(nu), "rss");
+                    close(primal.penalty_squared(nu), kernel.penalty_squared(nu), "penalty");
+                    close(primal.dof(nu), kernel.dof(nu), "dof");
+                }
             }
         }
     }
