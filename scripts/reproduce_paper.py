@@ -119,17 +119,25 @@ def main() -> None:
     falls = all(np.all(np.diff(lsq[n]) <= 0) for n in MESHES)
     falls_reg = all(np.all(np.diff(sweeps[n].msd, axis=0) <= 1e-12) for n in MESHES)
     rises = all(np.all(np.diff(sweeps[n].msd, axis=1) >= -1e-12) for n in MESHES)
+    high = [i for i, l in enumerate(t2_lmax) if l >= 60]
+    rises_high = all(np.all(np.diff(sweeps[n].msd[high], axis=1) >= -1e-12) for n in MESHES)
     doc += ["### Trends", "",
             f"- msd falls as lmax rises at ν = 0 on every mesh: **{'yes' if falls else 'no'}** (the paper: yes).",
             f"- msd falls as lmax rises at every fixed ν > 0 on every mesh: **{'yes' if falls_reg else 'no'}** (the paper: yes).",
             f"- msd rises with ν at every lmax on every mesh: **{'yes' if rises else 'no'}** (the paper: yes, "
-            "except ties at lmax 10).",
+            "except ties at lmax 10). At lmax ≥ 60 on every mesh: "
+            f"**{'yes' if rises_high else 'no'}**. Where it does not rise, a little smoothing lowers the *mean absolute* "
+            "residual that msd measures: least squares minimises the squared residual, which a few large residuals "
+            "(spikes, the open neck) dominate, so a penalty that calms them can lower the mean of the rest.",
             "- As in the paper, ν matters little at lmax 10 (the series cannot resolve what the penalty removes) "
             "and more as lmax grows; at high lmax the msd is set by ν rather than by lmax.",
-            "- Absolute values differ from the paper's because the meshes, their units and vertex counts differ. "
-            "The raw ν is tied to all three (see below), so the same raw ν smooths these meshes by different amounts; "
-            "the meshes in millimetres (`tutte`, `decimated-max`) have radii ~100× larger, which makes the "
-            "data term ~10⁴× larger relative to the penalty, so ν of 1e-4 barely regularises them.", ""]
+            "- Absolute values differ from the paper's because the meshes, their units and vertex counts differ "
+            "(`tutte` and `decimated-max` are in millimetres, like the paper's; the others in units of about a head). "
+            "msd/diag compares across units: ours at lmax 60 is 0.06–0.4% of the diagonal.",
+            "- The same raw ν smooths meshes with different vertex counts differently: the data term grows with n, "
+            "the penalty does not (units cancel, see below). `tutte` (1,267 vertices, near the paper's 1,693) reacts "
+            "to ν most like the paper's Mannequin; the 11,703-vertex `vhacd` mannequin needs ~10× larger ν for the "
+            "same effect.", ""]
 
     # ---------------- nu scale and automatic nu
     auto_rows = []
@@ -148,8 +156,9 @@ def main() -> None:
         print(f"{name}: automatic nu done ({time.perf_counter() - started:.0f} s)", flush=True)
     doc += ["## ν, raw and scale-free", "",
             "The API takes the **raw** ν of `(AᵀWA + νR)x = AᵀWb`, as the paper does: orthonormal basis, radii in mesh "
-            "units, unweighted (or area weights normalised to mean 1), `R = diag(l²(l+1)²)`. Raw ν therefore scales "
-            "with the square of the mesh's units and with its vertex count. A scale-free form is "
+            "units, unweighted (or area weights normalised to mean 1), `R = diag(l²(l+1)²)`. Both terms scale with the "
+            "square of the mesh's units, so ν does not depend on units; but `AᵀA` grows with the vertex count n "
+            "(`trace(AᵀA) = n·k/4π`) while `R` does not, and `trace R` grows like lmax⁶. A scale-free form is "
             "`ν·trace(R)/trace(AᵀWA)`; `SHFit.nu_scale = trace(AᵀWA)/trace(R)` (set by the automatic rules), so the "
             "scale-free value is `fit.nu / fit.nu_scale`.", "",
             "## Automatic ν", "",
