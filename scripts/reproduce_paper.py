@@ -172,7 +172,9 @@ def main() -> None:
             "on tutte at lmax 40 (1,267 vertices for 1,681 coefficients: GCV ν ≈ 50× the held-out optimum; exact "
             "leave-one-out agrees with GCV there, so it is the criterion, not the eigen shortcut) nor at lmax 60 on "
             "matthew and vhacd mannequin (n/k = 1.8 and 3.1): GCV oversmooths when the vertices barely determine the "
-            "coefficients. Those cases are strict expected failures in the tests.", ""]
+            "coefficients. Those cases are strict expected failures in the tests.", "",
+            "The L-curve corner is less reliable: where the curve has two corners it can take the interpolating one "
+            "(ν ≈ 0 on tutte at lmax 60) or the heavily smoothed one (dof 43 on vhacd at lmax 60). Prefer GCV.", ""]
 
     # ---------------- area weights and spikes
     spike_rows = []
@@ -249,7 +251,7 @@ def benchmark_nu(meshes_dir: Path):
             rows.append([name, len(mesh.vertices), l, route, f"{t2 - t1:.2f}", f"{t1 - t0:.2f}", f"{(t1 - t0) / (t2 - t1):.2f}"])
             print(rows[-1], flush=True)
     return ["## Automatic ν: cost of a 30-point search", "",
-            "Measured by `scripts/reproduce_paper.py --bench-only` in one run (wall time on the 2 shared cores, so "
+            "Measured by `scripts/reproduce_paper.py` (alone: `--bench-only`) in one run (wall time on the 2 shared cores, so "
             "noisy): one fit at a fixed ν against `nu=\"gcv\"` (assembly, Schur complement, one symmetric "
             "eigendecomposition — of the k×k standard-form matrix, or of the n×n kernel matrix when n < k — 30-point "
             "scoring plus refinement, final solve). The issue's bound is a ratio ≤ 5.", "",
