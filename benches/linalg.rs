@@ -49,6 +49,11 @@ fn main() {
         };
         let parallel = faer_time(threads);
         let serial = faer_time(1);
+        if k > 7000 {
+            // nalgebra's unblocked O(k³) loop takes minutes here; faer's figure alone is shown.
+            println!("| {k} | {parallel:.3} | {serial:.3} | (not run) | |");
+            continue;
+        }
         let runs = if k > 6000 { 1 } else { 3 };
         let nalgebra_time = median(
             (0..runs)

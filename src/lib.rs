@@ -26,10 +26,12 @@
 #![warn(missing_docs)]
 
 pub mod coverage;
+pub mod distance;
 pub mod error;
 pub mod fit;
 pub mod geometry;
 pub mod memory;
+pub mod nu_select;
 pub mod parallel;
 pub mod quality;
 pub mod remesh;

@@ -13,6 +13,7 @@ from . import _core
 from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
 from ._spherical_map import SphericalMap, spherical_map
 from ._io import load, save_mesh
+from ._quality import QualityReport, StarShapedness, quality, star_shapedness
 from ._sweep import SweepResult, sweep
 from .batch import BatchResult, BatchSummary, fit_many, run_batch
 from .demo import demo_mesh, run_demo
@@ -80,7 +81,7 @@ def demo(outdir=None, **options):
 
 
 __all__ = [
-    "SHFit", "SweepResult", "BatchResult", "BatchSummary", "fit_many", "run_batch", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
+    "SHFit", "SweepResult", "QualityReport", "StarShapedness", "quality", "star_shapedness", "BatchResult", "BatchSummary", "fit_many", "run_batch", "fit", "remesh", "inpaint", "sweep", "load", "save_mesh",
     "SphericalMap", "spherical_map", "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "BatchError", "StarShapeWarning",

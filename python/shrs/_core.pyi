@@ -22,6 +22,7 @@ __all__ = [
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
     "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
     "spherical_map", "area_distortion", "flipped_faces", "locate_on_sphere",
+    "fit_auto_nu", "closest_points", "ray_crossings",
 ]
 
 MAX_LMAX: int
@@ -102,3 +103,16 @@ def flipped_faces(sphere: _F2, faces: _I2) -> int: ...
 
 # (m,) index of the spherical-mesh face containing each query direction.
 def locate_on_sphere(sphere: _F2, faces: _I2, queries: _F2) -> _I1: ...
+
+# A radial fit with nu chosen by "gcv" or "lcurve": the fit_directions keys plus nu, nus,
+# scores, dof and nu_scale.
+def fit_auto_nu(
+    theta: _F1, phi: _F1, radii: _F1, lmax: int, regulariser: str, criterion: str,
+    grid_points: int = 30, weights: Optional[_F1] = None,
+) -> Dict[str, Any]: ...
+
+# (distances (Q,), face indices (Q,) int64, closest points (Q, 3)) on a triangle mesh.
+def closest_points(vertices: _F2, faces: _I2, queries: _F2) -> Tuple[_F1, _I1, _F2]: ...
+
+# (D,) uint32 surface crossings of the ray from origin along each direction.
+def ray_crossings(vertices: _F2, faces: _I2, origin: _Point, directions: _F2) -> npt.NDArray[np.uint32]: ...

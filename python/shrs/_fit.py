@@ -14,7 +14,7 @@ import numpy as np
 
 from . import _core
 from ._io import PathLike, atomic_path, load
-from ._quality import warn_mesh_defects
+from ._defects import warn_mesh_defects
 from .errors import (
     MeshError,
     NotStarShapedError,
@@ -25,6 +25,8 @@ from .errors import (
 
 REGULARISERS = ("laplace-beltrami", "identity", "none")
 STAR_CHECKS = ("warn", "error", "ignore")
+#: Rules that choose ν automatically (``fit(..., nu="gcv")``).
+NU_RULES = ("gcv", "lcurve")
 #: Flipped-area share above which a mesh counts as "not star-shaped" for warnings (0.1%).
 STAR_TOLERANCE = 0.001
 _FORMAT_VERSION = 1
@@ -57,6 +59,15 @@ def check_nu(nu: Any) -> float:
     if not np.isfinite(nu) or nu < 0:
         raise ParameterError(f"nu must be finite and >= 0, got {nu}")
     return nu
+
+
+def check_nu_or_rule(nu: Any):
+    """Return ``(ν, None)`` for a number or ``(None, rule)`` for ``"gcv"``/``"lcurve"``."""
+    if isinstance(nu, str):
+        if nu not in NU_RULES:
+            raise ParameterError(f'nu must be a number >= 0, "gcv" or "lcurve", got {nu!r}')
+        return None, nu
+    return check_nu(nu), None
 
 
 def check_regulariser(regulariser: Any) -> str:
@@ -181,7 +192,16 @@ class SHFit:
     lmax : int
         Highest degree.
     nu : float
-        Regularisation weight ν.
+        Regularisation weight ν (the chosen one when a rule picked it).
+    nu_rule : str
+        ``"fixed"`` when ν was given, else the rule that chose it (``"gcv"``, ``"lcurve"``).
+    nu_grid, nu_scores : (g,) float ndarray
+        The rule's curve: the ν values it scored (log-spaced) and its score at each (GCV
+        score, or L-curve curvature); empty for a fixed ν.
+    dof : float
+        Effective degrees of freedom ``trace H`` at the chosen ν; NaN for a fixed ν.
+    nu_scale : float
+        ``trace(AᵀWA) / trace(R)``; ``nu / nu_scale`` is the scale-free ν (NaN for a fixed ν).
     regulariser : str
         ``"laplace-beltrami"``, ``"identity"`` or ``"none"``.
     centre : (3,) float ndarray
@@ -203,6 +223,9 @@ class SHFit:
     radial_fold_fraction, radial_fold_area_fraction : float
         Share of input faces (by count, by area) that turn their back on the centre; 0 for
         a star-shaped mesh, NaN for a point set.
+    ray_multi_crossing_fraction : float
+        Share of 2,000 rays from the centre that cross the input surface more than once
+        (NaN for a point set or with ``star_check="ignore"``).
     solver : str
         The route that solved the system.
     method : str
@@ -227,18 +250,25 @@ class SHFit:
         The input mesh's metadata, if any.
     """
 
-    _ARRAYS = ("coefficients", "centre", "residuals", "signed_residuals", "theta", "phi", "radii")
+    _ARRAYS = ("coefficients", "centre", "residuals", "signed_residuals", "theta", "phi", "radii",
+               "nu_grid", "nu_scores")
     _SCALARS = (
         "lmax", "nu", "regulariser", "msd", "xsd", "weights", "condition_estimate",
         "radial_fold_fraction", "radial_fold_area_fraction", "solver", "method", "seconds",
+        "nu_rule", "dof", "nu_scale", "ray_multi_crossing_fraction",
     )
     # Spherical-map fields, optional in files so older fits still load.
     _MAP_ARRAYS = {"points": (0, 3), "map_points": (0, 3), "map_faces": (0, 3)}
     _MAP_SCALARS = {"method_reason": "requested", "map_original_faces": 0}
 
+    #: Fields added after format 1 files were first written, with the value old files imply.
+    _DEFAULTS = {"nu_grid": np.zeros(0), "nu_scores": np.zeros(0), "nu_rule": "fixed",
+                 "dof": float("nan"), "nu_scale": float("nan"),
+                 "ray_multi_crossing_fraction": float("nan")}
+
     def __init__(self, **fields: Any):
         for name in self._ARRAYS + self._SCALARS + ("faces", "metadata", "spherical_map"):
-            setattr(self, name, fields.get(name))
+            setattr(self, name, fields.get(name, self._DEFAULTS.get(name)))
         for name, shape in self._MAP_ARRAYS.items():
             setattr(self, name, fields.get(name, np.zeros(shape)))
         for name, default in self._MAP_SCALARS.items():
@@ -376,6 +406,7 @@ class SHFit:
             )
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = radius
+        mesh.vertex_attributes["signed_radius"] = signed
         from .coverage import remesh_attributes
 
         mesh.vertex_attributes.update(remesh_attributes(self, directions))
@@ -535,10 +566,12 @@ class SHFit:
                 version = int(data["format_version"])
                 if version > _FORMAT_VERSION:
                     raise MeshFileError(f"{path}: written by a newer shrs (format {version})")
-                fields = {name: np.array(data[name]) for name in cls._ARRAYS}
+                present = [name for name in cls._ARRAYS + cls._SCALARS
+                           if name in data.files or name not in cls._DEFAULTS]
+                fields = {name: np.array(data[name]) for name in cls._ARRAYS if name in present}
                 for name in cls._SCALARS:
-                    value = data[name].item()
-                    fields[name] = value
+                    if name in present:
+                        fields[name] = data[name].item()
                 fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
                 fields["metadata"] = json.loads(str(data["metadata_json"]))
                 for name in cls._MAP_ARRAYS:
@@ -560,7 +593,7 @@ class SHFit:
 def fit(
     mesh: Any,
     lmax: int,
-    nu: float = 0.0,
+    nu: Union[float, str] = 0.0,
     regulariser: str = "laplace-beltrami",
     centre: Union[str, Sequence[float]] = "centroid",
     weights: Any = None,
@@ -578,9 +611,12 @@ def fit(
         The surface: a mesh, a mesh file, or points.
     lmax : int
         Highest degree, ``>= 0``; ``k = (lmax + 1)²`` coefficients.
-    nu : float, default 0.0
+    nu : float or {"gcv", "lcurve"}, default 0.0
         Regularisation weight ``ν >= 0``; 0 is ordinary least squares. It applies to the
-        orthonormal basis and the mesh's own units, as in the paper.
+        orthonormal basis and the mesh's own units, as in the paper (divide by
+        ``SHFit.nu_scale`` for a scale-free value). ``"gcv"`` chooses ν by generalised
+        cross-validation, ``"lcurve"`` at the L-curve's corner; both score 30 log-spaced
+        ν from one eigendecomposition, refine, and record the curve in the result.
     regulariser : {"laplace-beltrami", "identity", "none"}
         ``R = diag(l²(l+1)²)``, ``R = I``, or no penalty.
     centre : {"centroid", "area"} or (3,) array_like of float
@@ -618,10 +654,12 @@ def fit(
         The normal matrix would not fit in memory.
     """
     lmax = check_lmax(lmax)
-    nu = check_nu(nu)
+    nu, nu_rule = check_nu_or_rule(nu)
     regulariser = check_regulariser(regulariser)
     if not isinstance(solver, str):
         raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
+    if nu_rule is not None and regulariser == "none":
+        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
     if star_check not in STAR_CHECKS:
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
@@ -636,6 +674,10 @@ def fit(
             fold_area = _core.radial_folds(vertices, faces, centre_point)[1]
         method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
         if method == "spherical-map":
+            if nu_rule is not None:
+                raise ParameterError(
+                    f'nu="{nu_rule}" is implemented for radial fits only; give the spherical-map fit a number'
+                )
             return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre,
                                       point_weights, weights_kind, reason, solver)
     else:
@@ -644,13 +686,24 @@ def fit(
     centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
-    fold_fraction, fold_area = (float("nan"), float("nan"))
+    fold_fraction, fold_area, multi_crossing = (float("nan"), float("nan"), float("nan"))
     if faces is not None:
         fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
-        _check_star(fold_fraction, fold_area, star_check)
-    result = _core.fit_directions(
-        theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights, solver
-    )
+        if star_check != "ignore":
+            from ._quality import _star_arrays
+
+            multi_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
+        _check_star(fold_fraction, fold_area, star_check, multi_crossing)
+    if nu_rule is None:
+        result = _core.fit_directions(
+            theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights, solver
+        )
+        search = {"nu_rule": "fixed"}
+    else:
+        result = _core.fit_auto_nu(theta, phi, radii, lmax, regulariser, nu_rule, 30, point_weights)
+        nu = float(result["nu"])
+        search = {"nu_rule": nu_rule, "nu_grid": result["nus"], "nu_scores": result["scores"],
+                  "dof": float(result["dof"]), "nu_scale": float(result["nu_scale"])}
     seconds = time.perf_counter() - start
     signed = result["residuals"][:, 0]
     metadata = dict(getattr(source_mesh, "metadata", {}) or {})
@@ -672,11 +725,13 @@ def fit(
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float(fold_fraction),
         radial_fold_area_fraction=float(fold_area),
-        solver=result["solver"],
+        ray_multi_crossing_fraction=float(multi_crossing),
+        solver=result.get("solver", "normal-equations"),
         method="radial",
         method_reason=reason,
         seconds=seconds,
         metadata=metadata,
+        **search,
     )
 
 
@@ -726,13 +781,17 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
     )
 
 
-def _check_star(fold_fraction: float, fold_area: float, star_check: str) -> None:
-    if star_check == "ignore" or fold_area <= STAR_TOLERANCE:
+def _check_star(fold_fraction: float, fold_area: float, star_check: str,
+                multi_crossing: float = float("nan")) -> None:
+    crossing_bad = bool(multi_crossing > STAR_TOLERANCE)
+    if star_check == "ignore" or (fold_area <= STAR_TOLERANCE and not crossing_bad):
         return
+    rays = "" if np.isnan(multi_crossing) else (
+        f"; {100 * multi_crossing:.2f}% of 2000 rays from the centre cross the surface more than once")
     message = (
         f"the mesh is not star-shaped about its centre: {100 * fold_fraction:.2f}% of its faces "
-        f"({100 * fold_area:.2f}% of its area) face away from the centre, so rays from the centre "
-        "cross the surface more than once there and the radial fit folds"
+        f"({100 * fold_area:.2f}% of its area) face away from the centre{rays}, so the radial "
+        "function is multivalued there and the radial fit folds"
     )
     if star_check == "error":
         raise NotStarShapedError(message + '; pass star_check="warn" to fit anyway')

@@ -20,6 +20,8 @@ use crate::{geometry, memory, parallel, sh, sphere};
 mod reliability;
 mod coverage;
 mod spherical_map;
+mod distance;
+mod nu_select;
 
 pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
@@ -330,5 +332,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     reliability::register(m)?;
     coverage::register(m)?;
     spherical_map::register(m)?;
+    nu_select::register(m)?;
+    distance::register(m)?;
     Ok(())
 }
