@@ -40,7 +40,7 @@ fn main() {
                     .map(|_| {
                         let m = faer::MatRef::from_column_major_slice(&data, k, k).to_owned();
                         let t = Instant::now();
-                        let l = shrs::parallel::install(|| shrs::fit::cholesky(m, k)).unwrap();
+                        let l = shrs::fit::cholesky(m, k, &shrs::fit::never).unwrap();
                         std::hint::black_box(&l);
                         t.elapsed().as_secs_f64()
                     })

@@ -340,6 +340,12 @@ impl NormalEquations {
     /// Solve for degree `options.lmax ≤ self.lmax()`; returns row-major `k × ncomp`
     /// coefficients.
     pub fn solve(&self, options: &FitOptions) -> Result<Solution> {
+        self.solve_interruptible(options, &never)
+    }
+
+    /// [`NormalEquations::solve`], polling `interrupt` between the Cholesky factorisation's
+    /// panels (so Ctrl-C is heard within about a second even at high degree).
+    pub fn solve_interruptible(&self, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Solution> {
         options.validate()?;
         let lmax = options.lmax;
         if lmax > self.lmax {
@@ -350,31 +356,16 @@ impl NormalEquations {
             let max_lmax = ((self.effective_points as f64).sqrt().floor() as usize).saturating_sub(1);
             return Err(ShrsError::Underdetermined { n: self.effective_points, k, lmax, max_lmax });
         }
-        parallel::install(|| {
-            let mut system = self.gram.as_ref().submatrix(0, 0, k, k).to_owned();
-            if options.is_regularised() {
-                for j in 0..k {
-                    system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
-                }
-            }
-            let l = cholesky(system, k)?;
-            let mut x = self.rhs.as_ref().subrows(0, k).to_owned();
-            let par = parallel::faer_par();
-            faer::linalg::cholesky::llt::solve::solve_in_place_with_conj(
-                l.as_ref(),
-                faer::Conj::No,
-                x.as_mut(),
-                par,
-                faer::dyn_stack::MemStack::new(&mut faer::dyn_stack::MemBuffer::new(
-                    faer::linalg::cholesky::llt::solve::solve_in_place_scratch::<f64>(k, self.ncomp, par),
-                )),
-            );
-            let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        let mut system = self.gram.as_ref().submatrix(0, 0, k, k).to_owned();
+        if options.is_regularised() {
             for j in 0..k {
-                let d = l[(j, j)];
-                lo = lo.min(d);
-                hi = hi.max(d);
+                system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
             }
+        }
+        let l = cholesky(system, k, interrupt)?;
+        parallel::install(|| {
+            let mut x = self.rhs.as_ref().subrows(0, k).to_owned();
+            crate::routes::cholesky_solve_in_place(&l, x.as_mut(), parallel::faer_par());
             let mut coefficients = vec![0.0; k * self.ncomp];
             for j in 0..k {
                 for c in 0..self.ncomp {
@@ -384,30 +375,85 @@ impl NormalEquations {
             if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / self.ncomp });
             }
-            Ok(Solution { coefficients, condition_estimate: (hi / lo).powi(2) })
+            Ok(Solution { coefficients, condition_estimate: crate::routes::condition_estimate(&l) })
         })
     }
 }
 
-/// The lower Cholesky factor of an SPD matrix (lower triangle read), in place, with the
-/// pool's parallelism; a failing pivot is reported with its coefficient index and degree.
-pub fn cholesky(mut matrix: Mat<f64>, k: usize) -> Result<Mat<f64>> {
-    let par = parallel::faer_par();
-    let mut buffer = faer::dyn_stack::MemBuffer::new(
-        faer::linalg::cholesky::llt::factor::cholesky_in_place_scratch::<f64>(k, par, Default::default()),
-    );
-    faer::linalg::cholesky::llt::factor::cholesky_in_place(
-        matrix.as_mut(),
-        Default::default(),
-        par,
-        faer::dyn_stack::MemStack::new(&mut buffer),
-        Default::default(),
-    )
-    .map_err(|e| match e {
-        faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => {
-            ShrsError::NotPositiveDefinite { pivot: index, degree: sh::degree(index), k }
+/// Columns per panel of the blocked Cholesky factorisation.
+const CHOLESKY_PANEL: usize = 256;
+/// Columns of the trailing update done between two interrupt polls: at k = 22,801
+/// (lmax 150) one chunk is about 2.7·10¹⁰ flops, well under a second here.
+const CHOLESKY_CHUNK: usize = 2048;
+
+/// The lower Cholesky factor of an SPD matrix (lower triangle read; the strict upper
+/// triangle is left as it was), with the pool's parallelism.
+///
+/// Right-looking and blocked: each panel's diagonal block is factorised by faer, the panel
+/// below it by a triangular solve, and the trailing matrix updated by faer's matrix products
+/// in column chunks. The loop runs on the caller's thread and polls `interrupt` between
+/// steps. A failing pivot is reported with its coefficient index and degree.
+pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Result<Mat<f64>> {
+    use faer::reborrow::IntoConst;
+    let n = matrix.nrows();
+    let mut start = 0;
+    while start < n {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
         }
-    })?;
+        let width = CHOLESKY_PANEL.min(n - start);
+        let below = n - start - width;
+        parallel::install(|| {
+            let par = parallel::faer_par();
+            crate::routes::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par).map_err(
+                |index| ShrsError::NotPositiveDefinite { pivot: start + index, degree: sh::degree(start + index), k },
+            )?;
+            if below > 0 {
+                let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
+                let diagonal = top.into_const().submatrix(start, start, width, width);
+                faer::linalg::triangular_solve::solve_lower_triangular_in_place(
+                    diagonal,
+                    bottom.submatrix_mut(0, start, below, width).transpose_mut(),
+                    par,
+                );
+            }
+            Ok(())
+        })?;
+        for offset in (0..below).step_by(CHOLESKY_CHUNK) {
+            if interrupt() {
+                return Err(ShrsError::Interrupted);
+            }
+            let chunk = CHOLESKY_CHUNK.min(below - offset);
+            parallel::install(|| {
+                let par = parallel::faer_par();
+                let (left, right) = matrix.as_mut().split_at_col_mut(start + width);
+                let panel = left.into_const().submatrix(start + width, start, below, width);
+                let target = right.submatrix_mut(start + width + offset, offset, below - offset, chunk);
+                let (diagonal, under) = target.split_at_row_mut(chunk);
+                let columns = panel.subrows(offset, chunk);
+                triangular::matmul(
+                    diagonal,
+                    BlockStructure::TriangularLower,
+                    Accum::Add,
+                    columns,
+                    BlockStructure::Rectangular,
+                    columns.transpose(),
+                    BlockStructure::Rectangular,
+                    -1.0,
+                    par,
+                );
+                faer::linalg::matmul::matmul(
+                    under,
+                    Accum::Add,
+                    panel.subrows(offset + chunk, below - offset - chunk),
+                    columns.transpose(),
+                    -1.0,
+                    par,
+                );
+            });
+        }
+        start += width;
+    }
     Ok(matrix)
 }
 
@@ -551,7 +597,7 @@ pub fn sweep(
                 return Err(ShrsError::Interrupted);
             }
             let options = FitOptions { lmax, nu, regulariser };
-            let solution = system.solve(&options)?;
+            let solution = system.solve_interruptible(&options, interrupt)?;
             let fit = finish(samples, &options, solution, interrupt)?;
             msd.push(fit.msd);
             xsd.push(fit.xsd);
@@ -607,5 +653,54 @@ mod tests {
         let samples = Samples::radial(&theta, &phi, &radii);
         let err = fit(&samples, &FitOptions { lmax: 3, nu: 0.0, regulariser: Regulariser::None }, &|| true).unwrap_err();
         assert_eq!(err, ShrsError::Interrupted);
+    }
+}
+
+#[cfg(test)]
+mod cholesky_tests {
+    use super::*;
+
+    fn spd(n: usize, shift: f64) -> Mat<f64> {
+        let a = Mat::<f64>::from_fn(n + 5, n, |i, j| (((i * 7919 + j * 104729) % 1009) as f64 / 1009.0) - 0.5);
+        let mut g = a.transpose() * &a;
+        for j in 0..n {
+            g[(j, j)] += shift;
+        }
+        g
+    }
+
+    #[test]
+    fn blocked_factor_matches_faer_across_panels_and_chunks() {
+        let n = CHOLESKY_PANEL + CHOLESKY_CHUNK + 77;
+        let g = spd(n, 1.0);
+        let ours = cholesky(g.clone(), n, &never).unwrap();
+        let mut reference = g.clone();
+        crate::routes::cholesky_in_place(reference.as_mut(), faer::Par::Seq).unwrap();
+        let mut worst = 0.0f64;
+        for j in 0..n {
+            for i in j..n {
+                worst = worst.max((ours[(i, j)] - reference[(i, j)]).abs());
+            }
+        }
+        assert!(worst < 1e-9, "largest difference {worst}");
+    }
+
+    #[test]
+    fn a_bad_pivot_in_a_later_panel_is_named() {
+        let n = 3 * CHOLESKY_PANEL;
+        let mut g = Mat::<f64>::identity(n, n);
+        let bad = CHOLESKY_PANEL + 40;
+        g[(bad, bad)] = -1.0;
+        let err = cholesky(g, n, &never).unwrap_err();
+        assert_eq!(err, ShrsError::NotPositiveDefinite { pivot: bad, degree: sh::degree(bad), k: n });
+    }
+
+    #[test]
+    fn the_factorisation_stops_when_interrupted() {
+        let n = 4 * CHOLESKY_PANEL;
+        let polls = std::sync::atomic::AtomicUsize::new(0);
+        let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 3;
+        assert_eq!(cholesky(spd(n, 1.0), n, &interrupt).unwrap_err(), ShrsError::Interrupted);
+        assert_eq!(polls.load(std::sync::atomic::Ordering::Relaxed), 4);
     }
 }

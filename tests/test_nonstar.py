@@ -135,7 +135,7 @@ def test_auto_picks_radial_for_a_star_shaped_mesh_and_the_map_otherwise():
     star = shrs.fit(load("igltut__bumpy.off"), 8, 1e-4, method="auto")
     assert star.method == "radial" and star.method_reason.startswith("auto: star-shaped")
     with warnings.catch_warnings():
-        warnings.simplefilter("error")  # the map path must not warn about star-shapedness
+        warnings.simplefilter("error", shrs.StarShapeWarning)  # the map path must not warn about star-shapedness
         spot = shrs.fit(load("common3d__spot.obj"), 8, 1e-4, method="auto")
     assert spot.method == "spherical-map" and "not star-shaped" in spot.method_reason
     assert shrs.fit(load("common3d__spot.obj"), 4, 1e-4, method="spherical-map").method_reason == "requested"

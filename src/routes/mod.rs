@@ -185,10 +185,10 @@ pub fn solve(
 ) -> Result<Solution> {
     match route {
         Route::NormalEquations => {
-            NormalEquations::assemble(samples, options.lmax, interrupt)?.solve(options)
+            NormalEquations::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
         }
         Route::GramFromMoments => {
-            moments::assemble(samples, options.lmax, interrupt)?.solve(options)
+            moments::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
         }
         Route::KernelForm => kernel::solve(samples, options, interrupt),
     }
