@@ -81,11 +81,23 @@ class QualityReport:
     bbox_diagonal: float
 
     def to_dict(self) -> dict:
-        """Plain nested dict (JSON-ready)."""
+        """The report as plain nested dicts.
+
+        Returns
+        -------
+        dict
+            JSON-ready: every field, with the distance summaries as dicts.
+        """
         return asdict(self)
 
     def summary(self) -> str:
-        """A few human-readable lines."""
+        """The report as a few human-readable lines.
+
+        Returns
+        -------
+        str
+            Distances both ways, crumpled share, triangle quality and topology.
+        """
         f, r = self.forward, self.reverse
         lines = [
             f"distance remesh->original / diag: mean {f.mean:.3g}  p95 {f.p95:.3g}  max {f.max:.3g}",
