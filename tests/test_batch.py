@@ -189,7 +189,8 @@ def test_run_batch_outputs(inputs, tmp_path, fmt):
         assert results["radial_fold_area_fraction"][row] == pytest.approx(direct.radial_fold_area_fraction, abs=1e-15)
         assert results["vertices"][row] == len(direct.radii)
         values = np.array([coefficients[c][i] for c in batch.aics_columns(LMAX)], dtype=float)
-        np.testing.assert_allclose(batch.from_aics_row(values, LMAX), direct.coefficients, rtol=1e-12, atol=1e-15)
+        # direct is a fresh fit: its sums may round differently across threads (~1e-15 of c00).
+        np.testing.assert_allclose(batch.from_aics_row(values, LMAX), direct.coefficients, rtol=1e-12, atol=1e-14)
         remeshed = trimesh.load(out / results["mesh_file"][row], process=False)
         assert len(remeshed.vertices) == 162
 
