@@ -119,7 +119,11 @@ def test_save_and_load_round_trip_every_field(tmp_path):
     for name in shrs.SHFit._ARRAYS:
         np.testing.assert_array_equal(getattr(back, name), getattr(fit, name))
     for name in shrs.SHFit._SCALARS:
-        assert getattr(back, name) == getattr(fit, name), name
+        want = getattr(fit, name)
+        if isinstance(want, float) and np.isnan(want):
+            assert np.isnan(getattr(back, name)), name
+        else:
+            assert getattr(back, name) == want, name
     np.testing.assert_array_equal(back.faces, fit.faces)
     assert back.metadata["file_path"] == fit.metadata["file_path"]
     theta, phi = fibonacci_directions(40, jitter=0.2)
