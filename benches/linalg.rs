@@ -29,8 +29,8 @@ fn median(mut runs: Vec<f64>) -> f64 {
 
 fn main() {
     let threads = rayon::current_num_threads();
-    println!("| k | faer, {threads} threads (s) | faer, 1 thread (s) | nalgebra (s) | nalgebra / faer |");
-    println!("|---|---|---|---|---|");
+    println!("| k | shrs blocked (faer), {threads} threads (s) | faer's own LLᵀ, {threads} threads (s) | shrs blocked, 1 thread (s) | nalgebra (s) | nalgebra / shrs |");
+    println!("|---|---|---|---|---|---|");
     for &k in &[1681usize, 3721, 6561, 10201] {
         let data = spd(k);
         let faer_time = |threads: usize| {
@@ -49,9 +49,22 @@ fn main() {
         };
         let parallel = faer_time(threads);
         let serial = faer_time(1);
+        shrs::parallel::set_num_threads(threads).unwrap();
+        faer::set_global_parallelism(faer::Par::rayon(threads));
+        let native = median(
+            (0..3)
+                .map(|_| {
+                    let m = faer::MatRef::from_column_major_slice(&data, k, k).to_owned();
+                    let t = Instant::now();
+                    let llt = faer::linalg::solvers::Llt::new(m.as_ref(), faer::Side::Lower).unwrap();
+                    std::hint::black_box(&llt);
+                    t.elapsed().as_secs_f64()
+                })
+                .collect(),
+        );
         if k > 7000 {
             // nalgebra's unblocked O(k³) loop takes minutes here; faer's figure alone is shown.
-            println!("| {k} | {parallel:.3} | {serial:.3} | (not run) | |");
+            println!("| {k} | {parallel:.3} | {native:.3} | {serial:.3} | (not run) | |");
             continue;
         }
         let runs = if k > 6000 { 1 } else { 3 };
@@ -66,6 +79,6 @@ fn main() {
                 })
                 .collect(),
         );
-        println!("| {k} | {parallel:.3} | {serial:.3} | {nalgebra_time:.3} | {:.1}× |", nalgebra_time / parallel);
+        println!("| {k} | {parallel:.3} | {native:.3} | {serial:.3} | {nalgebra_time:.3} | {:.1}× |", nalgebra_time / parallel);
     }
 }
