@@ -246,6 +246,23 @@ def test_unreadable_file(tmp_path):
         path.chmod(0o600)
 
 
+def test_unreadable_file_even_as_root(tmp_path, monkeypatch):
+    """Root reads mode-0 files, so the refusal the OS would give is injected instead."""
+    import builtins
+
+    path = write_mesh(tmp_path / "locked.ply", ellipsoid())
+    real_open = builtins.open
+
+    def refusing_open(file, *args, **kwargs):
+        if str(file) == str(path):
+            raise PermissionError(13, "Permission denied", str(file))
+        return real_open(file, *args, **kwargs)
+
+    monkeypatch.setattr(builtins, "open", refusing_open)
+    with pytest.raises(MeshFileError, match="cannot read it .Permission denied"):
+        shrs.load(path)
+
+
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".off", ".stl"])
 def test_truncated_files(tmp_path, suffix):
     full = write_mesh(tmp_path / f"full{suffix}", ellipsoid())
