@@ -259,8 +259,6 @@ pub(crate) fn condition_estimate(factor: &Mat<f64>) -> f64 {
 
 #[cfg(test)]
 pub(crate) mod test_support {
-    use super::*;
-
     /// Jittered Fibonacci directions: irregular, but covering the sphere.
     pub fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
