@@ -42,7 +42,8 @@ def test_fit_prints_the_figures_and_writes_a_loadable_fit(bumpy, tmp_path):
         assert word in out.stdout
     saved = shrs.SHFit.load(tmp_path / "fit.npz")
     direct = shrs.fit(bumpy, 12, 1e-5)
-    np.testing.assert_allclose(saved.coefficients, direct.coefficients, rtol=1e-12)
+    # Two processes may sum in different thread orders: agreement to rounding of c00.
+    np.testing.assert_allclose(saved.coefficients, direct.coefficients, rtol=1e-12, atol=1e-13)
     js = run("fit", bumpy, "--lmax", 12, "--nu", 1e-5, "--json")
     report = json.loads(js.stdout)
     assert report["n"] == 1250 and report["k"] == 169
