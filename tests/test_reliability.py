@@ -275,13 +275,25 @@ def test_truncated_files(tmp_path, suffix):
         except MeshFileError as error:
             assert path.name in str(error)
         else:
-            # Text formats cut at a line boundary are still valid (smaller) meshes; then
-            # every face must be in range, which the fit re-checks.
+            # An OBJ (no declared counts) cut at a line boundary is still a valid, smaller
+            # mesh; then every face must be in range, which the fit re-checks.
             assert len(mesh.vertices) < 162 or len(mesh.faces) < 320
             try:
                 shrs.fit(mesh, 1, nu=1e-3, star_check="ignore")
             except ShrsError:
                 pass
+
+
+@pytest.mark.parametrize("suffix,export", [(".off", {}), (".ply", {"encoding": "ascii"})])
+def test_a_text_file_cut_inside_its_face_list_is_refused_not_shrunk(tmp_path, suffix, export):
+    full = tmp_path / f"full{suffix}"
+    ellipsoid().export(full, **export)
+    lines = full.read_text().splitlines()
+    cut = tmp_path / f"cut{suffix}"
+    cut.write_text("\n".join(lines[:-30]) + "\n")
+    assert len(shrs.load(full).faces) == 320
+    with pytest.raises(MeshFileError, match=r"cut\.\w+: the header declares 162 vertices and 320 faces.*290 faces"):
+        shrs.load(cut)
 
 
 @pytest.mark.parametrize("suffix", [".ply", ".obj", ".off", ".stl", ".glb"])

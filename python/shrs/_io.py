@@ -69,10 +69,68 @@ def load(path: PathLike, merge_vertices: bool = False):
     faces = np.asarray(loaded.faces)
     if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
         raise MeshError(f"{p}: faces must be triangles, got shape {faces.shape}")
+    _check_declared_counts(p, suffix, len(loaded.vertices), len(faces))
     if merge_vertices:
         loaded.merge_vertices()
     loaded.metadata["file_path"] = str(p.resolve())
     return loaded
+
+
+def _check_declared_counts(path: Path, suffix: str, vertices: int, faces: int) -> None:
+    # trimesh reads an OFF or ASCII PLY file cut off inside its face list without
+    # complaint and returns the faces it found; a fit of such a mesh would quietly
+    # have a hole. Both formats declare their counts in the header, so compare.
+    declared = _declared_counts(path, suffix)
+    if declared is None:
+        return
+    want_vertices, want_faces = declared
+    # Polygons are split into triangles on loading, so more faces than declared is fine.
+    if vertices != want_vertices or faces < want_faces:
+        raise MeshFileError(
+            f"{path}: the header declares {want_vertices} vertices and {want_faces} faces, "
+            f"but the file holds {vertices} vertices and {faces} faces; "
+            "it is truncated or corrupt: export it again"
+        )
+
+
+def _declared_counts(path: Path, suffix: str):
+    try:
+        with open(path, "rb") as handle:
+            head = handle.read(1 << 16)
+    except OSError:
+        return None
+    lines = head.decode("latin-1").splitlines()
+    if suffix == ".off":
+        words = []
+        for line in lines:
+            line = line.split("#", 1)[0].strip()
+            if not line:
+                continue
+            words.extend(line.split())
+            if len(words) >= 3:
+                break
+        if words and words[0].upper().endswith("OFF"):
+            words = words[1:]
+            if len(words) < 2:
+                # The header keyword and counts may share a line ("OFF 8 12 0") or not.
+                return None
+        try:
+            return int(words[0]), int(words[1])
+        except (IndexError, ValueError):
+            return None
+    if suffix == ".ply":
+        counts = {}
+        for line in lines:
+            parts = line.split()
+            if parts[:1] == ["element"] and len(parts) == 3 and parts[2].isdigit():
+                counts[parts[1]] = int(parts[2])
+            if parts[:1] == ["end_header"]:
+                break
+        else:
+            return None
+        if "vertex" in counts and "face" in counts:
+            return counts["vertex"], counts["face"]
+    return None
 
 
 @contextlib.contextmanager
