@@ -214,13 +214,13 @@ def main() -> None:
 
     # ---------------- figures
     head = loaded[MESHES[0]]
-    plot_residuals(shrs.fit(head, 40, star_check="ignore"), img / "paper-fig5-residuals.png",
+    plot_residuals(shrs.fit(head, 40, star_check="ignore"), img / "paper-fig5-residuals.png", force=True,
                    title="vhacd mannequin, lmax 40, nu 0: |residual|")
     for tag, nu in (("fig6-least-squares", 0.0), ("fig7-regularised", 1e-4)):
         remeshes = [shrs.fit(head, l, nu=nu, star_check="ignore").remesh(subdivisions=4) for l in (10, 20, 40)]
-        plot_meshes(remeshes, img / f"paper-{tag}.png", titles=[f"lmax {l}, nu {nu:g}" for l in (10, 20, 40)])
-    plot_sweep(sweeps[MESHES[0]], img / "paper-fig8-sweep-vhacd-mannequin.png", title="vhacd mannequin: msd and xsd")
-    plot_sweep(sweeps["vhacd__egea.off"], img / "paper-fig8-sweep-egea.png", title="egea: msd and xsd")
+        plot_meshes(remeshes, img / f"paper-{tag}.png", titles=[f"lmax {l}, nu {nu:g}" for l in (10, 20, 40)], force=True)
+    plot_sweep(sweeps[MESHES[0]], img / "paper-fig8-sweep-vhacd-mannequin.png", force=True, title="vhacd mannequin: msd and xsd")
+    plot_sweep(sweeps["vhacd__egea.off"], img / "paper-fig8-sweep-egea.png", force=True, title="egea: msd and xsd")
     doc += ["## Figures", "",
             "Figure 5, the mesh shaded by per-vertex residual:", "", "![Figure 5](img/paper-fig5-residuals.png)", "",
             "Figure 6, icosphere remeshes by least squares (spikes where the input is sparse):", "",

@@ -668,8 +668,9 @@ def test_fit_save_plot_and_csv_are_atomic(tmp_path, monkeypatch):
     monkeypatch.setattr(np, "savez_compressed", fail)
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, path, **kw: fail(path))
     monkeypatch.setattr(Path, "write_text", lambda self, text, *a, **k: fail(self))
-    for action in (lambda: result.save(tmp_path / "fit.npz"), lambda: plot_residuals(result, tmp_path / "res.png"),
-                   lambda: sweep.to_csv(tmp_path / "grid.csv")):
+    for action in (lambda: result.save(tmp_path / "fit.npz", force=True),
+                   lambda: plot_residuals(result, tmp_path / "res.png", force=True),
+                   lambda: sweep.to_csv(tmp_path / "grid.csv", force=True)):
         with pytest.raises(OSError, match="disk full"):
             action()
     assert {name: (tmp_path / name).read_bytes() for name in _listing(tmp_path)} == originals
@@ -677,6 +678,17 @@ def test_fit_save_plot_and_csv_are_atomic(tmp_path, monkeypatch):
 
 def test_api_refuses_existing_outputs_and_the_input(tmp_path):
     mesh_path = write_mesh(tmp_path / "in.ply", ellipsoid())
+    result = shrs.fit(ellipsoid(), 2)
+    sweep = shrs.sweep(ellipsoid(), lmax=[1, 2], nu=[1e-3])
+    from shrs.plot import plot_residuals
+
+    writers = {"fit.npz": result.save, "res.png": lambda p: plot_residuals(result, p),
+               "grid.csv": sweep.to_csv, "grid.png": sweep.plot}
+    for name, write in writers.items():
+        (tmp_path / name).write_bytes(b"keep me")
+        with pytest.raises(OutputExistsError, match="already exists"):
+            write(tmp_path / name)
+        assert (tmp_path / name).read_bytes() == b"keep me"
     with pytest.raises(OutputExistsError, match="already exists"):
         shrs.save_mesh(ellipsoid(), mesh_path)
     with pytest.raises(OutputExistsError, match="input file"):

@@ -505,14 +505,14 @@ class SHFit:
 
     # -- persistence ----------------------------------------------------------------
 
-    def save(self, path: PathLike, force: bool = True) -> Path:
+    def save(self, path: PathLike, force: bool = False) -> Path:
         """Write the fit to an ``.npz`` file atomically; :meth:`load` reads it back exactly.
 
         Parameters
         ----------
         path : str or os.PathLike
             Output file; ``.npz`` is appended if missing.
-        force : bool, default True
+        force : bool, default False
             Replace an existing file.
 
         Returns

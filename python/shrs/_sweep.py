@@ -51,14 +51,14 @@ class SweepResult:
             for j, v in enumerate(self.nu)
         ]
 
-    def to_csv(self, path: PathLike | None = None, force: bool = True) -> str:
+    def to_csv(self, path: PathLike | None = None, force: bool = False) -> str:
         """The grid as CSV text (columns lmax, nu, msd, xsd); also written to ``path`` if given.
 
         Parameters
         ----------
         path : str or os.PathLike, optional
             Also write the text here, atomically.
-        force : bool, default True
+        force : bool, default False
             Replace an existing file.
 
         Returns
@@ -77,14 +77,14 @@ class SweepResult:
                 tmp.write_text(text)
         return text
 
-    def plot(self, path: PathLike, force: bool = True, title: str | None = None) -> None:
+    def plot(self, path: PathLike, force: bool = False, title: str | None = None) -> None:
         """msd and xsd heat maps over ν (log scale) × lmax, like the paper's Figure 8.
 
         Parameters
         ----------
         path : str or os.PathLike
             Output PNG.
-        force : bool, default True
+        force : bool, default False
             Replace an existing file.
         title : str, optional
         """

@@ -180,7 +180,7 @@ def _cmd_fit(args) -> int:
         _check_output(args, args.output, suffixes=(".npz",))
     result = fit(_load(args), args.lmax, **_fit_kwargs(args))
     if args.output:
-        result.save(args.output, force=True)
+        result.save(args.output, force=args.force)
     seconds = time.perf_counter() - start
     report = {
         "mesh": args.mesh, "n": int(len(result.radii)), "k": result.n_coefficients, "lmax": result.lmax,
@@ -193,7 +193,7 @@ def _cmd_fit(args) -> int:
     if args.plot:
         from .plot import plot_residuals
 
-        plot_residuals(result, args.plot, force=True)
+        plot_residuals(result, args.plot, force=args.force)
     if args.json:
         print(json.dumps({k: (None if isinstance(v, float) and v != v else v) for k, v in report.items()}))
     else:
@@ -247,7 +247,7 @@ def _cmd_remesh(args) -> int:
         from .plot import plot_meshes
 
         plot_meshes([original, out], args.plot, titles=["input", f"remesh, lmax {result.lmax}, nu {result.nu:.3g}"],
-                    force=True)
+                    force=args.force)
     return 0
 
 
@@ -265,7 +265,7 @@ def _cmd_plot(args) -> int:
     _check_png(args.out, args.force)
     mesh = _load(args)
     if args.kind == "residuals":
-        plot_residuals(fit(mesh, args.lmax, **_fit_kwargs(args)), args.out, force=True)
+        plot_residuals(fit(mesh, args.lmax, **_fit_kwargs(args)), args.out, force=args.force)
     else:
         try:
             degrees = [check_lmax(int(v)) for v in (args.lmax_list or str(args.lmax)).split(",")]
@@ -273,7 +273,7 @@ def _cmd_plot(args) -> int:
             raise ParameterError(f"--lmax-list {args.lmax_list!r}: use comma-separated integers") from None
         remeshes = [fit(mesh, lmax, **_fit_kwargs(args)).remesh("icosphere", subdivisions=args.subdivisions)
                     for lmax in degrees]
-        plot_meshes(remeshes, args.out, titles=[f"lmax {lmax}, nu {args.nu}" for lmax in degrees], force=True)
+        plot_meshes(remeshes, args.out, titles=[f"lmax {lmax}, nu {args.nu}" for lmax in degrees], force=args.force)
     print(f"wrote {args.out}")
     return 0
 
@@ -319,10 +319,10 @@ def _cmd_sweep(args) -> int:
             raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
     result = sweep(_load(args), lmax=args.lmax, nu=args.nu, regulariser=args.regulariser, centre=args.centre,
                    weights=None if args.weights == "none" else args.weights)
-    text = result.to_csv(args.csv, force=True) if args.csv else result.to_csv()
+    text = result.to_csv(args.csv, force=args.force) if args.csv else result.to_csv()
     sys.stdout.write(text)
     if args.plot:
-        result.plot(args.plot, force=True)
+        result.plot(args.plot, force=args.force)
     return 0
 
 

@@ -65,7 +65,7 @@ def _robust_range(values) -> tuple:
 
 def plot_meshes(meshes: Sequence[Any], path: PathLike, titles: Optional[Sequence[str]] = None,
                 values: Optional[Sequence[Optional[np.ndarray]]] = None, colorbar_label: str = "residual",
-                force: bool = True, view: tuple = (15, -60), suptitle: Optional[str] = None) -> None:
+                force: bool = False, view: tuple = (15, -60), suptitle: Optional[str] = None) -> None:
     """Render meshes side by side to a PNG, optionally shaded by a per-vertex value.
 
     Parameters
@@ -94,7 +94,7 @@ def plot_meshes(meshes: Sequence[Any], path: PathLike, titles: Optional[Sequence
     _save_figure(fig, path, force)
 
 
-def plot_residuals(fit, path: PathLike, force: bool = True, title: Optional[str] = None) -> None:
+def plot_residuals(fit, path: PathLike, force: bool = False, title: Optional[str] = None) -> None:
     """The reconstructed mesh shaded by per-vertex residual, with a colour bar (Figure 5).
 
     Parameters
@@ -103,7 +103,7 @@ def plot_residuals(fit, path: PathLike, force: bool = True, title: Optional[str]
         A fit of a mesh with faces.
     path : str or os.PathLike
         Output PNG.
-    force : bool, default True
+    force : bool, default False
         Replace an existing file.
     title : str, optional
     """
@@ -116,7 +116,7 @@ def plot_residuals(fit, path: PathLike, force: bool = True, title: Optional[str]
                 values=[fit.residuals], force=force)
 
 
-def plot_sweep(result, path: PathLike, force: bool = True, title: Optional[str] = None) -> None:
+def plot_sweep(result, path: PathLike, force: bool = False, title: Optional[str] = None) -> None:
     """msd and xsd heat maps over ν (log scale, ν = 0 in its own column) × lmax (Figure 8).
 
     Parameters
@@ -125,7 +125,7 @@ def plot_sweep(result, path: PathLike, force: bool = True, title: Optional[str] 
         The grid to draw.
     path : str or os.PathLike
         Output PNG.
-    force : bool, default True
+    force : bool, default False
         Replace an existing file.
     title : str, optional
     """
