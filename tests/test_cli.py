@@ -31,7 +31,7 @@ def test_help_documents_every_command_and_flag():
     for command in ("fit", "remesh", "inpaint", "sweep", "demo"):
         assert command in out.stdout
     fit_help = run("fit", "--help").stdout
-    for flag in ("--lmax", "--nu", "--regulariser", "--json", "-o", "--centre", "--weights", "--debug"):
+    for flag in ("--lmax", "--nu", "--regulariser", "--json", "-o", "--centre", "--weights", "--solver", "--debug"):
         assert flag in fit_help
 
 
@@ -50,6 +50,20 @@ def test_fit_prints_the_figures_and_writes_a_loadable_fit(bumpy, tmp_path):
     assert report["msd"] == pytest.approx(direct.msd, rel=1e-12)
     assert report["xsd"] == pytest.approx(direct.xsd, rel=1e-12)
     assert report["seconds"] > 0
+
+
+def test_solver_flag_picks_the_route_and_names_a_bad_one(bumpy):
+    # n = 1250 < k = 1681 at lmax 40: both routes apply, and must agree.
+    reports = {}
+    for solver in ("kernel-form", "normal-equations"):
+        out = run("fit", bumpy, "--lmax", 40, "--nu", 1e-4, "--solver", solver, "--json")
+        assert out.returncode == 0, out.stderr
+        reports[solver] = json.loads(out.stdout)
+        assert reports[solver]["solver"] == solver
+    assert reports["kernel-form"]["msd"] == pytest.approx(reports["normal-equations"]["msd"], rel=1e-8)
+    bad = run("fit", bumpy, "--lmax", 4, "--solver", "fastest")
+    assert bad.returncode == shrs.errors.EXIT_CODES[shrs.errors.ParameterError]
+    assert "fastest" in bad.stderr and "Traceback" not in bad.stderr
 
 
 def test_remesh_on_icosphere_and_uv(bumpy, tmp_path):
