@@ -9,7 +9,7 @@ use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
-use crate::error::{Result, ShrsError};
+use crate::error::{ErrorKind, Result, ShrsError};
 use crate::memory;
 use crate::parallel;
 use crate::sh::{self, Legendre};
@@ -576,7 +576,10 @@ pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>>
 
 /// msd and xsd over a grid of degrees × ν from one assembly at the highest degree.
 ///
-/// Returns row-major `lmaxes.len() × nus.len()` arrays of msd and xsd.
+/// Returns row-major `lmaxes.len() × nus.len()` arrays of msd and xsd. A cell whose system
+/// cannot be solved (too few points for an unregularised fit, or a singular matrix) is NaN
+/// in both, so one hopeless corner does not cost the rest of the grid; every other error
+/// ends the sweep.
 pub fn sweep(
     samples: &Samples<'_>,
     lmaxes: &[usize],
@@ -597,10 +600,20 @@ pub fn sweep(
                 return Err(ShrsError::Interrupted);
             }
             let options = FitOptions { lmax, nu, regulariser };
-            let solution = system.solve_interruptible(&options, interrupt)?;
-            let fit = finish(samples, &options, solution, interrupt)?;
-            msd.push(fit.msd);
-            xsd.push(fit.xsd);
+            let solved = system
+                .solve_interruptible(&options, interrupt)
+                .and_then(|solution| finish(samples, &options, solution, interrupt));
+            match solved {
+                Ok(fit) => {
+                    msd.push(fit.msd);
+                    xsd.push(fit.xsd);
+                }
+                Err(e) if e.kind() == ErrorKind::Solve => {
+                    msd.push(f64::NAN);
+                    xsd.push(f64::NAN);
+                }
+                Err(e) => return Err(e),
+            }
         }
     }
     Ok((msd, xsd))

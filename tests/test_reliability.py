@@ -787,3 +787,22 @@ def test_threads_give_the_same_results_as_serial_calls():
     for i, outputs in enumerate(threaded):
         for got, want in zip(outputs, serial[i % len(jobs)]):
             np.testing.assert_allclose(got, want, rtol=1e-13, atol=1e-13)
+
+
+def test_a_sweep_keeps_its_solvable_cells_when_one_has_too_few_points(tmp_path):
+    mesh = ellipsoid()  # 162 vertices: lmax 13 has 196 coefficients
+    with pytest.warns(shrs.UnsolvedCellsWarning, match=r"1 of 4 sweep cells.*\(lmax 13, nu 0\)"):
+        grid = shrs.sweep(mesh, lmax=[4, 13], nu=[0.0, 1e-3])
+    assert grid.meta["unsolved"] == [(13, 0.0)]
+    assert np.isnan(grid.msd[1, 0]) and np.isnan(grid.xsd[1, 0])
+    for i, lmax in enumerate((4, 13)):
+        for j, nu in enumerate((0.0, 1e-3)):
+            if (i, j) != (1, 0):
+                single = shrs.fit(mesh, lmax, nu)
+                assert grid.msd[i, j] == pytest.approx(single.msd, rel=1e-9)
+                assert grid.xsd[i, j] == pytest.approx(single.xsd, rel=1e-9)
+    with pytest.raises(shrs.SolveError, match="lower lmax|raise"):
+        shrs.fit(mesh, 13, 0.0)
+    assert "nan" in grid.to_csv(tmp_path / "grid.csv")
+    grid.plot(tmp_path / "grid.png")
+    assert (tmp_path / "grid.png").stat().st_size > 0

@@ -30,6 +30,7 @@ from .errors import (
     ShrsError,
     SolveError,
     StarShapeWarning,
+    UnsolvedCellsWarning,
 )
 
 __version__ = "0.1.0"
@@ -85,5 +86,5 @@ __all__ = [
     "SphericalMap", "spherical_map", "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "BatchError", "StarShapeWarning",
-    "MeshQualityWarning",
+    "MeshQualityWarning", "UnsolvedCellsWarning",
 ]

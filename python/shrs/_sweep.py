@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import csv
 import io
+import warnings
 from dataclasses import dataclass, field
 from typing import Any, Sequence
 
@@ -12,7 +13,7 @@ import numpy as np
 from . import _core
 from ._fit import _centre, _mesh_arrays, _weights, check_lmax, check_nu, check_regulariser
 from ._io import PathLike, atomic_path
-from .errors import ParameterError
+from .errors import ParameterError, UnsolvedCellsWarning
 
 
 @dataclass
@@ -129,6 +130,13 @@ def sweep(
     Returns
     -------
     SweepResult
+        A cell whose system has no unique solution (an unregularised fit with fewer points
+        than coefficients) is NaN; ``meta["unsolved"]`` lists those cells.
+
+    Warns
+    -----
+    UnsolvedCellsWarning
+        When some cells are NaN, naming them.
     """
     lmaxes = _parse_list(lmax, lambda v: check_lmax(int(v) if isinstance(v, str) else v), "lmax")
     nus = _parse_list(nu, lambda v: check_nu(float(v)), "nu")
@@ -139,7 +147,17 @@ def sweep(
     point = _centre(centre, vertices, faces)
     radii, theta, phi = _core.spherical_coordinates(vertices, point)
     msd, xsd = _core.sweep(theta, phi, radii, lmaxes, nus, regulariser, w)
+    unsolved = [(int(lmaxes[i]), float(nus[j])) for i, j in zip(*np.nonzero(np.isnan(msd)))]
+    if unsolved:
+        cells = ", ".join(f"(lmax {l}, nu {v:g})" for l, v in unsolved)
+        warnings.warn(
+            f"{len(unsolved)} of {msd.size} sweep cells have no unique fit and are NaN: {cells}; "
+            f"{len(vertices)} points cannot determine that many coefficients without a penalty. "
+            "Raise nu or lower lmax for them.",
+            UnsolvedCellsWarning,
+            stacklevel=2,
+        )
     return SweepResult(
         lmax=np.asarray(lmaxes), nu=np.asarray(nus), msd=msd, xsd=xsd,
-        regulariser=regulariser, n_vertices=len(vertices),
+        regulariser=regulariser, n_vertices=len(vertices), meta={"unsolved": unsolved},
     )

@@ -21,7 +21,8 @@ Ctrl-C raises the usual ``KeyboardInterrupt`` (CLI exit 130).
 
 Two warnings flag inputs that are fitted anyway: :class:`StarShapeWarning` (the radial
 function folds) and :class:`MeshQualityWarning` (degenerate faces, duplicate or unreferenced
-vertices; see docs/reliability.md for what each does to a fit).
+vertices; see docs/reliability.md for what each does to a fit). A third,
+:class:`UnsolvedCellsWarning`, names the cells of a sweep that had no unique fit.
 """
 
 from __future__ import annotations
@@ -41,6 +42,7 @@ __all__ = [
     "BatchError",
     "StarShapeWarning",
     "MeshQualityWarning",
+    "UnsolvedCellsWarning",
     "EXIT_CODES",
 ]
 
@@ -91,6 +93,10 @@ class StarShapeWarning(UserWarning):
 
 class MeshQualityWarning(UserWarning):
     """The mesh has defects that are fitted anyway but change the fit's meaning or weights."""
+
+
+class UnsolvedCellsWarning(UserWarning):
+    """Some cells of a sweep had no unique fit; they are NaN and the rest of the grid stands."""
 
 
 #: CLI exit code of each error class (checked most specific first).
