@@ -46,11 +46,9 @@ def set_num_threads(threads: int) -> None:
 
     The default comes from the ``SHRS_NUM_THREADS`` environment variable, else the core count.
     """
-    import numbers
+    from ._fit import check_int
 
-    if isinstance(threads, bool) or not isinstance(threads, numbers.Integral) or not 0 <= threads <= 4096:
-        raise ParameterError(f"threads must be an integer from 0 (one per core) to 4096, got {threads!r}")
-    _core.set_num_threads(int(threads))
+    _core.set_num_threads(check_int(threads, "threads", 0, 4096, what=" (0: one per core)"))
 
 
 def get_num_threads() -> int:

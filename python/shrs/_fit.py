@@ -36,19 +36,25 @@ _FORMAT_VERSION = 1
 # argument checking
 
 
+def check_int(value: Any, name: str, low: int, high: Optional[int] = None, *, what: str = "") -> int:
+    """Return ``value`` as an int in ``[low, high]``, or raise :class:`ParameterError`.
+
+    A float with an integral value (``40.0``) is accepted; a bool is not.
+    """
+    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
+        if not (isinstance(value, float) and value.is_integer()):
+            raise ParameterError(f"{name} must be an integer >= {low}{what}, got {value!r}")
+    value = int(value)
+    if value < low:
+        raise ParameterError(f"{name} must be >= {low}{what}, got {value}")
+    if high is not None and value > high:
+        raise ParameterError(f"{name} {value} is above the supported maximum {high}")
+    return value
+
+
 def check_lmax(lmax: Any) -> int:
     """Return ``lmax`` as an int, or raise :class:`ParameterError`."""
-    if isinstance(lmax, bool) or not isinstance(lmax, numbers.Integral):
-        if isinstance(lmax, float) and lmax.is_integer():
-            lmax = int(lmax)
-        else:
-            raise ParameterError(f"lmax must be a non-negative integer, got {lmax!r}")
-    lmax = int(lmax)
-    if lmax < 0:
-        raise ParameterError(f"lmax must be >= 0, got {lmax}")
-    if lmax > _core.MAX_LMAX:
-        raise ParameterError(f"lmax {lmax} is above the supported maximum {_core.MAX_LMAX}")
-    return lmax
+    return check_int(lmax, "lmax", 0, _core.MAX_LMAX)
 
 
 def check_nu(nu: Any) -> float:
@@ -79,16 +85,7 @@ def check_regulariser(regulariser: Any) -> str:
 
 def check_subdivisions(subdivisions: Any) -> int:
     """Return an icosphere level as an int, or raise :class:`ParameterError`."""
-    if isinstance(subdivisions, bool) or not isinstance(subdivisions, numbers.Integral):
-        raise ParameterError(f"subdivisions must be a non-negative integer, got {subdivisions!r}")
-    subdivisions = int(subdivisions)
-    if subdivisions < 0:
-        raise ParameterError(f"subdivisions must be >= 0, got {subdivisions}")
-    if subdivisions > _core.MAX_ICOSPHERE_SUBDIVISIONS:
-        raise ParameterError(
-            f"subdivisions {subdivisions} is too high; the maximum is {_core.MAX_ICOSPHERE_SUBDIVISIONS}"
-        )
-    return subdivisions
+    return check_int(subdivisions, "subdivisions", 0, _core.MAX_ICOSPHERE_SUBDIVISIONS)
 
 
 def _float_array(values: Any, name: str, ndim: int) -> np.ndarray:
@@ -836,12 +833,10 @@ def uv_sphere(n_lat: int, n_lon: int):
     faces : (2·n_lat·n_lon, 3) int ndarray
         Outward winding, no degenerate triangles.
     """
-    for name, value, low in (("n_lat", n_lat, 1), ("n_lon", n_lon, 3)):
-        if isinstance(value, bool) or not isinstance(value, numbers.Integral) or value < low:
-            raise ParameterError(f"{name} must be an integer >= {low}, got {value!r}")
+    n_lat, n_lon = check_int(n_lat, "n_lat", 1), check_int(n_lon, "n_lon", 3)
     if n_lat * n_lon + 2 > 2**32 - 1:
         raise ParameterError(f"n_lat x n_lon = {n_lat * n_lon} is too many vertices for 32-bit face indices")
-    return _core.uv_sphere(int(n_lat), int(n_lon))
+    return _core.uv_sphere(n_lat, n_lon)
 
 
 def sphere_mesh(sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,
