@@ -35,3 +35,21 @@ def fibonacci_directions(n: int, jitter: float = 0.0, seed: int = 0):
 @pytest.fixture
 def rng():
     return np.random.default_rng(12345)
+
+
+def scipy_real_sh(theta, phi, lmax):
+    """Real orthonormal SH without Condon–Shortley phase, from scipy's complex ones."""
+    from scipy import special
+
+    columns = []
+    for l in range(lmax + 1):
+        for m in range(-l, l + 1):
+            y = special.sph_harm_y(l, abs(m), theta, phi)  # includes (-1)^m
+            cs = (-1.0) ** abs(m)
+            if m > 0:
+                columns.append(np.sqrt(2) * cs * y.real)
+            elif m < 0:
+                columns.append(np.sqrt(2) * cs * y.imag)
+            else:
+                columns.append(y.real)
+    return np.column_stack(columns)

@@ -5,27 +5,10 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from numpy.polynomial.legendre import leggauss
-from scipy import special
 
 import shrs
 
-from conftest import fibonacci_directions
-
-
-def scipy_real_sh(theta, phi, lmax):
-    """Real orthonormal SH without Condon–Shortley phase, from scipy's complex ones."""
-    columns = []
-    for l in range(lmax + 1):
-        for m in range(-l, l + 1):
-            y = special.sph_harm_y(l, abs(m), theta, phi)  # includes (-1)^m
-            cs = (-1.0) ** abs(m)
-            if m > 0:
-                columns.append(np.sqrt(2) * cs * y.real)
-            elif m < 0:
-                columns.append(np.sqrt(2) * cs * y.imag)
-            else:
-                columns.append(y.real)
-    return np.column_stack(columns)
+from conftest import fibonacci_directions, scipy_real_sh
 
 
 def test_matches_scipy_to_degree_30():

@@ -5,28 +5,11 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-from scipy.special import sph_harm_y
 
 import shrs
-from conftest import fibonacci_directions
+from conftest import fibonacci_directions, scipy_real_sh
 
 ROUTES = ("normal-equations", "gram-moments", "kernel-form")
-
-
-def scipy_real_basis(theta, phi, lmax):
-    """Our real basis (j = l² + l + m, no Condon–Shortley phase) from scipy's complex one."""
-    columns = []
-    for l in range(lmax + 1):
-        for m in range(-l, l + 1):
-            y = sph_harm_y(l, abs(m), theta, phi)
-            sign = (-1.0) ** abs(m)  # scipy includes the Condon–Shortley phase
-            if m > 0:
-                columns.append(np.sqrt(2) * sign * y.real)
-            elif m < 0:
-                columns.append(np.sqrt(2) * sign * y.imag)
-            else:
-                columns.append(y.real)
-    return np.stack(columns, axis=1)
 
 
 def penalty(lmax, regulariser):
@@ -39,7 +22,7 @@ def penalty(lmax, regulariser):
 
 
 def numpy_reference(theta, phi, radii, lmax, nu, regulariser, weights):
-    a = scipy_real_basis(theta, phi, lmax)
+    a = scipy_real_sh(theta, phi, lmax)
     w = np.ones(len(radii)) if weights is None else weights
     gram = a.T @ (w[:, None] * a) + np.diag(nu * penalty(lmax, regulariser))
     x = np.linalg.solve(gram, a.T @ (w * radii))
@@ -138,7 +121,7 @@ def test_thread_count_does_not_change_the_answer(solver):
 
 def test_real_sh_matches_scipy():
     theta, phi = fibonacci_directions(300, jitter=0.05, seed=1)
-    np.testing.assert_allclose(shrs.real_sh(theta, phi, 15), scipy_real_basis(theta, phi, 15), atol=1e-12)
+    np.testing.assert_allclose(shrs.real_sh(theta, phi, 15), scipy_real_sh(theta, phi, 15), atol=1e-12)
 
 
 def test_batched_evaluation_matches_scipy_at_poles_and_both_hemispheres():
@@ -148,11 +131,11 @@ def test_batched_evaluation_matches_scipy_at_poles_and_both_hemispheres():
     lmax = 24
     rng = np.random.default_rng(2)
     x = rng.normal(size=((lmax + 1) ** 2, 1))
-    want = scipy_real_basis(theta, phi, lmax) @ x
+    want = scipy_real_sh(theta, phi, lmax) @ x
     got = shrs._core.synthesize(theta, phi, x, lmax)
     np.testing.assert_allclose(got, want, rtol=0, atol=1e-12 * np.abs(x).sum())
     # Several components take the general path.
     x3 = rng.normal(size=((lmax + 1) ** 2, 3))
     np.testing.assert_allclose(
-        shrs._core.synthesize(theta, phi, x3, lmax), scipy_real_basis(theta, phi, lmax) @ x3, rtol=0, atol=1e-12 * np.abs(x3).sum()
+        shrs._core.synthesize(theta, phi, x3, lmax), scipy_real_sh(theta, phi, lmax) @ x3, rtol=0, atol=1e-12 * np.abs(x3).sum()
     )
