@@ -59,6 +59,47 @@ def test_map_of_real_meshes_has_no_flipped_triangles(name):
     assert mapping.distortion["mean_abs_log"] < 0.5 * mapping.conformal_distortion["mean_abs_log"]
 
 
+# Measured: mean |log| 0.050 / 0.134 / 0.679 and p5 0.83 / 0.70 / 0.37 (docs/nonstar.md);
+# before the restarted passes and the kernel untangling, cheburashka stalled at 3.05 / 0.003.
+@pytest.mark.parametrize("name, mean_abs_log, p5", [("common3d__spot.obj", 0.1, 0.7), ("igltut__bunny.off", 0.25, 0.5),
+                                                    ("common3d__cheburashka.obj", 1.0, 0.2)])
+def test_area_correction_leaves_little_distortion(name, mean_abs_log, p5):
+    mesh = load(name)
+    mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
+    assert mapping.flipped == 0
+    # Recomputed by numpy from the returned map, independently of the Rust summary.
+    welded = np.zeros_like(mapping.welded_points)
+    welded[mapping.vertex_map] = mesh.vertices
+    sphere = trimesh.Trimesh(mapping.welded_points, mapping.faces, process=False).area_faces
+    surface = trimesh.Trimesh(welded, mapping.faces, process=False).area_faces
+    ratio = (sphere / sphere.sum()) / (surface / surface.sum())
+    assert np.mean(np.abs(np.log(ratio))) < mean_abs_log
+    assert np.percentile(ratio, 5) > p5
+    assert mapping.passes >= 2  # the restarts are what get past the first pass's stall
+
+
+def test_mobius_normalisation_puts_the_area_weighted_centre_of_mass_at_the_origin():
+    mesh = load("common3d__spot.obj")
+    plain = shrs.spherical_map(mesh.vertices, mesh.faces, mobius=False)
+    normalised = shrs.spherical_map(mesh.vertices, mesh.faces)
+
+    def centre(mapping):
+        welded = np.zeros_like(mapping.welded_points)
+        welded[mapping.vertex_map] = mesh.vertices
+        area = trimesh.Trimesh(welded, mapping.faces, process=False).area_faces
+        weight = np.zeros(len(welded))
+        np.add.at(weight, mapping.faces.ravel(), np.repeat(area / 3, 3))
+        return weight @ mapping.welded_points / weight.sum()
+
+    before = np.linalg.norm(centre(plain))
+    assert plain.mobius_shift == 0 and before > 1e-3
+    assert normalised.mobius_shift == pytest.approx(before, rel=1e-6)
+    assert np.linalg.norm(centre(normalised)) < 1e-9
+    assert normalised.flipped == 0
+    # A Möbius map preserves angles, so it is a small change to a map that is already balanced.
+    assert abs(normalised.distortion["mean_abs_log"] - plain.distortion["mean_abs_log"]) < 0.02
+
+
 def test_area_distortion_matches_a_numpy_computation():
     mesh = load("common3d__spot.obj")
     mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
@@ -231,13 +272,48 @@ def test_targets_on_spot_and_bunny(comparisons, name):
 
 
 @pytest.mark.slow
-def test_cheburashka_beats_radial_at_lmax_40_with_nu_chosen_for_it(comparisons):
-    # At ν = 1e-4 the map folds more faces than radial here (5.4% vs 3.4%, docs/nonstar.md);
-    # cheburashka's squeezed ears need a little more smoothing, ν = 3e-4.
-    mapped, remesh, radial, ours = comparisons("common3d__cheburashka.obj", 3e-4)
-    assert mapped.spherical_map["flipped"] == 0 and remesh.is_watertight
-    assert ours["rev_p95"] < radial["rev_p95"]
+@pytest.mark.parametrize("nu", [1e-4, 1e-3])
+def test_cheburashka_beats_radial_at_lmax_40(comparisons, nu):
+    # Measured rev p95 / crumpled %: at 1e-4 map 0.62 / 2.29 vs radial 3.58 / 3.40; at 1e-3
+    # (the ν chosen for it, docs/nonstar.md) 0.94 / 0.67 vs 3.72 / 2.13.
+    mapped, remesh, radial, ours = comparisons("common3d__cheburashka.obj", nu)
+    assert mapped.spherical_map["flipped"] == 0
+    assert remesh.is_watertight and remesh.euler_number == 2
+    assert ours["rev_p95"] < 0.5 * radial["rev_p95"]
     assert ours["crumpled"] < radial["crumpled"]
+
+
+def decimated_armadillo() -> trimesh.Trimesh:
+    """The armadillo cut to 15% of its faces (6,488 vertices), which CI can afford at lmax 40.
+
+    ``agg=3`` keeps fast-simplification's output a closed genus-0 manifold; its default
+    (7) leaves non-manifold edges on this mesh.
+    """
+    import fast_simplification
+
+    mesh = load("igltut__armadillo.obj")
+    vertices, faces = fast_simplification.simplify(mesh.vertices, mesh.faces, target_reduction=0.85, agg=3)
+    out = trimesh.Trimesh(vertices, faces, process=False)
+    assert out.is_watertight and out.euler_number == 2
+    return out
+
+
+def test_decimated_armadillo_beats_radial_at_lmax_40():
+    # ν = 3e-4 minimises the map's rev p95 + crumpled over {1e-5, 1e-4, 3e-4, 1e-3} on this
+    # mesh (docs/nonstar.md). Measured rev p95 / crumpled %: map 0.72 / 0.57, radial 3.31 / 7.10.
+    mesh = decimated_armadillo()
+    nu = 3e-4
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", shrs.StarShapeWarning)
+        radial = two_way(mesh, shrs.fit(mesh, LMAX, nu, method="radial").remesh(subdivisions=LEVEL))
+    mapped = shrs.fit(mesh, LMAX, nu, method="spherical-map")
+    assert mapped.spherical_map["flipped"] == 0
+    remesh = mapped.remesh(subdivisions=LEVEL)
+    assert remesh.is_watertight and remesh.euler_number == 2
+    ours = two_way(mesh, remesh)
+    assert ours["rev_p95"] < 0.5 * radial["rev_p95"]
+    assert ours["crumpled"] < 0.5 * radial["crumpled"]
+    assert ours["fwd_mean"] < radial["fwd_mean"]
 
 
 def test_the_python_example_in_docs_nonstar_runs(monkeypatch):

@@ -91,10 +91,10 @@ def _panic_for_test() -> None: ...
 
 # Bijective area-balanced spherical map of a genus-0 mesh: a dict with points (n, 3),
 # welded_points, vertex_map, faces, original_faces, holes, flipped, distortion,
-# conformal_distortion, iterations, best_iteration.
+# conformal_distortion, iterations, best_iteration, passes, mobius_shift.
 def spherical_map(
-    vertices: _F2, faces: _I2, max_iterations: int = 60, stiffness_exponent: float = 0.3,
-    boundary_scale: float = 0.25,
+    vertices: _F2, faces: _I2, max_iterations: int = 150, stiffness_exponent: float = 0.3,
+    boundary_scale: float = 0.25, passes: int = 10, mobius: bool = True,
 ) -> Dict[str, Any]: ...
 
 # (p5, p95, mean |log|) of per-face sphere-area share over mesh-area share.

@@ -47,7 +47,12 @@ class SphericalMap:
     vertex_map : (n,) int ndarray
         Welded index of each input vertex.
     iterations, best_iteration : int
-        Area-correction steps run, and the one returned.
+        Area-correction steps run over all passes, and the one returned.
+    passes : int
+        Planar passes run (each later one restarts from the previous pass's best map).
+    mobius_shift : float
+        Distance of the area-weighted centre of mass of the mapped vertices from the
+        origin before the Möbius normalisation moved it there; 0 if it was not applied.
     seconds : float
         Wall time.
     """
@@ -63,6 +68,8 @@ class SphericalMap:
     vertex_map: np.ndarray
     iterations: int
     best_iteration: int
+    passes: int = 1
+    mobius_shift: float = 0.0
     seconds: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -73,12 +80,14 @@ class SphericalMap:
         -------
         dict
             ``flipped``, ``holes``, ``distortion``, ``conformal_distortion``,
-            ``iterations``, ``best_iteration`` and ``seconds``; JSON-serialisable.
+            ``iterations``, ``best_iteration``, ``passes``, ``mobius_shift`` and
+            ``seconds``; JSON-serialisable.
         """
         return {
             "flipped": int(self.flipped), "holes": int(self.holes), "distortion": dict(self.distortion),
             "conformal_distortion": dict(self.conformal_distortion), "iterations": int(self.iterations),
-            "best_iteration": int(self.best_iteration), "seconds": float(self.seconds),
+            "best_iteration": int(self.best_iteration), "passes": int(self.passes),
+            "mobius_shift": float(self.mobius_shift), "seconds": float(self.seconds),
         }
 
     def filled(self, directions: np.ndarray) -> np.ndarray:
@@ -99,7 +108,8 @@ class SphericalMap:
         return found >= self.original_faces
 
 
-def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 60) -> SphericalMap:
+def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 150,
+                  mobius: bool = True) -> SphericalMap:
     """Map a genus-0 mesh (holes allowed) bijectively onto the unit sphere with balanced area.
 
     Parameters
@@ -108,8 +118,11 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
     faces : (m, 3) int ndarray
         Consistently oriented triangles. Vertices with identical coordinates (texture
         seams) are welded first; boundary loops are capped by fans.
-    max_iterations : int, default 60
-        Area-correction steps; 0 gives the near-conformal starting map.
+    max_iterations : int, default 150
+        Area-correction steps over all passes; 0 gives the near-conformal starting map.
+    mobius : bool, default True
+        Finish with a Möbius normalisation that puts the area-weighted centre of mass of
+        the mapped vertices at the origin (skipped if it would fold a triangle).
 
     Returns
     -------
@@ -125,14 +138,15 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
         raise MeshError("the spherical map needs a mesh with faces; a point set can only be fitted radially")
     start = time.perf_counter()
     out = _core.spherical_map(np.ascontiguousarray(vertices, dtype=np.float64),
-                              np.ascontiguousarray(faces, dtype=np.int64), max_iterations=int(max_iterations))
+                              np.ascontiguousarray(faces, dtype=np.int64), max_iterations=int(max_iterations),
+                              mobius=bool(mobius))
     seconds = time.perf_counter() - start
     return SphericalMap(
         points=out["points"], flipped=int(out["flipped"]), distortion=dict(out["distortion"]),
         conformal_distortion=dict(out["conformal_distortion"]), holes=int(out["holes"]),
         welded_points=out["welded_points"], faces=out["faces"], original_faces=int(out["original_faces"]),
         vertex_map=out["vertex_map"], iterations=int(out["iterations"]), best_iteration=int(out["best_iteration"]),
-        seconds=seconds,
+        passes=int(out["passes"]), mobius_shift=float(out["mobius_shift"]), seconds=seconds,
     )
 
 

@@ -28,7 +28,7 @@ fn faces_out<'py>(py: Python<'py>, faces: &[[u32; 3]]) -> PyResult<Bound<'py, Py
 
 /// Bijective area-balanced map of a genus-0 mesh onto the unit sphere; returns a dict.
 #[pyfunction]
-#[pyo3(signature = (vertices, faces, max_iterations=60, stiffness_exponent=0.3, boundary_scale=0.25))]
+#[pyo3(signature = (vertices, faces, max_iterations=150, stiffness_exponent=0.3, boundary_scale=0.25, passes=10, mobius=true))]
 fn spherical_map<'py>(
     py: Python<'py>,
     vertices: PyReadonlyArray2<'py, f64>,
@@ -36,9 +36,11 @@ fn spherical_map<'py>(
     max_iterations: usize,
     stiffness_exponent: f64,
     boundary_scale: f64,
+    passes: usize,
+    mobius: bool,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let options = MapOptions { max_iterations, stiffness_exponent, boundary_scale };
+    let options = MapOptions { max_iterations, stiffness_exponent, boundary_scale, passes, mobius };
     let result = run(py, |interrupt| map::spherical_map(v, &faces_u32(v, f)?, &options, interrupt))?;
     let out = PyDict::new(py);
     let n = result.points.len();
@@ -55,6 +57,8 @@ fn spherical_map<'py>(
     out.set_item("conformal_distortion", distortion_dict(py, &result.conformal_distortion)?)?;
     out.set_item("iterations", result.iterations)?;
     out.set_item("best_iteration", result.best_iteration)?;
+    out.set_item("passes", result.passes)?;
+    out.set_item("mobius_shift", result.mobius_shift)?;
     Ok(out)
 }
 

@@ -1,6 +1,6 @@
 //! A bijective, area-balanced map of a closed genus-0 mesh onto the unit sphere.
 //!
-//! The radial fit needs a star-shaped surface; this map does not. It is built in three
+//! The radial fit needs a star-shaped surface; this map does not. It is built in five
 //! steps (see `docs/nonstar.md` for the reasons):
 //!
 //! 1. cut one face out of the (hole-capped) mesh, which leaves a topological disc whose
@@ -15,11 +15,19 @@
 //!    its ratio of sphere-area share to mesh-area share (after Yoshizawa, Belyaev & Seidel,
 //!    2004, "A fast and simple stretch-minimizing mesh parameterization"), so squeezed
 //!    limbs get weak springs and open up, and re-solve. Every iterate is again a
-//!    convex-combination map, so bijectivity is kept throughout; the best flip-free
-//!    iterate wins.
+//!    convex-combination map, so the planar map stays bijective; chord triangles that the
+//!    projection folds are untangled on the sphere by moving a corner into the kernel of
+//!    its link polygon. The best flip-free iterate wins;
+//! 4. restart: opening a limb squeezed by 10⁻⁸ needs weights spanning more orders of
+//!    magnitude than double precision can solve with, and past its best the reweighting
+//!    drifts. So a pass ends when it stalls, and the next pass starts again from weights
+//!    near 1: the cotangent weights of the best sphere map so far, cut at a new face whose
+//!    corners are that map's stereographic image;
+//! 5. a Möbius normalisation puts the area-weighted centre of mass of the vertices at the
+//!    origin.
 //!
 //! Each step is one sparse Cholesky solve (faer) with two right-hand sides; the symbolic
-//! factorisation is computed once.
+//! factorisation is computed once per pass.
 
 // `!(x > 0.0)` is deliberate throughout: NaN must count as degenerate.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -41,18 +49,24 @@ use crate::parallel;
 /// Settings of [`spherical_map`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MapOptions {
-    /// Area-correction steps after the first (near-conformal) map; 0 gives that map.
+    /// Area-correction steps after the first (near-conformal) map, over all passes; 0
+    /// gives that map.
     pub max_iterations: usize,
     /// Exponent γ of the weight update `w ← w · ratioᵞ`; larger is faster but can oscillate.
     pub stiffness_exponent: f64,
     /// The cut face's triangle in the plane has RMS corner radius `boundary_scale · √F`,
     /// which makes the cap it becomes on the sphere about as small as one face.
     pub boundary_scale: f64,
+    /// Planar passes at most; each later one starts from the previous pass's sphere.
+    pub passes: usize,
+    /// Finish with a Möbius normalisation: the area-weighted centre of mass of the mapped
+    /// vertices is moved to the origin (kept only if it folds no triangle).
+    pub mobius: bool,
 }
 
 impl Default for MapOptions {
     fn default() -> Self {
-        MapOptions { max_iterations: 60, stiffness_exponent: 0.3, boundary_scale: 0.25 }
+        MapOptions { max_iterations: 150, stiffness_exponent: 0.3, boundary_scale: 0.25, passes: 10, mobius: true }
     }
 }
 
@@ -69,6 +83,10 @@ impl MapOptions {
 }
 
 const UNTANGLE_PASSES: usize = 10;
+/// Consecutive rejected (folded) steps after which a pass ends.
+const STALL: usize = 3;
+/// Steps without a new best after which a pass ends.
+const PATIENCE: usize = 10;
 
 /// How unevenly a map spreads area: per face, `ratio = (sphere-area share) / (mesh-area share)`.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
@@ -104,8 +122,13 @@ pub struct SphericalMap {
     pub conformal_distortion: AreaDistortion,
     /// Area-correction steps run, and the one returned.
     pub iterations: usize,
-    /// The step returned (0 is the near-conformal map).
+    /// The step returned (0 is the near-conformal map), counted over all passes.
     pub best_iteration: usize,
+    /// Planar passes run.
+    pub passes: usize,
+    /// Distance of the area-weighted centre of mass from the origin before the Möbius
+    /// normalisation (0 when it was not applied).
+    pub mobius_shift: f64,
 }
 
 /// A sum carried as an unevaluated pair `hi + lo` (Neumaier/TwoSum), about 106 bits.
@@ -221,7 +244,7 @@ fn untangle(sphere: &mut [[f64; 3]], faces: &[[u32; 3]], skip: usize, vertex_fac
                     .flat_map(|&g| faces[g as usize])
                     .filter(|&w| w as usize != v)
                     .fold(DVec3::ZERO, |acc, w| acc + DVec3::from_array(sphere[w as usize]));
-                let candidate = mean.normalize_or_zero();
+                let candidate = kernel_point(sphere, faces, v, ring, skip).unwrap_or_else(|| mean.normalize_or_zero());
                 if candidate == DVec3::ZERO {
                     continue;
                 }
@@ -230,10 +253,100 @@ fn untangle(sphere: &mut [[f64; 3]], faces: &[[u32; 3]], skip: usize, vertex_fac
                     sphere[v] = candidate.to_array();
                 }
             }
+            if det(sphere, f, usize::MAX, DVec3::ZERO) > 0.0 {
+                continue;
+            }
+            // No corner has a valid position because their links are tangled themselves:
+            // move the corners' neighbours into their own kernels (which cannot fold any
+            // face) to give the corners room on the next round.
+            let corners = faces[f];
+            for &v in &corners {
+                let v = v as usize;
+                for &g in &around[start[v] as usize..start[v + 1] as usize] {
+                    for &w in &faces[g as usize] {
+                        if corners.contains(&w) {
+                            continue;
+                        }
+                        let w = w as usize;
+                        let ring = &around[start[w] as usize..start[w + 1] as usize];
+                        if let Some(point) = kernel_point(sphere, faces, w, ring, skip) {
+                            sphere[w] = point.to_array();
+                        }
+                    }
+                }
+            }
         }
         bad = flipped(sphere);
     }
     bad.len()
+}
+
+/// A position for vertex `v` where every face around it (`ring`, but `skip`) is positively
+/// oriented: the centroid of the kernel of its link polygon, if that is not empty.
+///
+/// In the gnomonic projection onto the tangent plane at `v`, great circles are lines and
+/// `sign det(p, b, c)` is the planar orientation of the projected triangle, so the kernel
+/// is the intersection of one half-plane per link edge: a convex polygon, clipped here
+/// edge by edge from a box around the link.
+fn kernel_point(sphere: &[[f64; 3]], faces: &[[u32; 3]], v: usize, ring: &[u32], skip: usize) -> Option<DVec3> {
+    let normal = DVec3::from_array(sphere[v]);
+    let (e1, e2) = normal.any_orthonormal_pair();
+    let project = |i: u32| {
+        let x = DVec3::from_array(sphere[i as usize]);
+        let height = x.dot(normal);
+        // Only a link inside the open hemisphere around `v` projects faithfully.
+        (height > 1e-3).then(|| [x.dot(e1) / height, x.dot(e2) / height])
+    };
+    let mut edges = Vec::with_capacity(ring.len());
+    let mut extent: f64 = 0.0;
+    for &g in ring {
+        let g = g as usize;
+        if g == skip {
+            continue;
+        }
+        let face = faces[g];
+        let k = face.iter().position(|&w| w as usize == v)?;
+        let (b, c) = (project(face[(k + 1) % 3])?, project(face[(k + 2) % 3])?);
+        extent = extent.max(b[0].abs()).max(b[1].abs()).max(c[0].abs()).max(c[1].abs());
+        edges.push((b, c));
+    }
+    if edges.is_empty() || !(extent > 0.0) {
+        return None;
+    }
+    let mut polygon = vec![[-extent, -extent], [extent, -extent], [extent, extent], [-extent, extent]];
+    for (b, c) in edges {
+        // Keep the side where orient(b, c, p) > 0, i.e. left of b → c.
+        let side = |p: [f64; 2]| (c[0] - b[0]) * (p[1] - b[1]) - (c[1] - b[1]) * (p[0] - b[0]);
+        let mut clipped = Vec::with_capacity(polygon.len() + 1);
+        for i in 0..polygon.len() {
+            let (p, q) = (polygon[i], polygon[(i + 1) % polygon.len()]);
+            let (sp, sq) = (side(p), side(q));
+            if sp > 0.0 {
+                clipped.push(p);
+            }
+            if (sp > 0.0) != (sq > 0.0) {
+                let t = sp / (sp - sq);
+                clipped.push([p[0] + t * (q[0] - p[0]), p[1] + t * (q[1] - p[1])]);
+            }
+        }
+        polygon = clipped;
+        if polygon.len() < 3 {
+            return None;
+        }
+    }
+    let (mut area, mut cx, mut cy) = (0.0, 0.0, 0.0);
+    for i in 0..polygon.len() {
+        let (p, q) = (polygon[i], polygon[(i + 1) % polygon.len()]);
+        let cross = p[0] * q[1] - q[0] * p[1];
+        area += cross;
+        cx += (p[0] + q[0]) * cross;
+        cy += (p[1] + q[1]) * cross;
+    }
+    if !(area > 0.0) {
+        return None;
+    }
+    let point = (normal + e1 * (cx / (3.0 * area)) + e2 * (cy / (3.0 * area))).normalize_or_zero();
+    (point != DVec3::ZERO).then_some(point)
 }
 
 /// The inverse stereographic projection of plane point `(x, y)` onto the unit sphere.
@@ -300,11 +413,153 @@ fn map_closed(
     // Degenerate faces still need a share of the sphere, or their ratios are undefined.
     let floor = 1e-9 * total / nf as f64;
     let mesh_areas: Vec<f64> = raw_areas.iter().map(|&a| a.max(floor)).collect();
+    let vertex_faces =
+        locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
 
-    let cut = cut_face(welded, faces, closed.original_faces, &mesh_areas);
-    let boundary = faces[cut];
-    let p = |i: u32| DVec3::from_array(welded[i as usize]);
-    // The cut triangle keeps its shape in the plane, scaled and centred.
+    // Each pass re-solves from the previous pass's sphere as its geometry, so its weights
+    // start near 1 again: one pass alone would need weights spanning more orders of
+    // magnitude than double precision can solve with (see `WEIGHT_RANGE`).
+    let mut best: Option<Best> = None;
+    let mut conformal_distortion = AreaDistortion::default();
+    let mut iterations = 0;
+    let mut passes = 0;
+    let mut misses = 0;
+    for pass in 0..options.passes.max(1) {
+        let geometry: &[[f64; 3]] = match &best {
+            Some(b) if pass > 0 => &b.sphere,
+            _ => welded,
+        };
+        let areas: Vec<f64> =
+            if pass == 0 { mesh_areas.clone() } else { face_areas(geometry, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect() };
+        let cut = cut_face(geometry, faces, closed.original_faces, &areas);
+        let corners = if pass == 0 { None } else { projected_corners(geometry, faces[cut]) };
+        let corners = match corners {
+            Some(c) => c,
+            None => own_shape_corners(geometry, faces[cut], options.boundary_scale * (nf as f64).sqrt())?,
+        };
+        let result = planar_pass(geometry, faces, cut, corners, &mesh_areas, options, interrupt, &vertex_faces, iterations)?;
+        if pass == 0 {
+            conformal_distortion = result.start;
+        }
+        iterations += result.steps + 1;
+        passes = pass + 1;
+        let spent = iterations > options.max_iterations;
+        let previous = best.as_ref().map(|b| (b.flips, b.mean_abs_log));
+        let Some(candidate) = result.best else { break };
+        let improved = match previous {
+            None => true,
+            Some((flips, log)) => (candidate.flips, candidate.mean_abs_log) < (flips, log),
+        };
+        let worthwhile = match previous {
+            None => true,
+            Some((flips, log)) => candidate.flips < flips || candidate.mean_abs_log < (1.0 - PASS_GAIN) * log,
+        };
+        if improved {
+            best = Some(candidate);
+        } else {
+            // The next pass would start from the same map and repeat this one.
+            break;
+        }
+        misses = if worthwhile { 0 } else { misses + 1 };
+        // A pass that gains little can still set up a better start for the next one, so
+        // the sequence ends after two such passes in a row.
+        if misses >= 2 || spent {
+            break;
+        }
+    }
+    let Best { step: best_iteration, mut sphere, .. } = best.ok_or_else(|| ShrsError::Internal("no map was computed".into()))?;
+    // Stereographic images are unit vectors up to rounding; make them exact for θ, φ.
+    sphere.iter_mut().for_each(|s| {
+        let v = DVec3::from_array(*s).normalize();
+        *s = v.to_array();
+    });
+    let mut mobius_shift = 0.0;
+    if options.mobius {
+        if let Some((moved, shift)) = mobius_normalise(&sphere, faces, &mesh_areas) {
+            if flipped_faces(&moved, faces) <= flipped_faces(&sphere, faces) {
+                sphere = moved;
+                mobius_shift = shift;
+            }
+        }
+    }
+    let flipped = flipped_faces(&sphere, faces);
+    let distortion = area_distortion(welded, &sphere, faces);
+    let points = vertex_map.iter().map(|&w| sphere[w as usize]).collect();
+    Ok(SphericalMap {
+        points,
+        welded_points: sphere,
+        vertex_map,
+        faces: closed.faces.clone(),
+        original_faces: closed.original_faces,
+        holes: closed.holes,
+        flipped,
+        distortion,
+        conformal_distortion,
+        iterations: iterations.saturating_sub(1),
+        best_iteration,
+        passes,
+        mobius_shift,
+    })
+}
+
+/// The sphere automorphism `x ↦ ((1−|c|²)(x−c) − |x−c|² c) / (1 − 2c·x + |c|²)` that takes
+/// the point `c` of the open ball to the centre, on unit vectors `x`.
+fn mobius(x: DVec3, c: DVec3) -> DVec3 {
+    let c2 = c.length_squared();
+    let d = x - c;
+    (((1.0 - c2) * d - d.length_squared() * c) / (1.0 - 2.0 * c.dot(x) + c2)).normalize()
+}
+
+/// Move the centre of mass of the mapped vertices, each weighted by a third of its faces'
+/// mesh area, to the origin by a Möbius transformation (fixed-point iteration on its
+/// centre). Returns the moved points and how far the centre of mass was first from the
+/// origin, or `None` if the iteration does not converge.
+fn mobius_normalise(sphere: &[[f64; 3]], faces: &[[u32; 3]], mesh_areas: &[f64]) -> Option<(Vec<[f64; 3]>, f64)> {
+    let mut weight = vec![0.0; sphere.len()];
+    for (face, &area) in faces.iter().zip(mesh_areas) {
+        face.iter().for_each(|&v| weight[v as usize] += area / 3.0);
+    }
+    let total: f64 = weight.iter().sum();
+    let centre = |points: &[DVec3]| points.iter().zip(&weight).fold(DVec3::ZERO, |acc, (p, &w)| acc + w * *p) / total;
+    let mut points: Vec<DVec3> = sphere.iter().map(|&p| DVec3::from_array(p)).collect();
+    let first = centre(&points).length();
+    for _ in 0..MOBIUS_STEPS {
+        let c = centre(&points);
+        if c.length() < 1e-10 {
+            return Some((points.iter().map(|p| p.to_array()).collect(), first));
+        }
+        // A half step keeps the fixed-point iteration from overshooting when c is large.
+        let step = if c.length() > 0.5 { c * (0.5 / c.length()) } else { c };
+        points.par_iter_mut().for_each(|p| *p = mobius(*p, step));
+        if points.iter().any(|p| !p.is_finite()) {
+            return None;
+        }
+    }
+    (centre(&points).length() < 1e-6).then(|| (points.iter().map(|p| p.to_array()).collect(), first))
+}
+
+const MOBIUS_STEPS: usize = 100;
+
+/// A pass stops the sequence unless it lowers the mean |log ratio| by this fraction.
+const PASS_GAIN: f64 = 0.03;
+
+/// The best iterate so far: fewest flips, then lowest mean |log ratio|.
+struct Best {
+    flips: usize,
+    mean_abs_log: f64,
+    step: usize,
+    sphere: Vec<[f64; 3]>,
+}
+
+struct Pass {
+    best: Option<Best>,
+    start: AreaDistortion,
+    steps: usize,
+}
+
+/// The cut triangle with its own shape in the plane, centred, with RMS corner radius `radius`.
+fn own_shape_corners(geometry: &[[f64; 3]], boundary: [u32; 3], radius: f64) -> Result<[[f64; 2]; 3]> {
+    let p = |i: u32| DVec3::from_array(geometry[i as usize]);
     let (pa, pb, pc) = (p(boundary[0]), p(boundary[1]), p(boundary[2]));
     let (lab, lac) = ((pb - pa).length(), (pc - pa).length());
     let cos = ((pb - pa).dot(pc - pa) / (lab * lac)).clamp(-1.0, 1.0);
@@ -318,17 +573,54 @@ fn map_closed(
     if !(rms > 0.0) {
         return Err(ShrsError::Internal("the cut face is degenerate".into()));
     }
-    let scale = options.boundary_scale * (nf as f64).sqrt() / rms;
+    let scale = radius / rms;
     corners.iter_mut().for_each(|c| {
         c[0] *= scale;
         c[1] *= scale;
     });
+    Ok(corners)
+}
 
+/// On a later pass the geometry is a sphere map: turn it so the cut face's centroid is the
+/// north pole and project the corners stereographically, so the pass's first solve
+/// reproduces that map instead of starting over. `None` if they come out degenerate.
+fn projected_corners(sphere: &[[f64; 3]], boundary: [u32; 3]) -> Option<[[f64; 2]; 3]> {
+    let p = boundary.map(|i| DVec3::from_array(sphere[i as usize]));
+    let pole = (p[0] + p[1] + p[2]).normalize_or_zero();
+    if pole == DVec3::ZERO {
+        return None;
+    }
+    let (e1, e2) = pole.any_orthonormal_pair();
+    let corners = p.map(|q| {
+        let denominator = 1.0 - q.dot(pole);
+        [q.dot(e1) / denominator, q.dot(e2) / denominator]
+    });
+    let [a, b, c] = corners;
+    let signed = (b[0] - a[0]) * (c[1] - a[1]) - (b[1] - a[1]) * (c[0] - a[0]);
+    (signed > 0.0 && corners.iter().flatten().all(|x| x.is_finite())).then_some(corners)
+}
+
+/// One planar convex-combination map with area reweighting, over `geometry`'s cotangent
+/// weights, the face `cut` removed and its corners pinned at `corners`.
+#[allow(clippy::too_many_arguments)]
+fn planar_pass(
+    geometry: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    cut: usize,
+    corners: [[f64; 2]; 3],
+    mesh_areas: &[f64],
+    options: &MapOptions,
+    interrupt: Interrupt<'_>,
+    vertex_faces: &(Vec<u32>, Vec<u32>),
+    first_step: usize,
+) -> Result<Pass> {
+    let n = geometry.len();
+    let nf = faces.len();
+    let boundary = faces[cut];
+    let welded = geometry;
     // Unknowns: every vertex but the three on the cut.
     const FIXED: u32 = u32::MAX;
     const REFINEMENT_STEPS: usize = 2;
-    let vertex_faces =
-        locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
     const WEIGHT_RANGE: f64 = 1e12;
     let mut unknown = vec![0u32; n];
     let mut count = 0u32;
@@ -384,13 +676,16 @@ fn map_closed(
         plane[v as usize] = corners[slot];
     }
     let keep = |f: usize| f != cut;
-    let mut best: Option<(usize, f64, usize, Vec<[f64; 3]>)> = None;
+    let mut best: Option<Best> = None;
     let mut conformal_distortion = AreaDistortion::default();
     let mut iterations = 0;
     let mut last_weights = weights.clone();
     let mut last_ratios: Vec<f64> = Vec::new();
     let mut exponent = options.stiffness_exponent;
-    for step in 0..=options.max_iterations {
+    let mut rejected = 0;
+    let mut since_best = 0;
+    let budget = options.max_iterations.saturating_sub(first_step);
+    for step in 0..=budget {
         if interrupt() {
             return Err(ShrsError::Interrupted);
         }
@@ -475,9 +770,9 @@ fn map_closed(
             return Err(ShrsError::NonFiniteResult { what: "spherical map", index: v });
         }
         let mut sphere: Vec<[f64; 3]> = plane.par_iter().map(|q| from_plane(q[0], q[1])).collect();
-        let flips = untangle(&mut sphere, faces, cut, &vertex_faces);
+        let flips = untangle(&mut sphere, faces, cut, vertex_faces);
         let sphere_areas: Vec<f64> = face_areas(&sphere, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect();
-        let ratios = area_ratios(&sphere_areas, &mesh_areas, keep);
+        let ratios = area_ratios(&sphere_areas, mesh_areas, keep);
         let stats = summarise(&ratios);
         if step == 0 {
             conformal_distortion = stats;
@@ -485,10 +780,18 @@ fn map_closed(
         iterations = step;
         let better = match &best {
             None => true,
-            Some((best_flips, best_log, _, _)) => (flips, stats.mean_abs_log) < (*best_flips, *best_log),
+            Some(b) => (flips, stats.mean_abs_log) < (b.flips, b.mean_abs_log),
         };
         if better {
-            best = Some((flips, stats.mean_abs_log, step, sphere));
+            best = Some(Best { flips, mean_abs_log: stats.mean_abs_log, step: first_step + step, sphere });
+            since_best = 0;
+        } else {
+            since_best += 1;
+        }
+        // The reweighting does not settle: past its best the weights keep spreading and the
+        // distortion climbs again. A fresh pass from the best map does better than going on.
+        if since_best > PATIENCE {
+            break;
         }
         // The mean |log| is not monotone along the reweighting, so any flip-free iterate
         // is followed; a folded one sends the step back with a shorter exponent.
@@ -496,14 +799,17 @@ fn map_closed(
             last_weights.clone_from(&weights);
             last_ratios = ratios;
             exponent = (exponent * 1.5).min(options.stiffness_exponent);
+            rejected = 0;
         } else {
             exponent *= 0.5;
             weights.clone_from(&last_weights);
-            if exponent < options.stiffness_exponent / 64.0 {
+            rejected += 1;
+            // A stalled pass is better ended: the next one restarts from its best map.
+            if rejected >= STALL || exponent < options.stiffness_exponent / 64.0 {
                 break;
             }
         }
-        if step == options.max_iterations {
+        if step == budget {
             break;
         }
         // Weak springs where the sphere gives too little area; the clamp keeps one step
@@ -517,28 +823,7 @@ fn map_closed(
         // the rounding error itself folds triangles.
         weights.iter_mut().for_each(|w| *w = (*w / mean_weight).clamp(1.0 / WEIGHT_RANGE, WEIGHT_RANGE));
     }
-    let (_, _, best_iteration, mut sphere) = best.ok_or_else(|| ShrsError::Internal("no map was computed".into()))?;
-    // Stereographic images are unit vectors up to rounding; make them exact for θ, φ.
-    sphere.iter_mut().for_each(|s| {
-        let v = DVec3::from_array(*s).normalize();
-        *s = v.to_array();
-    });
-    let flipped = flipped_faces(&sphere, faces);
-    let distortion = area_distortion(welded, &sphere, faces);
-    let points = vertex_map.iter().map(|&w| sphere[w as usize]).collect();
-    Ok(SphericalMap {
-        points,
-        welded_points: sphere,
-        vertex_map,
-        faces: closed.faces.clone(),
-        original_faces: closed.original_faces,
-        holes: closed.holes,
-        flipped,
-        distortion,
-        conformal_distortion,
-        iterations,
-        best_iteration,
-    })
+    Ok(Pass { best, start: conformal_distortion, steps: iterations })
 }
 
 #[cfg(test)]
@@ -566,6 +851,32 @@ mod tests {
         // The cut face is pinned to a planar triangle, which limits how even the map gets.
         assert!(map.distortion.mean_abs_log < 0.25 && map.distortion.p5 > 0.6 && map.distortion.p95 < 1.5, "{:?}", map.distortion);
         assert!(map.conformal_distortion.mean_abs_log > 4.0 * map.distortion.mean_abs_log);
+    }
+
+    #[test]
+    fn the_mobius_map_takes_its_centre_to_the_origin_and_keeps_the_sphere() {
+        let c = DVec3::new(0.3, -0.2, 0.4);
+        let x = DVec3::new(0.6, 0.0, 0.8);
+        assert!((mobius(x, c).length() - 1.0).abs() < 1e-14);
+        // Of the ball, the centre goes to -c; the axis through c is fixed.
+        let axis = c.normalize();
+        assert!((mobius(axis, c) - axis).length() < 1e-14);
+        assert!((mobius(-axis, c) + axis).length() < 1e-14);
+    }
+
+    #[test]
+    fn mobius_normalisation_centres_a_lopsided_map() {
+        let sphere = icosphere(3).unwrap();
+        let faces = &sphere.faces;
+        let shifted: Vec<[f64; 3]> = sphere.vertices.iter().map(|&p| mobius(DVec3::from_array(p), DVec3::new(0.0, 0.0, 0.4)).to_array()).collect();
+        let areas = face_areas(&sphere.vertices, faces);
+        let (moved, shift) = mobius_normalise(&shifted, faces, &areas).unwrap();
+        assert!(shift > 0.3, "{shift}");
+        let mut weight = vec![0.0; moved.len()];
+        faces.iter().zip(&areas).for_each(|(f, a)| f.iter().for_each(|&v| weight[v as usize] += a / 3.0));
+        let centre = moved.iter().zip(&weight).fold(DVec3::ZERO, |acc, (p, w)| acc + *w * DVec3::from_array(*p));
+        assert!(centre.length() < 1e-9 * weight.iter().sum::<f64>());
+        assert_eq!(flipped_faces(&moved, faces), 0);
     }
 
     #[test]
