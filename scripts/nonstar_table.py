@@ -3,6 +3,10 @@
 Run from the repository root:  python scripts/nonstar_table.py [--quick]
 Writes docs/nonstar_results.json, docs/nonstar_table.md and docs/images/nonstar_*.png.
 Distances come from trimesh's closest-point queries (see scripts/two_way.py).
+
+ν is chosen per mesh: at lmax 40 both methods are fitted at every ν of NU_GRID, and the
+table uses, for both, the ν that minimises the spherical map's rev p95 + crumpled share.
+The whole sweep goes into the second table, so radial's own best ν can be read off too.
 """
 
 from __future__ import annotations
@@ -23,9 +27,30 @@ import shrs  # noqa: E402
 from shrs import _core  # noqa: E402
 from two_way import two_way  # noqa: E402
 
-MESHES = ["common3d__spot.obj", "igltut__bunny.off", "common3d__cheburashka.obj", "igltut__armadillo.obj"]
-NU = 1e-4
+# The last entry is the armadillo cut to 15% of its faces, the size the CI test uses.
+MESHES = ["common3d__spot.obj", "igltut__bunny.off", "common3d__cheburashka.obj", "igltut__armadillo.obj",
+          "igltut__armadillo.obj@0.15"]
+NU_GRID = [1e-5, 1e-4, 3e-4, 1e-3]
+SWEEP_LMAX = 40
 LEVEL = 5
+
+
+def load(name: str) -> trimesh.Trimesh:
+    """A shared mesh; ``name@share`` is it decimated to that share of its faces."""
+    path, _, share = name.partition("@")
+    mesh = trimesh.load(REPO.parent / "shared" / "meshes" / path, process=False)
+    if not share:
+        return mesh
+    import fast_simplification
+
+    # agg=3 keeps the output a closed genus-0 manifold (the default 7 does not, here).
+    vertices, faces = fast_simplification.simplify(mesh.vertices, mesh.faces, target_reduction=1 - float(share), agg=3)
+    return trimesh.Trimesh(vertices, faces, process=False)
+
+
+def label(name: str) -> str:
+    path, _, share = name.partition("@")
+    return path.split("__")[1].split(".")[0] + (f"-{round(100 * float(share))}pct" if share else "")
 
 
 def radial_parametrisation(mesh: trimesh.Trimesh, result) -> dict:
@@ -39,35 +64,52 @@ def radial_parametrisation(mesh: trimesh.Trimesh, result) -> dict:
             "distortion": {"p5": p5, "p95": p95, "mean_abs_log": mean_abs_log}, "seconds": 0.0}
 
 
+def one(name: str, mesh: trimesh.Trimesh, lmax: int, nu: float, method: str, images: Path = None) -> dict:
+    start = time.perf_counter()
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", shrs.StarShapeWarning)
+        result = shrs.fit(mesh, lmax, nu, method=method)
+    total = time.perf_counter() - start
+    if method == "radial":
+        param = radial_parametrisation(mesh, result)
+        fit_seconds = result.seconds
+    else:
+        param = result.spherical_map
+        fit_seconds = param["fit_seconds"]
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", shrs.StarShapeWarning)
+        remesh = result.remesh(subdivisions=LEVEL)
+    metrics = two_way(mesh, remesh)
+    row = {"mesh": name, "n": len(mesh.vertices), "lmax": lmax, "nu": nu, "method": method,
+           "flipped": param["flipped"], "distortion": param["distortion"],
+           "map_seconds": param["seconds"], "fit_seconds": fit_seconds, "total_seconds": total,
+           "passes": param.get("passes", 0), "watertight": bool(remesh.is_watertight),
+           "genus0": bool(remesh.euler_number == 2), **metrics}
+    print(json.dumps(row), flush=True)
+    if images is not None:
+        picture(remesh, images / f"nonstar_{label(name)}_{method}.png", f"{label(name)} {method} lmax {lmax} nu {nu:g}")
+    return row
+
+
+def score(row: dict) -> float:
+    return row["rev_p95"] + row["crumpled"]
+
+
 def run(names, lmaxes, images: Path):
-    rows = []
+    rows, sweep = [], []
     for name in names:
-        mesh = trimesh.load(REPO.parent / "shared" / "meshes" / name, process=False)
+        mesh = load(name)
+        here = [one(name, mesh, SWEEP_LMAX, nu, method) for nu in NU_GRID for method in ("radial", "spherical-map")]
+        for r in here:
+            r["sweep"] = True
+        sweep += here
+        nu = min((r for r in here if r["method"] == "spherical-map"), key=score)["nu"]
         for lmax in lmaxes:
             for method in ("radial", "spherical-map"):
-                start = time.perf_counter()
-                with warnings.catch_warnings():
-                    warnings.simplefilter("ignore", shrs.StarShapeWarning)
-                    result = shrs.fit(mesh, lmax, NU, method=method)
-                total = time.perf_counter() - start
-                if method == "radial":
-                    param = radial_parametrisation(mesh, result)
-                    fit_seconds = result.seconds
-                else:
-                    param = result.spherical_map
-                    fit_seconds = param["fit_seconds"]
-                remesh = result.remesh(subdivisions=LEVEL)
-                metrics = two_way(mesh, remesh)
-                row = {"mesh": name, "n": len(mesh.vertices), "lmax": lmax, "nu": NU, "method": method,
-                       "flipped": param["flipped"], "distortion": param["distortion"],
-                       "map_seconds": param["seconds"], "fit_seconds": fit_seconds, "total_seconds": total,
-                       "watertight": bool(remesh.is_watertight), **metrics}
+                row = one(name, mesh, lmax, nu, method, images if lmax == SWEEP_LMAX else None)
+                row["sweep"] = False
                 rows.append(row)
-                print(json.dumps(row), flush=True)
-                if lmax == 40:
-                    picture(remesh, images / f"nonstar_{name.split('__')[1].split('.')[0]}_{method}.png",
-                            f"{name} {method} lmax {lmax}")
-    return rows
+    return rows + sweep
 
 
 def picture(mesh: trimesh.Trimesh, path: Path, title: str) -> None:
@@ -95,16 +137,32 @@ def picture(mesh: trimesh.Trimesh, path: Path, title: str) -> None:
 
 
 def table(rows) -> str:
-    lines = ["| mesh | lmax | method | flipped | area p5 | area p95 | mean abs log | fwd mean % | fwd p95 % | fwd max % "
-             "| rev mean % | rev p95 % | rev max % | crumpled % | map s | fit s |",
-             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
+    lines = ["| mesh | n | lmax | ν | method | flipped | area p5 | area p95 | mean abs log | fwd mean % | fwd p95 % "
+             "| fwd max % | rev mean % | rev p95 % | rev max % | crumpled % | map s | fit s |",
+             "|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in rows:
         d = r["distortion"]
         lines.append(
-            f"| {r['mesh']} | {r['lmax']} | {r['method']} | {r['flipped']} | {d['p5']:.3g} | {d['p95']:.3g} | "
+            f"| {label(r['mesh'])} | {r['n']} | {r['lmax']} | {r['nu']:g} | {r['method']} | {r['flipped']} | "
+            f"{d['p5']:.3g} | {d['p95']:.3g} | "
             f"{d['mean_abs_log']:.3g} | {100 * r['fwd_mean']:.3f} | {100 * r['fwd_p95']:.3f} | {100 * r['fwd_max']:.2f} | "
             f"{100 * r['rev_mean']:.3f} | {100 * r['rev_p95']:.3f} | {100 * r['rev_max']:.2f} | "
             f"{100 * r['crumpled']:.2f} | {r['map_seconds']:.2f} | {r['fit_seconds']:.2f} |")
+    return "\n".join(lines) + "\n"
+
+
+def sweep_table(rows) -> str:
+    lines = [f"| mesh | ν | radial rev p95 % | radial crumpled % | map rev p95 % | map crumpled % | chosen |",
+             "|---|---|---|---|---|---|---|"]
+    chosen = {(r["mesh"], r["nu"]) for r in rows if not r["sweep"]}
+    for name in dict.fromkeys(r["mesh"] for r in rows):
+        for nu in NU_GRID:
+            pair = {r["method"]: r for r in rows if r["sweep"] and r["mesh"] == name and r["nu"] == nu}
+            if len(pair) < 2:
+                continue
+            a, b = pair["radial"], pair["spherical-map"]
+            lines.append(f"| {label(name)} | {nu:g} | {100 * a['rev_p95']:.3f} | {100 * a['crumpled']:.2f} | "
+                         f"{100 * b['rev_p95']:.3f} | {100 * b['crumpled']:.2f} | {'yes' if (name, nu) in chosen else ''} |")
     return "\n".join(lines) + "\n"
 
 
@@ -119,11 +177,14 @@ def main() -> None:
     rows = run(names, lmaxes, docs / "images")
     results = docs / "nonstar_results.json"
     previous = json.loads(results.read_text()) if results.exists() and args.meshes else []
-    keep = [r for r in previous if r["mesh"] not in names]
+    keep = [{"sweep": False, **r} for r in previous if r["mesh"] not in names]
     rows = keep + rows
-    rows.sort(key=lambda r: (MESHES.index(r["mesh"]) if r["mesh"] in MESHES else 99, r["lmax"], r["method"] != "radial"))
+    rows.sort(key=lambda r: (MESHES.index(r["mesh"]) if r["mesh"] in MESHES else 99, r["sweep"], r["lmax"], r["nu"],
+                             r["method"] != "radial"))
     results.write_text(json.dumps(rows, indent=1))
-    (docs / "nonstar_table.md").write_text(table(rows))
+    (docs / "nonstar_table.md").write_text(
+        "At the chosen ν (see the second table):\n\n" + table([r for r in rows if not r["sweep"]])
+        + f"\nν sweep at lmax {SWEEP_LMAX}:\n\n" + sweep_table(rows))
 
 
 if __name__ == "__main__":
