@@ -28,6 +28,7 @@
 pub mod coverage;
 pub mod distance;
 pub mod error;
+pub mod fast_sh;
 pub mod fit;
 pub mod geometry;
 pub mod memory;

@@ -1,0 +1,242 @@
+//! The "exponential of semicircle" spreading kernel of Barnett, Magland & af Klinteberg
+//! (2019), `φ(z) = exp(β (√(1 − z²) − 1))` on `|z| ≤ 1`, for oversampling 2.
+//!
+//! The kernel is `width` grid cells wide. A point at grid coordinate `x` touches the cells
+//! `i0 .. i0 + width` with `i0 = ⌈x − width/2⌉`; the weight of cell `i0 + j` depends only
+//! on `j` and the fraction `δ = i0 − (x − width/2) ∈ [0, 1)`. Each of those `width`
+//! functions of `δ` is smooth, so it is stored as one polynomial and evaluated by Horner
+//! with all taps side by side (vertical, SIMD-friendly), instead of `width` calls to
+//! `exp` and `sqrt` per point and dimension.
+
+use std::f64::consts::PI;
+
+use crate::routes::quadrature::gauss_legendre;
+
+/// The widest kernel: about 1e-15 relative, where double rounding takes over.
+pub const MAX_WIDTH: usize = 16;
+
+/// Spreading kernel and its tables for one width.
+#[derive(Debug, Clone)]
+pub struct Kernel {
+    width: usize,
+    beta: f64,
+    /// Horner coefficients, highest degree first: `coefficients[d][j]` for tap `j`.
+    coefficients: Vec<[f64; MAX_WIDTH]>,
+}
+
+impl Kernel {
+    /// The kernel `width` cells wide (2 ≤ width ≤ [`MAX_WIDTH`]).
+    pub fn new(width: usize) -> Self {
+        assert!((2..=MAX_WIDTH).contains(&width), "kernel width {width} out of range");
+        // β = 2.30 w is the FINUFFT choice for oversampling 2.
+        let beta = 2.30 * width as f64;
+        let mut kernel = Kernel { width, beta, coefficients: Vec::new() };
+        kernel.coefficients = kernel.fit_polynomials();
+        kernel
+    }
+
+    /// The kernel width for `tolerance`: FINUFFT's rule for oversampling 2 (one cell per
+    /// digit, plus one) makes the error about `tolerance`, up to 3× above it measured;
+    /// one more cell buys the digit that makes it a bound. Capped at [`MAX_WIDTH`].
+    pub fn width_for(tolerance: f64) -> usize {
+        let digits = (10.0 / tolerance).log10().ceil() + 1.0;
+        (digits.max(2.0) as usize).min(MAX_WIDTH)
+    }
+
+    /// Cells covered by the kernel.
+    pub fn width(&self) -> usize {
+        self.width
+    }
+
+    /// `φ(z)`, exactly (by `exp` and `sqrt`).
+    pub fn value(&self, z: f64) -> f64 {
+        if z.abs() > 1.0 {
+            0.0
+        } else {
+            (self.beta * ((1.0 - z * z).sqrt() - 1.0)).exp()
+        }
+    }
+
+    /// The exact weight of tap `j` at fraction `delta`.
+    fn tap(&self, j: usize, delta: f64) -> f64 {
+        let w = self.width as f64;
+        self.value(2.0 * (j as f64 + delta - 0.5 * w) / w)
+    }
+
+    /// Chebyshev interpolation of each tap on `δ ∈ [0, 1]` (as `y = 2δ − 1 ∈ [−1, 1]`),
+    /// rewritten in monomials of `y`: the lowest degree (from `w + 1`) within twice the
+    /// floor `e^-β` that the square root at the semicircle's ends sets (it stalls there).
+    /// Monomials are safe: every tap is analytic well beyond the unit interval except at
+    /// those ends, where the kernel is itself about `e^-β`.
+    fn fit_polynomials(&self) -> Vec<[f64; MAX_WIDTH]> {
+        let floor = 2.0 * (-self.beta).exp() + 1e-16;
+        let mut best: Option<(f64, Vec<[f64; MAX_WIDTH]>)> = None;
+        for degree in (self.width + 1)..=(self.width + 10) {
+            let coefficients = self.fit_degree(degree);
+            let error = self.fit_error(&coefficients);
+            if best.as_ref().is_none_or(|(e, _)| error < *e) {
+                best = Some((error, coefficients));
+            }
+            if error <= floor {
+                break;
+            }
+        }
+        best.expect("at least one degree is tried").1
+    }
+
+    /// The largest difference between the polynomials and the exact taps, sampled.
+    fn fit_error(&self, coefficients: &[[f64; MAX_WIDTH]]) -> f64 {
+        (0..=400)
+            .map(|s| {
+                let delta = s as f64 / 400.0;
+                let got = horner(coefficients, 2.0 * delta - 1.0);
+                (0..self.width).map(|j| (got[j] - self.tap(j, delta)).abs()).fold(0.0, f64::max)
+            })
+            .fold(0.0, f64::max)
+    }
+
+    fn fit_degree(&self, degree: usize) -> Vec<[f64; MAX_WIDTH]> {
+        let count = degree + 1;
+        // Chebyshev coefficients c_k of each tap from its values at the Chebyshev nodes.
+        let nodes: Vec<f64> = (0..count).map(|r| (PI * (r as f64 + 0.5) / count as f64).cos()).collect();
+        // Monomial coefficients of T_k, by T_{k+1} = 2y T_k − T_{k−1}.
+        let mut cheb = vec![vec![0.0; count]; count];
+        cheb[0][0] = 1.0;
+        if count > 1 {
+            cheb[1][1] = 1.0;
+        }
+        for k in 2..count {
+            for d in 0..count {
+                let up = if d > 0 { 2.0 * cheb[k - 1][d - 1] } else { 0.0 };
+                cheb[k][d] = up - cheb[k - 2][d];
+            }
+        }
+        let mut monomial = vec![[0.0; MAX_WIDTH]; count];
+        for j in 0..self.width {
+            let values: Vec<f64> = nodes.iter().map(|&y| self.tap(j, 0.5 * (y + 1.0))).collect();
+            for k in 0..count {
+                let scale = if k == 0 { 1.0 } else { 2.0 } / count as f64;
+                let ck = scale
+                    * values
+                        .iter()
+                        .zip(&nodes)
+                        .map(|(v, &y)| v * (k as f64 * y.acos()).cos())
+                        .sum::<f64>();
+                for d in 0..count {
+                    monomial[d][j] += ck * cheb[k][d];
+                }
+            }
+        }
+        monomial.reverse();
+        monomial
+    }
+
+    /// The first cell and the `width` weights of a point at grid coordinate `x`.
+    #[inline(always)]
+    pub fn weights<const W: usize>(&self, x: f64) -> (i64, [f64; W]) {
+        let start = x - 0.5 * W as f64;
+        let first = start.ceil();
+        let delta = (first - start).clamp(0.0, 1.0);
+        let y = 2.0 * delta - 1.0;
+        let mut acc = [0.0; W];
+        acc.copy_from_slice(&self.coefficients[0][..W]);
+        for row in &self.coefficients[1..] {
+            for j in 0..W {
+                acc[j] = acc[j] * y + row[j];
+            }
+        }
+        (first as i64, acc)
+    }
+
+    /// `ψ̂(ξ) = ∫ ψ(d) cos(ξ d) dd` of the kernel as evaluated, the piecewise polynomial
+    /// of [`Kernel::weights`] (`d` in cells, `|d| ≤ w/2`), for each angular frequency `ξ`
+    /// (radians per cell), by Gauss–Legendre quadrature on each cell. Deconvolving by the
+    /// transform of the kernel actually used, rather than of `φ`, keeps the polynomial
+    /// fit's own error (about e^-β, at the semicircle's ends) out of the result to first
+    /// order.
+    pub fn fourier(&self, frequencies: &[f64]) -> Vec<f64> {
+        let (nodes, weights) = gauss_legendre(self.coefficients.len() / 2 + 24);
+        let w = self.width;
+        // (distance d, weight × ψ(d)) at every node of every cell.
+        let mut samples = Vec::with_capacity(w * nodes.len());
+        for (&y, &q) in nodes.iter().zip(&weights) {
+            let taps = horner(&self.coefficients, y);
+            let delta = 0.5 * (y + 1.0);
+            for (j, &value) in taps.iter().enumerate().take(w) {
+                samples.push((j as f64 + delta - 0.5 * w as f64, 0.5 * q * value));
+            }
+        }
+        frequencies
+            .iter()
+            .map(|&xi| samples.iter().map(|&(d, v)| v * (xi * d).cos()).sum::<f64>())
+            .collect()
+    }
+}
+
+fn horner(coefficients: &[[f64; MAX_WIDTH]], y: f64) -> [f64; MAX_WIDTH] {
+    let mut acc = coefficients[0];
+    for row in &coefficients[1..] {
+        for j in 0..MAX_WIDTH {
+            acc[j] = acc[j] * y + row[j];
+        }
+    }
+    acc
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn check<const W: usize>(kernel: &Kernel) -> f64 {
+        let mut worst: f64 = 0.0;
+        for s in 0..997 {
+            let x = 3.0 + s as f64 / 997.0 * 1.37;
+            let (first, got) = kernel.weights::<W>(x);
+            // The support is covered: the cells just outside are out of reach.
+            assert!(x - (first - 1) as f64 >= 0.5 * W as f64 - 1e-12);
+            assert!((first + W as i64) as f64 - x >= 0.5 * W as f64 - 1e-12);
+            for (j, &v) in got.iter().enumerate() {
+                let d = (first + j as i64) as f64 - x;
+                worst = worst.max((v - kernel.value(2.0 * d / W as f64)).abs());
+            }
+        }
+        worst
+    }
+
+    #[test]
+    fn horner_tables_match_the_exact_kernel_to_its_edge_value() {
+        let errors = [
+            (2, check::<2>(&Kernel::new(2))),
+            (5, check::<5>(&Kernel::new(5))),
+            (8, check::<8>(&Kernel::new(8))),
+            (11, check::<11>(&Kernel::new(11))),
+            (14, check::<14>(&Kernel::new(14))),
+            (16, check::<16>(&Kernel::new(16))),
+        ];
+        for (width, error) in errors {
+            let edge = (-2.30 * width as f64).exp();
+            assert!(error <= 3.0 * edge + 1e-14, "width {width}: {error:e} vs edge {edge:e}");
+        }
+    }
+
+    #[test]
+    fn fourier_transform_matches_a_fine_midpoint_rule_on_the_polynomials() {
+        let kernel = Kernel::new(12);
+        let xi = [0.0, 0.3, 1.1, 1.6];
+        let got = kernel.fourier(&xi);
+        for (i, &f) in xi.iter().enumerate() {
+            // Midpoints of 20,000 sub-cells per cell.
+            let per = 20_000;
+            let mut total = 0.0;
+            for s in 0..per {
+                let delta = (s as f64 + 0.5) / per as f64;
+                let (first, taps) = kernel.weights::<12>(6.0 - delta);
+                for (j, &v) in taps.iter().enumerate() {
+                    let d = (first + j as i64) as f64 - (6.0 - delta);
+                    total += v * (f * d).cos() / per as f64;
+                }
+            }
+            assert!((got[i] - total).abs() < 1e-9 * total.abs(), "{} vs {total}", got[i]);
+        }
+    }
+}

@@ -1,0 +1,208 @@
+//! Fast SH synthesis and its adjoint at scattered directions, without the `n × k` matrix:
+//! `O(lmax³ + lmax² log lmax + n·w²)` instead of the recurrence's `O(n·lmax²)`.
+//!
+//! The route ducc0 takes (Reinecke et al.), built on our own basis:
+//! 1. [`torus`]: the series' exact 2-D Fourier coefficients on the torus `θ, φ ∈ [0, 2π)`
+//!    from the Legendre recurrence on `2·lmax + 2` rings and an FFT;
+//! 2. [`nufft`]: a type-2 non-uniform FFT from those modes to the directions, with the
+//!    "exponential of semicircle" kernel ([`kernel`]) on a grid oversampled twice.
+//!
+//! The adjoint `Aᵀv` runs the exact adjoints backwards: type-1 NUFFT, FFT, Legendre.
+//!
+//! # Accuracy
+//! The only approximation is the NUFFT's kernel. For a `tolerance` `ε`, the kernel is
+//! `w = ⌈log10(10/ε)⌉ + 1` cells wide (at most 16, so `ε ≥` [`MIN_TOLERANCE`]), and the
+//! documented, tested guarantee (`tests/test_fast_sh.py`, and this module's tests) is
+//!
+//! * synthesis: `max_i |f̃_i − f_i| ≤ ε · ‖x‖₂ · √(k / 4π)` per component, where
+//!   `‖x‖₂ √(k/4π)` bounds `max |f|` over the sphere (Cauchy–Schwarz and the addition
+//!   theorem `Σ_j Y_j² = k/4π`);
+//! * adjoint: `max_j |c̃_j − c_j| ≤ ε · ‖v‖₁ · √(k / 4π)`, where `‖v‖₁ √(k/4π)` bounds
+//!   every `|Σ_i Y_j(θ_i, φ_i) v_i|` the same way.
+//!
+//! Measured errors are one to three digits below these bounds.
+
+pub mod kernel;
+pub mod nufft;
+pub mod torus;
+
+use std::sync::{Arc, Mutex, OnceLock};
+
+use rustfft::FftPlanner;
+
+use crate::error::{Result, ShrsError};
+use crate::fit::Interrupt;
+use crate::{memory, parallel, sh};
+
+pub use kernel::MAX_WIDTH;
+
+/// The tightest tolerance the widest kernel reaches.
+pub const MIN_TOLERANCE: f64 = 1e-14;
+
+/// The tolerance [`auto_synthesize`] and [`auto_adjoint`] use: tight enough that a fit's
+/// coefficients and residuals stay exact to 1e-9 relative.
+pub const DEFAULT_TOLERANCE: f64 = 1e-13;
+
+/// The fast route wins once `n · k` passes this (measured on the 2-core development
+/// machine: below it the exact batched recurrence is faster, see `docs/performance.md`).
+pub const CROSSOVER: f64 = 1.5e6;
+
+/// The environment variable that forces the exact recurrence everywhere when set to `1`.
+pub const EXACT_ENV: &str = "SHRS_EXACT_SH";
+
+/// A torus transform and NUFFT plan for one degree and kernel width.
+pub struct Plan {
+    lmax: usize,
+    width: usize,
+    torus: torus::Torus,
+    nufft: nufft::Nufft,
+}
+
+impl Plan {
+    /// The plan for degree `lmax` and kernel `width`, reused across calls.
+    pub fn get(lmax: usize, width: usize) -> Arc<Plan> {
+        static CACHE: OnceLock<Mutex<Vec<Arc<Plan>>>> = OnceLock::new();
+        let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
+        let mut plans = cache.lock().unwrap_or_else(|p| p.into_inner());
+        if let Some(index) = plans.iter().position(|p| p.lmax == lmax && p.width == width) {
+            let plan = plans.remove(index);
+            plans.push(plan.clone());
+            return plan;
+        }
+        let mut planner = FftPlanner::new();
+        let plan = Arc::new(Plan {
+            lmax,
+            width,
+            torus: torus::Torus::new(lmax, &mut planner),
+            nufft: nufft::Nufft::new(lmax, width, &mut planner),
+        });
+        // A few degrees at once: a fit's own degree and twice it (the moments).
+        if plans.len() >= 4 {
+            plans.remove(0);
+        }
+        plans.push(plan.clone());
+        plan
+    }
+}
+
+/// Check `tolerance` and return the kernel width for it.
+pub fn width_for(tolerance: f64) -> Result<usize> {
+    if !(tolerance.is_finite() && tolerance >= MIN_TOLERANCE && tolerance < 1.0) {
+        return Err(ShrsError::param(
+            "tolerance",
+            format!(
+                "{tolerance} is outside [{MIN_TOLERANCE:e}, 1): the kernel reaches no tighter than \
+                 {MIN_TOLERANCE:e}; pass 0 for the exact recurrence"
+            ),
+        ));
+    }
+    Ok(kernel::Kernel::width_for(tolerance))
+}
+
+fn check_memory(plan: &Plan, n: usize, ncomp: usize, spread: bool) -> Result<()> {
+    let grids = if spread { parallel::num_threads() as u64 + 1 } else { 1 };
+    let side = (2 * plan.lmax + 1) as u64;
+    let bytes = grids * ncomp as u64 * plan.nufft.grid_bytes()
+        + 16 * side * side * ncomp as u64 * 3
+        + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3));
+    memory::check("the fast synthesis grids", bytes)
+}
+
+fn check_shapes(what: &str, theta: &[f64], phi: &[f64], values: usize, per: usize, ncomp: usize) -> Result<()> {
+    if phi.len() != theta.len() || values != per * ncomp || ncomp == 0 {
+        return Err(ShrsError::Internal(format!(
+            "fast {what} called with {} thetas, {} phis, {values} values for {ncomp} components",
+            theta.len(),
+            phi.len()
+        )));
+    }
+    Ok(())
+}
+
+/// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction to
+/// `tolerance` (see the module docs); returns row-major `n × ncomp`. `tolerance = 0`
+/// runs the exact recurrence ([`crate::routes::batch::synthesize`]).
+pub fn synthesize(
+    theta: &[f64],
+    phi: &[f64],
+    coefficients: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    tolerance: f64,
+) -> Result<Vec<f64>> {
+    check_shapes("synthesis", theta, phi, coefficients.len(), sh::num_coefficients(lmax), ncomp)?;
+    if tolerance == 0.0 {
+        return Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax));
+    }
+    let plan = Plan::get(lmax, width_for(tolerance)?);
+    check_memory(&plan, theta.len(), ncomp, false)?;
+    Ok(parallel::install(|| {
+        let points = plan.nufft.points(theta, phi);
+        let modes = plan.torus.modes(coefficients, ncomp);
+        let grids: Vec<Vec<f64>> = modes.iter().map(|m| plan.nufft.grid(m)).collect();
+        plan.nufft.gather(&grids, &points)
+    }))
+}
+
+/// `Aᵀ V` for row-major `n × ncomp` values `V` to `tolerance` (see the module docs);
+/// returns row-major `k × ncomp`. `tolerance = 0` runs the exact recurrence
+/// ([`crate::routes::batch::adjoint`]).
+pub fn adjoint(
+    theta: &[f64],
+    phi: &[f64],
+    values: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    tolerance: f64,
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<f64>> {
+    check_shapes("adjoint", theta, phi, values.len(), theta.len(), ncomp)?;
+    if tolerance == 0.0 {
+        return crate::routes::batch::adjoint(theta, phi, values, ncomp, lmax, interrupt);
+    }
+    let plan = Plan::get(lmax, width_for(tolerance)?);
+    check_memory(&plan, theta.len(), ncomp, true)?;
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let grids = parallel::install(|| {
+        let points = plan.nufft.points(theta, phi);
+        plan.nufft.spread(values, ncomp, &points)
+    });
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    Ok(parallel::install(|| {
+        let modes: Vec<_> = grids.iter().map(|g| plan.nufft.modes(g)).collect();
+        plan.torus.adjoint(&modes)
+    }))
+}
+
+/// Whether the fast route should serve `n` directions at degree `lmax`: it is not forced
+/// off by [`EXACT_ENV`] and `n · k` is past the [`CROSSOVER`].
+pub fn prefer_fast(n: usize, lmax: usize) -> bool {
+    let forced_exact = std::env::var(EXACT_ENV).map(|v| v.trim() == "1").unwrap_or(false);
+    !forced_exact && n as f64 * sh::num_coefficients(lmax) as f64 >= CROSSOVER
+}
+
+/// Synthesis by whichever route is faster for the size, at [`DEFAULT_TOLERANCE`].
+pub fn auto_synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Result<Vec<f64>> {
+    let tolerance = if prefer_fast(theta.len(), lmax) { DEFAULT_TOLERANCE } else { 0.0 };
+    synthesize(theta, phi, coefficients, ncomp, lmax, tolerance)
+}
+
+/// The adjoint by whichever route is faster for the size, at [`DEFAULT_TOLERANCE`].
+pub fn auto_adjoint(
+    theta: &[f64],
+    phi: &[f64],
+    values: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<f64>> {
+    let tolerance = if prefer_fast(theta.len(), lmax) { DEFAULT_TOLERANCE } else { 0.0 };
+    adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt)
+}
+
+#[cfg(test)]
+mod tests;

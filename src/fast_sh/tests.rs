@@ -1,0 +1,115 @@
+//! The fast route against the exact recurrence, to the documented bounds.
+
+use std::f64::consts::PI;
+
+use super::*;
+use crate::fit;
+use crate::routes::batch;
+
+fn random(count: usize, seed: u64) -> Vec<f64> {
+    let mut state = seed.wrapping_mul(0x9E3779B97F4A7C15).wrapping_add(1);
+    (0..count)
+        .map(|_| {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+        })
+        .collect()
+}
+
+/// Uniform, clustered and polar directions, exactly θ = 0 and π among them.
+fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
+    let u = random(3 * n, seed);
+    let mut theta = Vec::with_capacity(n + 6);
+    let mut phi = Vec::with_capacity(n + 6);
+    for i in 0..n {
+        let (a, b, c) = (u[3 * i], u[3 * i + 1], u[3 * i + 2]);
+        let (t, p) = match i % 3 {
+            0 => (a.clamp(-1.0, 1.0).acos(), PI * (b + 1.0)),
+            // A tight cluster.
+            1 => (1.1 + 1e-3 * a, 2.0 + 1e-3 * b),
+            // Within 1e-3 of a pole.
+            _ => (if c > 0.0 { 1e-3 * a.abs() } else { PI - 1e-3 * a.abs() }, PI * (b + 1.0)),
+        };
+        theta.push(t);
+        phi.push(p);
+    }
+    for (t, p) in [(0.0, 0.0), (0.0, 4.0), (PI, 1.0), (PI, 6.283185307179586), (PI / 2.0, -0.5), (1e-300, 3.0)] {
+        theta.push(t);
+        phi.push(p);
+    }
+    (theta, phi)
+}
+
+fn bound_scale(x: &[f64], ncomp: usize, c: usize, k: usize) -> f64 {
+    let norm: f64 = (0..k).map(|j| x[j * ncomp + c].powi(2)).sum::<f64>().sqrt();
+    norm * (k as f64 / (4.0 * PI)).sqrt()
+}
+
+#[test]
+fn synthesis_meets_its_bound_against_the_exact_recurrence() {
+    for (lmax, n) in [(0, 50), (1, 200), (7, 500), (60, 1500), (100, 1200)] {
+        let k = sh::num_coefficients(lmax);
+        let ncomp = if lmax == 7 { 3 } else { 1 };
+        let (theta, phi) = directions(n, lmax as u64 + 3);
+        let x = random(k * ncomp, 17 + lmax as u64);
+        let exact = batch::synthesize(&theta, &phi, &x, ncomp, lmax);
+        for tolerance in [1e-4, 1e-8, 1e-11, 1e-13, DEFAULT_TOLERANCE, MIN_TOLERANCE] {
+            let got = synthesize(&theta, &phi, &x, ncomp, lmax, tolerance).unwrap();
+            for c in 0..ncomp {
+                let scale = bound_scale(&x, ncomp, c, k);
+                let worst = (0..theta.len())
+                    .map(|i| (got[i * ncomp + c] - exact[i * ncomp + c]).abs())
+                    .fold(0.0, f64::max);
+                eprintln!("synthesis lmax {lmax} tol {tolerance:e}: {:.2e} of the bound", worst / scale);
+                assert!(worst <= tolerance * scale, "lmax {lmax} tol {tolerance}: {worst} > {}", tolerance * scale);
+            }
+        }
+    }
+}
+
+#[test]
+fn adjoint_meets_its_bound_and_is_the_transpose() {
+    for (lmax, n) in [(0, 40), (1, 300), (7, 400), (60, 1500), (100, 900)] {
+        let k = sh::num_coefficients(lmax);
+        let ncomp = if lmax == 1 { 2 } else { 1 };
+        let (theta, phi) = directions(n, 100 + lmax as u64);
+        let v = random(theta.len() * ncomp, 5 + lmax as u64);
+        let x = random(k * ncomp, 9 + lmax as u64);
+        let exact = batch::adjoint(&theta, &phi, &v, ncomp, lmax, &fit::never).unwrap();
+        for tolerance in [1e-6, 1e-10, 1e-13, DEFAULT_TOLERANCE, MIN_TOLERANCE] {
+            let got = adjoint(&theta, &phi, &v, ncomp, lmax, tolerance, &fit::never).unwrap();
+            for c in 0..ncomp {
+                let l1: f64 = (0..theta.len()).map(|i| v[i * ncomp + c].abs()).sum();
+                let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
+                let worst = (0..k).map(|j| (got[j * ncomp + c] - exact[j * ncomp + c]).abs()).fold(0.0, f64::max);
+                eprintln!("adjoint lmax {lmax} tol {tolerance:e}: {:.2e} of the bound", worst / scale);
+                assert!(worst <= tolerance * scale, "lmax {lmax} tol {tolerance}: {worst} > {}", tolerance * scale);
+            }
+            // <S x, v> = <x, Sᵀ v> for the fast pair itself, to rounding.
+            let sx = synthesize(&theta, &phi, &x, ncomp, lmax, tolerance).unwrap();
+            let lhs: f64 = sx.iter().zip(&v).map(|(a, b)| a * b).sum();
+            let rhs: f64 = x.iter().zip(&got).map(|(a, b)| a * b).sum();
+            let size = sx.iter().zip(&v).map(|(a, b)| (a * b).abs()).sum::<f64>();
+            assert!((lhs - rhs).abs() <= 1e-13 * size, "lmax {lmax} tol {tolerance}: {lhs} vs {rhs}");
+        }
+    }
+}
+
+#[test]
+fn zero_tolerance_is_the_exact_route_and_bad_tolerances_are_refused() {
+    let (theta, phi) = directions(30, 1);
+    let x = random(16, 2);
+    let exact = batch::synthesize(&theta, &phi, &x, 1, 3);
+    assert_eq!(synthesize(&theta, &phi, &x, 1, 3, 0.0).unwrap(), exact);
+    for bad in [-1e-6, 1e-15, f64::NAN, 1.0, f64::INFINITY] {
+        let error = synthesize(&theta, &phi, &x, 1, 3, bad).unwrap_err();
+        assert!(error.to_string().contains("tolerance"), "{error}");
+    }
+}
+
+#[test]
+fn no_points_give_zero_coefficients() {
+    let got = adjoint(&[], &[], &[], 1, 5, 1e-10, &fit::never).unwrap();
+    assert_eq!(got, vec![0.0; 36]);
+    assert!(synthesize(&[], &[], &random(36, 1), 1, 5, 1e-10).unwrap().is_empty());
+}
