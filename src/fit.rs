@@ -527,8 +527,24 @@ pub fn summary(values: &[f64]) -> (f64, f64) {
 }
 
 /// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction, in
-/// parallel. Returns row-major `n × ncomp`.
+/// parallel. Returns row-major `n × ncomp`. Large problems take the fast route
+/// ([`crate::fast_sh`]) at its default tolerance; small ones, and every call when
+/// `SHRS_EXACT_SH=1`, the exact recurrence.
 pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Result<Vec<f64>> {
+    synthesize_with(theta, phi, coefficients, ncomp, lmax, None)
+}
+
+/// [`synthesize`] with an explicit `tolerance`: `Some(0.0)` for the exact recurrence,
+/// `Some(ε)` for the fast route to `ε` ([`crate::fast_sh`]), `None` to let the size
+/// decide.
+pub fn synthesize_with(
+    theta: &[f64],
+    phi: &[f64],
+    coefficients: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    tolerance: Option<f64>,
+) -> Result<Vec<f64>> {
     check_directions(theta, phi, lmax)?;
     let k = sh::num_coefficients(lmax);
     if ncomp == 0 || coefficients.len() != k * ncomp {
@@ -538,7 +554,38 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
         ));
     }
     memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
-    Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax))
+    match tolerance {
+        None => crate::fast_sh::auto_synthesize(theta, phi, coefficients, ncomp, lmax),
+        Some(tolerance) => crate::fast_sh::synthesize(theta, phi, coefficients, ncomp, lmax, tolerance),
+    }
+}
+
+/// `Aᵀ V` for row-major `n × ncomp` values: the row-major `k × ncomp` sums
+/// `Σ_i Y_j(θ_i, φ_i) V_ic`, checked like [`synthesize_with`], with the same meaning of
+/// `tolerance`.
+pub fn adjoint_with(
+    theta: &[f64],
+    phi: &[f64],
+    values: &[f64],
+    ncomp: usize,
+    lmax: usize,
+    tolerance: Option<f64>,
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<f64>> {
+    check_directions(theta, phi, lmax)?;
+    if ncomp == 0 || values.len() != theta.len() * ncomp {
+        return Err(ShrsError::param(
+            "values",
+            format!("{} values do not make a ({}, {ncomp}) array", values.len(), theta.len()),
+        ));
+    }
+    if let Some(index) = values.iter().position(|v| !v.is_finite()) {
+        return Err(ShrsError::NonFiniteInput { what: "values", index });
+    }
+    match tolerance {
+        None => crate::fast_sh::auto_adjoint(theta, phi, values, ncomp, lmax, interrupt),
+        Some(tolerance) => crate::fast_sh::adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt),
+    }
 }
 
 /// Matching, finite directions and a supported degree (checked first, since (lmax + 1)²

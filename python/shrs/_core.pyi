@@ -17,7 +17,7 @@ _Point = Union[Sequence[float], Tuple[float, float, float], npt.NDArray[np.float
 
 # pyo3 lists every function and constant it adds, in the order they are registered.
 __all__ = [
-    "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "fit_directions", "sweep",
+    "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "adjoint", "fit_directions", "sweep",
     "spherical_coordinates", "validate_mesh", "vertex_areas", "area_centroid", "radial_folds", "icosphere",
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
     "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
@@ -31,8 +31,12 @@ MAX_ICOSPHERE_SUBDIVISIONS: int
 # Basis (n, k) at (n,) theta and phi.
 def real_sh(theta: _F1, phi: _F1, lmax: int) -> _F2: ...
 
-# (n, ncomp) values of series with (k, ncomp) coefficients.
-def synthesize(theta: _F1, phi: _F1, coefficients: _F2, lmax: int) -> _F2: ...
+# (n, ncomp) values of series with (k, ncomp) coefficients. tolerance: None lets the size pick
+# the route, 0 is the exact recurrence, eps > 0 the fast (torus FFT + NUFFT) route to eps.
+def synthesize(theta: _F1, phi: _F1, coefficients: _F2, lmax: int, tolerance: Optional[float] = None) -> _F2: ...
+
+# (k, ncomp) A^T V for (n, ncomp) values V; tolerance as for synthesize.
+def adjoint(theta: _F1, phi: _F1, values: _F2, lmax: int, tolerance: Optional[float] = None) -> _F2: ...
 
 # Keys: coefficients (k, ncomp), residuals (n, ncomp), residual_norms (n,), msd, xsd, condition_estimate,
 # solver (the route taken; `solver` "auto" lets the dispatcher choose).

@@ -294,13 +294,19 @@ class SHFit:
         """``k = (lmax + 1)²``."""
         return (self.lmax + 1) ** 2
 
-    def evaluate(self, theta: Any, phi: Any) -> np.ndarray:
+    def evaluate(self, theta: Any, phi: Any, tolerance: Optional[float] = None) -> np.ndarray:
         """Fitted radius at directions ``(θ, φ)``.
 
         Parameters
         ----------
         theta, phi : array_like of float
             Polar angle from +z and azimuth from +x, in radians; broadcast together.
+        tolerance : float, optional
+            ``None`` (default) picks the faster route for the size: the exact recurrence
+            for small problems, the torus-FFT + NUFFT route to 1e-13 for large ones.
+            ``0`` forces the exact recurrence; ``eps`` in ``[1e-14, 1)`` forces the fast
+            route with error at most ``eps * ||x||_2 * sqrt(k / 4 pi)`` (see
+            ``docs/performance.md``).
 
         Returns
         -------
@@ -313,9 +319,10 @@ class SHFit:
         t = np.ascontiguousarray(t.ravel())
         p = np.ascontiguousarray(p.ravel())
         if self.is_cartesian:
-            return _core.synthesize(t, p, np.ascontiguousarray(self.coefficients), self.lmax).reshape(shape + (3,))
+            return _core.synthesize(t, p, np.ascontiguousarray(self.coefficients), self.lmax,
+                                    tolerance).reshape(shape + (3,))
         coefficients = np.ascontiguousarray(self.coefficients.reshape(-1, 1))
-        return _core.synthesize(t, p, coefficients, self.lmax)[:, 0].reshape(shape)
+        return _core.synthesize(t, p, coefficients, self.lmax, tolerance)[:, 0].reshape(shape)
 
     def surface_points(self, directions: Any) -> np.ndarray:
         """Points on the fitted surface along directions ``u``.

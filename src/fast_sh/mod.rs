@@ -40,12 +40,18 @@ pub use kernel::MAX_WIDTH;
 pub const MIN_TOLERANCE: f64 = 1e-14;
 
 /// The tolerance [`auto_synthesize`] and [`auto_adjoint`] use: tight enough that a fit's
-/// coefficients and residuals stay exact to 1e-9 relative.
+/// coefficients and residuals stay exact to 1e-9 relative (kernel width 15).
 pub const DEFAULT_TOLERANCE: f64 = 1e-13;
 
-/// The fast route wins once `n · k` passes this (measured on the 2-core development
-/// machine: below it the exact batched recurrence is faster, see `docs/performance.md`).
-pub const CROSSOVER: f64 = 1.5e6;
+/// The cost model that decides between the routes: seconds per point × coefficient of the
+/// exact batched recurrence, per point of the NUFFT's gather or scatter (kernel width
+/// 15), and per `(lmax + 8)³` of the fixed work (Legendre rings, FFTs). Measured on the
+/// 2-core development machine (`docs/performance.md`); only their ratios matter.
+mod cost {
+    pub const EXACT_PER_TERM: f64 = 0.6e-9;
+    pub const FAST_PER_POINT: f64 = 250e-9;
+    pub const FAST_PER_CUBE: f64 = 1.3e-8;
+}
 
 /// The environment variable that forces the exact recurrence everywhere when set to `1`.
 pub const EXACT_ENV: &str = "SHRS_EXACT_SH";
@@ -179,10 +185,14 @@ pub fn adjoint(
 }
 
 /// Whether the fast route should serve `n` directions at degree `lmax`: it is not forced
-/// off by [`EXACT_ENV`] and `n · k` is past the [`CROSSOVER`].
+/// off by [`EXACT_ENV`] and the cost model puts it at least 20% ahead. Below about
+/// lmax 17 it never is: the recurrence's whole per-point cost is below the kernel's.
 pub fn prefer_fast(n: usize, lmax: usize) -> bool {
     let forced_exact = std::env::var(EXACT_ENV).map(|v| v.trim() == "1").unwrap_or(false);
-    !forced_exact && n as f64 * sh::num_coefficients(lmax) as f64 >= CROSSOVER
+    let (n, k, l) = (n as f64, sh::num_coefficients(lmax) as f64, lmax as f64 + 8.0);
+    let exact = n * k * cost::EXACT_PER_TERM;
+    let fast = n * cost::FAST_PER_POINT + l * l * l * cost::FAST_PER_CUBE;
+    !forced_exact && exact > 1.2 * fast
 }
 
 /// Synthesis by whichever route is faster for the size, at [`DEFAULT_TOLERANCE`].

@@ -97,20 +97,44 @@ fn real_sh<'py>(py: Python<'py>, theta: PyReadonlyArray1<'py, f64>, phi: PyReado
 }
 
 /// Evaluate series with (k, ncomp) coefficients at directions; returns (n, ncomp).
+/// `tolerance`: None lets the size pick the route, 0 forces the exact recurrence, ε > 0
+/// the fast route to ε.
 #[pyfunction]
+#[pyo3(signature = (theta, phi, coefficients, lmax, tolerance=None))]
 fn synthesize<'py>(
     py: Python<'py>,
     theta: PyReadonlyArray1<'py, f64>,
     phi: PyReadonlyArray1<'py, f64>,
     coefficients: PyReadonlyArray2<'py, f64>,
     lmax: usize,
+    tolerance: Option<f64>,
 ) -> PyResult<Bound<'py, PyAny>> {
     let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
     let ncomp = coefficients.shape()[1];
     let c = coefficients.as_slice().map_err(|_| to_pyerr(ShrsError::param("coefficients", "must be C-contiguous")))?;
     let n = t.len();
-    let data = run(py, |_| fit::synthesize(t, p, c, ncomp, lmax))?;
+    let data = run(py, |_| fit::synthesize_with(t, p, c, ncomp, lmax, tolerance))?;
     array2(py, data, [n, ncomp])
+}
+
+/// `Aᵀ V` for (n, ncomp) values at directions; returns (k, ncomp). `tolerance` as in
+/// `synthesize`: None lets the size decide, 0 is the exact recurrence.
+#[pyfunction]
+#[pyo3(signature = (theta, phi, values, lmax, tolerance=None))]
+fn adjoint<'py>(
+    py: Python<'py>,
+    theta: PyReadonlyArray1<'py, f64>,
+    phi: PyReadonlyArray1<'py, f64>,
+    values: PyReadonlyArray2<'py, f64>,
+    lmax: usize,
+    tolerance: Option<f64>,
+) -> PyResult<Bound<'py, PyAny>> {
+    let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
+    let ncomp = values.shape()[1];
+    let v = values.as_slice().map_err(|_| to_pyerr(ShrsError::param("values", "must be C-contiguous")))?;
+    let data = run(py, |interrupt| fit::adjoint_with(t, p, v, ncomp, lmax, tolerance, interrupt))?;
+    let k = data.len() / ncomp.max(1);
+    array2(py, data, [k, ncomp])
 }
 
 /// Least-squares fit; returns a dict of coefficients (k, ncomp), residuals (n, ncomp),
@@ -313,6 +337,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add("MAX_ICOSPHERE_SUBDIVISIONS", sphere::MAX_ICOSPHERE_SUBDIVISIONS)?;
     m.add_function(wrap_pyfunction!(real_sh, m)?)?;
     m.add_function(wrap_pyfunction!(synthesize, m)?)?;
+    m.add_function(wrap_pyfunction!(adjoint, m)?)?;
     m.add_function(wrap_pyfunction!(fit_directions, m)?)?;
     m.add_function(wrap_pyfunction!(sweep, m)?)?;
     m.add_function(wrap_pyfunction!(spherical_coordinates, m)?)?;

@@ -28,7 +28,9 @@ use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samp
 use crate::parallel;
 use crate::sh;
 
-pub use batch::adjoint;
+/// `Aᵀ V` (moments, right-hand sides): the fast route past its crossover, the exact
+/// batched recurrence below it ([`crate::fast_sh::auto_adjoint`]).
+pub use crate::fast_sh::auto_adjoint as adjoint;
 
 /// One way of solving the fit's linear system.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
