@@ -253,7 +253,13 @@ def case_evaluate(quick):
     x = rng.normal(size=(lmax + 1) ** 2) / (1 + l) ** 2
     x[0] = 3.0
     t_shrs, values = median_time(lambda: shrs._core.synthesize(theta, phi, np.ascontiguousarray(x[:, None]), lmax)[:, 0])
-    record("evaluate lmax 100", "icosphere 7 (163,842)", "shrs", t_shrs)
+    record("evaluate lmax 100", "icosphere 7 (163,842)", "shrs (auto: torus FFT + NUFFT, tolerance 1e-13)", t_shrs)
+    t_exact, exact = median_time(lambda: shrs._core.synthesize(theta, phi, np.ascontiguousarray(x[:, None]), lmax, tolerance=0.0)[:, 0])
+    err = np.abs(values - exact).max() / np.abs(exact).max()
+    record("evaluate lmax 100", "icosphere 7 (163,842)", "shrs exact recurrence (tolerance=0)", t_exact, f"auto route differs by {err:.1e}")
+    t_loose, loose = median_time(lambda: shrs._core.synthesize(theta, phi, np.ascontiguousarray(x[:, None]), lmax, tolerance=1e-10)[:, 0])
+    err = np.abs(loose - exact).max() / np.abs(exact).max()
+    record("evaluate lmax 100", "icosphere 7 (163,842)", "shrs fast, tolerance 1e-10 (ducc0's ε)", t_loose, f"max difference {err:.1e}")
     ratio_ducc = float("nan")
     if ducc0 is not None:
         t_ducc, v = median_time(lambda: ducc_evaluate(theta, phi, x, lmax))

@@ -10,7 +10,10 @@
 //! * `adjoint`: `Aᵀv` without A (moments of the samples, the moment route's inner kernel).
 //! * `gram_from_moments`: the exact-quadrature assembly of AᵀWA at lmax 30 and 60.
 //! * `fit_routes`: whole solves by each route on one problem.
-//! * `synthesis`: evaluating a series at scattered directions.
+//! * `synthesis`: evaluating a series at scattered directions (whichever route
+//!   `fit::synthesize` picks).
+//! * `fast_sh`: the exact batched recurrence against the torus-FFT + NUFFT route
+//!   (`shrs::fast_sh`) at 163,842 directions, synthesis and adjoint, lmax 60 and 100.
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -168,12 +171,39 @@ fn synthesis(c: &mut Criterion) {
     group.finish();
 }
 
+fn fast_sh(c: &mut Criterion) {
+    let mut group = c.benchmark_group("fast_sh");
+    group.sample_size(10);
+    let (theta, phi) = directions(163_842);
+    let ones = vec![1.0; theta.len()];
+    for lmax in [60usize, 100] {
+        let k = shrs::sh::num_coefficients(lmax);
+        let coefficients: Vec<f64> = (0..k).map(|j| 1.0 / (1.0 + j as f64)).collect();
+        group.bench_function(BenchmarkId::new("synthesize_exact", lmax), |b| {
+            b.iter(|| black_box(routes::batch::synthesize(&theta, &phi, &coefficients, 1, lmax)))
+        });
+        for tolerance in [1e-10, 1e-13] {
+            group.bench_function(BenchmarkId::new(format!("synthesize_fast_{tolerance:e}"), lmax), |b| {
+                b.iter(|| black_box(shrs::fast_sh::synthesize(&theta, &phi, &coefficients, 1, lmax, tolerance).unwrap()))
+            });
+        }
+        group.bench_function(BenchmarkId::new("adjoint_exact", lmax), |b| {
+            b.iter(|| black_box(routes::batch::adjoint(&theta, &phi, &ones, 1, lmax, &fit::never).unwrap()))
+        });
+        group.bench_function(BenchmarkId::new("adjoint_fast_1e-13", lmax), |b| {
+            b.iter(|| black_box(shrs::fast_sh::adjoint(&theta, &phi, &ones, 1, lmax, 1e-13, &fit::never).unwrap()))
+        });
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     cholesky,
     basis_and_adjoint,
     gram_from_moments,
     fit_routes,
-    synthesis
+    synthesis,
+    fast_sh
 );
 criterion_main!(benches);

@@ -134,14 +134,21 @@ impl Kernel {
     /// The first cell and the `width` weights of a point at grid coordinate `x`.
     #[inline(always)]
     pub fn weights<const W: usize>(&self, x: f64) -> (i64, [f64; W]) {
+        self.padded_weights::<W, W>(x)
+    }
+
+    /// [`Kernel::weights`] for a kernel `W` cells wide, zero-padded to `P ≥ W` lanes so
+    /// the loops over them are whole SIMD vectors.
+    #[inline(always)]
+    pub fn padded_weights<const W: usize, const P: usize>(&self, x: f64) -> (i64, [f64; P]) {
         let start = x - 0.5 * W as f64;
         let first = start.ceil();
         let delta = (first - start).clamp(0.0, 1.0);
         let y = 2.0 * delta - 1.0;
-        let mut acc = [0.0; W];
-        acc.copy_from_slice(&self.coefficients[0][..W]);
+        let mut acc = [0.0; P];
+        acc.copy_from_slice(&self.coefficients[0][..P]);
         for row in &self.coefficients[1..] {
-            for j in 0..W {
+            for j in 0..P {
                 acc[j] = acc[j] * y + row[j];
             }
         }

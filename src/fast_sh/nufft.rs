@@ -112,7 +112,8 @@ impl Nufft {
             row_lo: -half_w - 1,
             rows: n1 / 2 + width + 3,
             col_lo: -half_w - 1,
-            cols: n2 + width + 3,
+            // Room for the kernel's reach plus its padding to whole SIMD vectors.
+            cols: n2 + width + 7,
             kernel,
         }
     }
@@ -139,13 +140,23 @@ impl Nufft {
         let (s1, s2) = (self.n1 as f64 / (2.0 * PI), self.n2 as f64 / (2.0 * PI));
         let mut x = Vec::with_capacity(n);
         let mut y = Vec::with_capacity(n);
+        let tau = 2.0 * PI;
         for (&t, &p) in theta.iter().zip(phi) {
-            let mut t = t.rem_euclid(2.0 * PI);
+            // fmod is slow; directions are almost always in range already.
+            let mut t = if (0.0..=PI).contains(&t) { t } else { t.rem_euclid(tau) };
             if t > PI {
-                t = 2.0 * PI - t;
+                t = tau - t;
             }
+            let p = if (0.0..tau).contains(&p) {
+                p
+            } else if (-PI..0.0).contains(&p) {
+                p + tau
+            } else {
+                p.rem_euclid(tau)
+            };
             x.push(t * s1);
-            y.push(p.rem_euclid(2.0 * PI) * s2);
+            // p + 2π can round up to 2π itself; the padded grid has room for it.
+            y.push(p * s2);
         }
         // Counting sort by tiles of 8 rows × 32 columns.
         let tiles_per_row = self.n2 / 32 + 2;
@@ -303,26 +314,28 @@ impl Nufft {
     }
 }
 
+// Columns run over P ≥ W lanes (W rounded up to whole 4-wide vectors, padded with zero
+// weights); rows over the W taps only.
 #[inline(always)]
-fn gather_body<const W: usize>(plan: &Nufft, grids: &[Vec<f64>], xs: &[f64], ys: &[f64], out: &mut [f64]) {
+fn gather_body<const W: usize, const P: usize>(plan: &Nufft, grids: &[Vec<f64>], xs: &[f64], ys: &[f64], out: &mut [f64]) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
         let (fx, kx) = plan.kernel.weights::<W>(x);
-        let (fy, ky) = plan.kernel.weights::<W>(y);
+        let (fy, ky) = plan.kernel.padded_weights::<W, P>(y);
         let r0 = (fx - plan.row_lo) as usize;
         let c0 = (fy - plan.col_lo) as usize;
         for (c, grid) in grids.iter().enumerate() {
-            let mut t = [0.0; W];
+            let mut t = [0.0; P];
             for j in 0..W {
-                let row = &grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + W];
+                let row = &grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + P];
                 let kj = kx[j];
-                for b in 0..W {
+                for b in 0..P {
                     t[b] += kj * row[b];
                 }
             }
             let mut total = 0.0;
-            for b in 0..W {
+            for b in 0..P {
                 total += t[b] * ky[b];
             }
             out[i * ncomp + c] = total;
@@ -331,20 +344,20 @@ fn gather_body<const W: usize>(plan: &Nufft, grids: &[Vec<f64>], xs: &[f64], ys:
 }
 
 #[inline(always)]
-fn spread_body<const W: usize>(plan: &Nufft, grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]) {
+fn spread_body<const W: usize, const P: usize>(plan: &Nufft, grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
         let (fx, kx) = plan.kernel.weights::<W>(x);
-        let (fy, ky) = plan.kernel.weights::<W>(y);
+        let (fy, ky) = plan.kernel.padded_weights::<W, P>(y);
         let r0 = (fx - plan.row_lo) as usize;
         let c0 = (fy - plan.col_lo) as usize;
         for (c, grid) in grids.iter_mut().enumerate() {
             let v = values[i * ncomp + c];
             for j in 0..W {
-                let row = &mut grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + W];
+                let row = &mut grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + P];
                 let vk = v * kx[j];
-                for b in 0..W {
+                for b in 0..P {
                     row[b] += vk * ky[b];
                 }
             }
@@ -356,37 +369,37 @@ macro_rules! width_dispatch {
     ($name:ident, $body:ident, $avx:ident, ($($arg:ident: $ty:ty),*)) => {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
-        unsafe fn $avx<const W: usize>(plan: &Nufft, $($arg: $ty),*) {
-            $body::<W>(plan, $($arg),*)
+        unsafe fn $avx<const W: usize, const P: usize>(plan: &Nufft, $($arg: $ty),*) {
+            $body::<W, P>(plan, $($arg),*)
         }
 
         fn $name(plan: &Nufft, $($arg: $ty),*) {
-            fn run<const W: usize>(plan: &Nufft, $($arg: $ty),*) {
+            fn run<const W: usize, const P: usize>(plan: &Nufft, $($arg: $ty),*) {
                 #[cfg(target_arch = "x86_64")]
                 {
                     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
                         // SAFETY: the CPU supports the features the function is compiled for.
-                        return unsafe { $avx::<W>(plan, $($arg),*) };
+                        return unsafe { $avx::<W, P>(plan, $($arg),*) };
                     }
                 }
-                $body::<W>(plan, $($arg),*)
+                $body::<W, P>(plan, $($arg),*)
             }
             match plan.kernel.width() {
-                2 => run::<2>(plan, $($arg),*),
-                3 => run::<3>(plan, $($arg),*),
-                4 => run::<4>(plan, $($arg),*),
-                5 => run::<5>(plan, $($arg),*),
-                6 => run::<6>(plan, $($arg),*),
-                7 => run::<7>(plan, $($arg),*),
-                8 => run::<8>(plan, $($arg),*),
-                9 => run::<9>(plan, $($arg),*),
-                10 => run::<10>(plan, $($arg),*),
-                11 => run::<11>(plan, $($arg),*),
-                12 => run::<12>(plan, $($arg),*),
-                13 => run::<13>(plan, $($arg),*),
-                14 => run::<14>(plan, $($arg),*),
-                15 => run::<15>(plan, $($arg),*),
-                _ => run::<16>(plan, $($arg),*),
+                2 => run::<2, 4>(plan, $($arg),*),
+                3 => run::<3, 4>(plan, $($arg),*),
+                4 => run::<4, 4>(plan, $($arg),*),
+                5 => run::<5, 8>(plan, $($arg),*),
+                6 => run::<6, 8>(plan, $($arg),*),
+                7 => run::<7, 8>(plan, $($arg),*),
+                8 => run::<8, 8>(plan, $($arg),*),
+                9 => run::<9, 12>(plan, $($arg),*),
+                10 => run::<10, 12>(plan, $($arg),*),
+                11 => run::<11, 12>(plan, $($arg),*),
+                12 => run::<12, 12>(plan, $($arg),*),
+                13 => run::<13, 16>(plan, $($arg),*),
+                14 => run::<14, 16>(plan, $($arg),*),
+                15 => run::<15, 16>(plan, $($arg),*),
+                _ => run::<16, 16>(plan, $($arg),*),
             }
         }
     };

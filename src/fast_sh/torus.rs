@@ -22,6 +22,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
+use crate::routes::batch::{self, Lanes, LANES};
 use crate::sh::{self, Legendre};
 
 /// The torus transform for one degree.
@@ -62,24 +63,32 @@ impl Torus {
         let lmax = self.lmax;
         let half = self.rings / 2;
         // (A_m, B_m) per ring, order and component: the cos(mφ) and sin(mφ) amplitudes.
+        // Rings go through the recurrence LANES at a time (routes::batch), which keeps the
+        // FPU pipeline full.
         let stride = (lmax + 1) * 2 * ncomp;
         let mut amplitudes = vec![0.0; (half + 1) * stride];
-        amplitudes.par_chunks_mut(stride).enumerate().for_each_init(
-            || vec![0.0; lmax + 1],
-            |scratch, (s, out)| {
-                self.legendre.for_each_column(self.ring_theta(s), scratch, |m, column| {
+        amplitudes.par_chunks_mut(stride * LANES).enumerate().for_each_init(
+            || (vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1]),
+            |(scratch, spare), (batch, out)| {
+                let count = out.len() / stride;
+                let theta = self.lane_thetas(batch, count);
+                batch::for_each_column(&self.legendre, &theta, scratch, spare, |m, column| {
                     let norm = if m == 0 { 1.0 } else { SQRT_2 };
                     for c in 0..ncomp {
-                        let (mut a, mut b) = (0.0, 0.0);
-                        for (i, &p) in column.iter().enumerate() {
+                        let (mut a, mut b) = ([0.0; LANES], [0.0; LANES]);
+                        for (i, row) in column.iter().enumerate() {
                             let centre = (m + i) * (m + i + 1);
-                            a += p * coefficients[(centre + m) * ncomp + c];
-                            if m > 0 {
-                                b += p * coefficients[(centre - m) * ncomp + c];
+                            let x = coefficients[(centre + m) * ncomp + c];
+                            let y = if m > 0 { coefficients[(centre - m) * ncomp + c] } else { 0.0 };
+                            for t in 0..LANES {
+                                a[t] += row[t] * x;
+                                b[t] += row[t] * y;
                             }
                         }
-                        out[(m * 2) * ncomp + c] = norm * a;
-                        out[(m * 2 + 1) * ncomp + c] = norm * b;
+                        for t in 0..count {
+                            out[t * stride + (m * 2) * ncomp + c] = norm * a[t];
+                            out[t * stride + (m * 2 + 1) * ncomp + c] = norm * b[t];
+                        }
                     }
                 });
             },
@@ -163,29 +172,39 @@ impl Torus {
         }
         let k = sh::num_coefficients(lmax);
         amplitudes
-            .par_chunks(stride)
+            .par_chunks(stride * LANES)
             .enumerate()
             .fold(
-                || (vec![0.0; k * ncomp], vec![0.0; lmax + 1]),
-                |(mut acc, mut scratch), (s, amp)| {
-                    self.legendre.for_each_column(self.ring_theta(s), &mut scratch, |m, column| {
+                || (vec![0.0; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1]),
+                |(mut acc, mut scratch, mut spare), (batch, amp)| {
+                    let count = amp.len() / stride;
+                    let theta = self.lane_thetas(batch, count);
+                    batch::for_each_column(&self.legendre, &theta, &mut scratch, &mut spare, |m, column| {
                         let norm = if m == 0 { 1.0 } else { SQRT_2 };
                         for c in 0..ncomp {
-                            let a = norm * amp[(m * 2) * ncomp + c];
-                            let b = norm * amp[(m * 2 + 1) * ncomp + c];
-                            for (i, &p) in column.iter().enumerate() {
+                            let (mut a, mut b) = ([0.0; LANES], [0.0; LANES]);
+                            for t in 0..count {
+                                a[t] = norm * amp[t * stride + (m * 2) * ncomp + c];
+                                b[t] = norm * amp[t * stride + (m * 2 + 1) * ncomp + c];
+                            }
+                            for (i, row) in column.iter().enumerate() {
                                 let centre = (m + i) * (m + i + 1);
-                                acc[(centre + m) * ncomp + c] += p * a;
+                                let (mut sa, mut sb) = (0.0, 0.0);
+                                for t in 0..LANES {
+                                    sa += row[t] * a[t];
+                                    sb += row[t] * b[t];
+                                }
+                                acc[(centre + m) * ncomp + c] += sa;
                                 if m > 0 {
-                                    acc[(centre - m) * ncomp + c] += p * b;
+                                    acc[(centre - m) * ncomp + c] += sb;
                                 }
                             }
                         }
                     });
-                    (acc, scratch)
+                    (acc, scratch, spare)
                 },
             )
-            .map(|(acc, _)| acc)
+            .map(|(acc, _, _)| acc)
             .reduce(
                 || vec![0.0; k * ncomp],
                 |mut a, b| {
@@ -193,6 +212,16 @@ impl Torus {
                     a
                 },
             )
+    }
+
+    /// The polar angles of rings `batch·LANES ..` (`count` of them); spare lanes get a
+    /// harmless mid-latitude angle whose results are dropped.
+    fn lane_thetas(&self, batch: usize, count: usize) -> Lanes {
+        let mut theta = [0.25 * PI; LANES];
+        for (t, slot) in theta.iter_mut().enumerate().take(count) {
+            *slot = self.ring_theta(batch * LANES + t);
+        }
+        theta
     }
 }
 
