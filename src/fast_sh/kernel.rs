@@ -22,6 +22,11 @@ pub struct Kernel {
     beta: f64,
     /// Horner coefficients, highest degree first: `coefficients[d][j]` for tap `j`.
     coefficients: Vec<[f64; MAX_WIDTH]>,
+    /// The same polynomials split as `E(y²) + y·O(y²)`, highest first: two independent
+    /// Horner chains of half the length, so the evaluation waits half as long on
+    /// multiply-add latency (it is latency-bound: every tap's chain is short and wide).
+    even: Vec<[f64; MAX_WIDTH]>,
+    odd: Vec<[f64; MAX_WIDTH]>,
 }
 
 impl Kernel {
@@ -30,8 +35,19 @@ impl Kernel {
         assert!((2..=MAX_WIDTH).contains(&width), "kernel width {width} out of range");
         // β = 2.30 w is the FINUFFT choice for oversampling 2.
         let beta = 2.30 * width as f64;
-        let mut kernel = Kernel { width, beta, coefficients: Vec::new() };
+        let mut kernel = Kernel { width, beta, coefficients: Vec::new(), even: Vec::new(), odd: Vec::new() };
         kernel.coefficients = kernel.fit_polynomials();
+        // coefficients[i] multiplies y^(top − i).
+        let top = kernel.coefficients.len() - 1;
+        let (mut even, mut odd) = (Vec::new(), Vec::new());
+        for (i, row) in kernel.coefficients.iter().enumerate() {
+            if (top - i) % 2 == 0 { even.push(*row) } else { odd.push(*row) }
+        }
+        if odd.is_empty() {
+            odd.push([0.0; MAX_WIDTH]);
+        }
+        kernel.even = even;
+        kernel.odd = odd;
         kernel
     }
 
@@ -145,14 +161,26 @@ impl Kernel {
         let first = start.ceil();
         let delta = (first - start).clamp(0.0, 1.0);
         let y = 2.0 * delta - 1.0;
-        let mut acc = [0.0; P];
-        acc.copy_from_slice(&self.coefficients[0][..P]);
-        for row in &self.coefficients[1..] {
+        let z = y * y;
+        // mul_add becomes one FMA instruction in the callers compiled for FMA.
+        let mut e = [0.0; P];
+        let mut o = [0.0; P];
+        e.copy_from_slice(&self.even[0][..P]);
+        o.copy_from_slice(&self.odd[0][..P]);
+        for row in &self.even[1..] {
             for j in 0..P {
-                acc[j] = acc[j] * y + row[j];
+                e[j] = e[j].mul_add(z, row[j]);
             }
         }
-        (first as i64, acc)
+        for row in &self.odd[1..] {
+            for j in 0..P {
+                o[j] = o[j].mul_add(z, row[j]);
+            }
+        }
+        for j in 0..P {
+            e[j] = o[j].mul_add(y, e[j]);
+        }
+        (first as i64, e)
     }
 
     /// `ψ̂(ξ) = ∫ ψ(d) cos(ξ d) dd` of the kernel as evaluated, the piecewise polynomial

@@ -314,15 +314,39 @@ impl Nufft {
     }
 }
 
+/// The kernel weights, out of line: inlined, the two points' Horner chains interleave,
+/// run out of vector registers and spill (measured slower).
+#[inline(always)]
+fn weights<const W: usize, const P: usize, const FMA: bool>(kernel: &Kernel, x: f64) -> (i64, [f64; P]) {
+    #[cfg(target_arch = "x86_64")]
+    if FMA {
+        // SAFETY: FMA is true only in code compiled for, and run on, AVX2 + FMA CPUs.
+        return unsafe { weights_fma::<W, P>(kernel, x) };
+    }
+    weights_plain::<W, P>(kernel, x)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[inline(never)]
+unsafe fn weights_fma<const W: usize, const P: usize>(kernel: &Kernel, x: f64) -> (i64, [f64; P]) {
+    kernel.padded_weights::<W, P>(x)
+}
+
+#[inline(never)]
+fn weights_plain<const W: usize, const P: usize>(kernel: &Kernel, x: f64) -> (i64, [f64; P]) {
+    kernel.padded_weights::<W, P>(x)
+}
+
 // Columns run over P ≥ W lanes (W rounded up to whole 4-wide vectors, padded with zero
 // weights); rows over the W taps only.
 #[inline(always)]
-fn gather_body<const W: usize, const P: usize>(plan: &Nufft, grids: &[Vec<f64>], xs: &[f64], ys: &[f64], out: &mut [f64]) {
+fn gather_body<const W: usize, const P: usize, const FMA: bool>(plan: &Nufft, grids: &[Vec<f64>], xs: &[f64], ys: &[f64], out: &mut [f64]) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
-        let (fx, kx) = plan.kernel.weights::<W>(x);
-        let (fy, ky) = plan.kernel.padded_weights::<W, P>(y);
+        let (fx, kx) = weights::<W, P, FMA>(&plan.kernel, x);
+        let (fy, ky) = weights::<W, P, FMA>(&plan.kernel, y);
         let r0 = (fx - plan.row_lo) as usize;
         let c0 = (fy - plan.col_lo) as usize;
         for (c, grid) in grids.iter().enumerate() {
@@ -331,12 +355,12 @@ fn gather_body<const W: usize, const P: usize>(plan: &Nufft, grids: &[Vec<f64>],
                 let row = &grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + P];
                 let kj = kx[j];
                 for b in 0..P {
-                    t[b] += kj * row[b];
+                    t[b] = kj.mul_add(row[b], t[b]);
                 }
             }
             let mut total = 0.0;
             for b in 0..P {
-                total += t[b] * ky[b];
+                total = t[b].mul_add(ky[b], total);
             }
             out[i * ncomp + c] = total;
         }
@@ -344,12 +368,12 @@ fn gather_body<const W: usize, const P: usize>(plan: &Nufft, grids: &[Vec<f64>],
 }
 
 #[inline(always)]
-fn spread_body<const W: usize, const P: usize>(plan: &Nufft, grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]) {
+fn spread_body<const W: usize, const P: usize, const FMA: bool>(plan: &Nufft, grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
-        let (fx, kx) = plan.kernel.weights::<W>(x);
-        let (fy, ky) = plan.kernel.padded_weights::<W, P>(y);
+        let (fx, kx) = weights::<W, P, FMA>(&plan.kernel, x);
+        let (fy, ky) = weights::<W, P, FMA>(&plan.kernel, y);
         let r0 = (fx - plan.row_lo) as usize;
         let c0 = (fy - plan.col_lo) as usize;
         for (c, grid) in grids.iter_mut().enumerate() {
@@ -358,7 +382,7 @@ fn spread_body<const W: usize, const P: usize>(plan: &Nufft, grids: &mut [Vec<f6
                 let row = &mut grid[(r0 + j) * cols + c0..(r0 + j) * cols + c0 + P];
                 let vk = v * kx[j];
                 for b in 0..P {
-                    row[b] += vk * ky[b];
+                    row[b] = vk.mul_add(ky[b], row[b]);
                 }
             }
         }
@@ -370,7 +394,7 @@ macro_rules! width_dispatch {
         #[cfg(target_arch = "x86_64")]
         #[target_feature(enable = "avx2,fma")]
         unsafe fn $avx<const W: usize, const P: usize>(plan: &Nufft, $($arg: $ty),*) {
-            $body::<W, P>(plan, $($arg),*)
+            $body::<W, P, true>(plan, $($arg),*)
         }
 
         fn $name(plan: &Nufft, $($arg: $ty),*) {
@@ -382,7 +406,7 @@ macro_rules! width_dispatch {
                         return unsafe { $avx::<W, P>(plan, $($arg),*) };
                     }
                 }
-                $body::<W, P>(plan, $($arg),*)
+                $body::<W, P, false>(plan, $($arg),*)
             }
             match plan.kernel.width() {
                 2 => run::<2, 4>(plan, $($arg),*),
