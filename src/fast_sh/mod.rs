@@ -50,7 +50,7 @@ pub const DEFAULT_TOLERANCE: f64 = 1e-13;
 mod cost {
     pub const EXACT_PER_TERM: f64 = 0.6e-9;
     pub const FAST_PER_POINT: f64 = 250e-9;
-    pub const FAST_PER_CUBE: f64 = 1.3e-8;
+    pub const FAST_PER_CUBE: f64 = 4e-9;
 }
 
 /// The environment variable that forces the exact recurrence everywhere when set to `1`.
