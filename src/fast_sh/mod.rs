@@ -184,15 +184,31 @@ pub fn adjoint(
     }))
 }
 
+/// Estimated single-thread seconds of one synthesis or adjoint at `n` directions and
+/// degree `lmax`, by the exact and the fast route.
+fn estimates(n: usize, lmax: usize) -> (f64, f64) {
+    let (n, k, l) = (n as f64, sh::num_coefficients(lmax) as f64, lmax as f64 + 8.0);
+    (n * k * cost::EXACT_PER_TERM, n * cost::FAST_PER_POINT + l * l * l * cost::FAST_PER_CUBE)
+}
+
 /// Whether the fast route should serve `n` directions at degree `lmax`: it is not forced
 /// off by [`EXACT_ENV`] and the cost model puts it at least 20% ahead. Below about
 /// lmax 17 it never is: the recurrence's whole per-point cost is below the kernel's.
 pub fn prefer_fast(n: usize, lmax: usize) -> bool {
     let forced_exact = std::env::var(EXACT_ENV).map(|v| v.trim() == "1").unwrap_or(false);
-    let (n, k, l) = (n as f64, sh::num_coefficients(lmax) as f64, lmax as f64 + 8.0);
-    let exact = n * k * cost::EXACT_PER_TERM;
-    let fast = n * cost::FAST_PER_POINT + l * l * l * cost::FAST_PER_CUBE;
+    let (exact, fast) = estimates(n, lmax);
     !forced_exact && exact > 1.2 * fast
+}
+
+/// Estimated single-thread seconds of [`auto_synthesize`] or [`auto_adjoint`] for one
+/// component, for the fit dispatcher's cost model.
+pub fn auto_seconds(n: usize, lmax: usize) -> f64 {
+    let (exact, fast) = estimates(n, lmax);
+    if prefer_fast(n, lmax) {
+        fast
+    } else {
+        exact
+    }
 }
 
 /// Synthesis by whichever route is faster for the size, at [`DEFAULT_TOLERANCE`].

@@ -27,6 +27,7 @@ use crate::error::{Result, ShrsError};
 use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samples, Solution};
 use crate::parallel;
 use crate::sh;
+use crate::fast_sh;
 
 /// `Aᵀ V` (moments, right-hand sides): the fast route past its crossover, the exact
 /// batched recurrence below it ([`crate::fast_sh::auto_adjoint`]).
@@ -94,8 +95,6 @@ mod cost {
     pub const SMALL_GEMM: f64 = 1.0 / 5e9;
     /// Seconds per basis entry built by the scalar recurrence (one point × one coefficient).
     pub const BASIS: f64 = 1.5e-9;
-    /// Seconds per point × coefficient of the batched adjoint (the moments).
-    pub const ADJOINT: f64 = 0.5e-9;
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
     pub const KERNEL_STEP: f64 = 0.3e-9;
 }
@@ -121,13 +120,15 @@ pub fn estimated_seconds(
             n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GRAM_PRODUCT / t + cholesky
         }
         Route::GramFromMoments => {
-            let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
-            (n * (k2 + k * c) * cost::ADJOINT + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
+            // Moments at degree 2·lmax and the right-hand sides, by whichever route
+            // routes::adjoint takes for the size.
+            let moments = fast_sh::auto_seconds(n as usize, 2 * options.lmax) + c * fast_sh::auto_seconds(n as usize, options.lmax);
+            (moments + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
         }
         Route::KernelForm => {
             0.5 * n * n * l * cost::KERNEL_STEP / t
                 + n * n * n / 3.0 * cost::CHOLESKY / t
-                + n * k * c * cost::ADJOINT / t
+                + c * fast_sh::auto_seconds(n as usize, options.lmax) / t
         }
     };
     Some(seconds)
