@@ -9,10 +9,7 @@ import pytest
 import shrs
 from shrs import _core
 
-try:  # main keeps the scipy reference basis in conftest
-    from conftest import scipy_real_sh as scipy_real_basis
-except ImportError:  # this branch predates that move
-    from test_performance_routes import scipy_real_basis
+from conftest import scipy_real_sh as scipy_real_basis
 
 
 def directions(n, seed):
