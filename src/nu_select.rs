@@ -34,7 +34,7 @@
 
 use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::diag::Diag;
-use faer::{Mat, MatRef};
+use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 use faer::dyn_stack::{MemBuffer, MemStack};
 
@@ -52,6 +52,9 @@ pub enum Criterion {
     Gcv,
     /// Maximise the curvature of `(log ‖residual‖, log ‖Γx‖)` over log ν.
     LCurve,
+    /// Minimise the exact leave-one-out mean absolute residual `mean_i |r_i|/(1 − H_ii)`:
+    /// the held-out msd predicted point by point (see [`Spectrum::loo_scores`]).
+    Loo,
 }
 
 impl Criterion {
@@ -60,7 +63,11 @@ impl Criterion {
         match name {
             "gcv" => Ok(Criterion::Gcv),
             "lcurve" => Ok(Criterion::LCurve),
-            other => Err(ShrsError::param("nu", format!("{other:?} is not a number or a known rule; use \"gcv\" or \"lcurve\""))),
+            "loo" => Ok(Criterion::Loo),
+            other => Err(ShrsError::param(
+                "nu",
+                format!("{other:?} is not a number or a known rule; use \"loo\", \"gcv\" or \"lcurve\""),
+            )),
         }
     }
 
@@ -69,6 +76,7 @@ impl Criterion {
         match self {
             Criterion::Gcv => "gcv",
             Criterion::LCurve => "lcurve",
+            Criterion::Loo => "loo",
         }
     }
 }
@@ -89,6 +97,37 @@ pub struct Spectrum {
     points: usize,
     /// `trace(AᵀWA) / trace(R)` over the coefficients: ν divided by this is scale-free.
     nu_scale: f64,
+    /// What the leave-one-out criterion needs per point; only built when asked for.
+    rows: Option<PointRows>,
+}
+
+/// Per-point data for leverages `H_ii` and residuals, for the points with weight > 0.
+///
+/// With `ΠÃ = U Σ^½ Vᵀ` (Π removes the weighted constant, `Ã = W^½A_pR_p^-½`):
+/// `H_ii = t_i²/τ + Σ_j U_ij² σ_j/(σ_j+ν)` and the weighted residual is
+/// `ρ = Πb̃ − U (σ/(σ+ν) ⊙ d)` with `d = Uᵀ Πb̃`.
+#[derive(Debug, Clone)]
+struct PointRows {
+    /// Indices of the points with weight > 0.
+    keep: Vec<usize>,
+    /// `√w_i` of those points.
+    root_weights: Vec<f64>,
+    /// `(Πb̃)_i`.
+    projected_data: Vec<f64>,
+    /// `t_i²/τ`, the constant's share of the leverage.
+    base_leverage: Vec<f64>,
+    /// `d_j = c_j/√σ_j`.
+    d: Vec<f64>,
+    source: RowSource,
+}
+
+#[derive(Debug, Clone)]
+enum RowSource {
+    /// `U` itself (`points × kept`): the kernel form's eigenvectors.
+    Kernel(Mat<f64>),
+    /// `U_i = √w_i (a_p,i − Y₀₀ g_up/G_uu)ᵀ R_p^-½ V Σ^-½`, built from basis rows on the fly:
+    /// `map = R_p^-½ V Σ^-½` (`penalised × kept`), `shift = g_up/G_uu` (zero without a constant).
+    Primal { map: Mat<f64>, shift: Vec<f64>, first: usize, lmax: usize },
 }
 
 /// Weighted `‖b‖²` of single-component samples.
@@ -104,6 +143,16 @@ impl Spectrum {
     ///
     /// `samples` must be the ones `system` was assembled from (for `‖b‖²_W`).
     pub fn new(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
+        Self::primal(system, samples, lmax, regulariser, false)
+    }
+
+    fn primal(
+        system: &NormalEquations,
+        samples: &Samples<'_>,
+        lmax: usize,
+        regulariser: Regulariser,
+        keep_rows: bool,
+    ) -> Result<Self> {
         if samples.ncomp != 1 {
             return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
         }
@@ -165,14 +214,39 @@ impl Spectrum {
         let floor = top * f64::EPSILON * m.max(1) as f64;
         let mut sigma_kept = Vec::with_capacity(m);
         let mut projected_kept = Vec::with_capacity(m);
+        let mut kept = Vec::with_capacity(m);
         let mut explained = 0.0;
-        for (s, c) in sigma.iter().zip(&projected) {
+        for (i, (s, c)) in sigma.iter().zip(&projected).enumerate() {
             if *s > floor {
                 explained += c * c / s;
                 sigma_kept.push(*s);
                 projected_kept.push(*c);
+                kept.push(i);
             }
         }
+        let rows = if keep_rows {
+            let map = Mat::<f64>::from_fn(m, kept.len(), |a, j| scale[a] * vectors[(a, kept[j])] / sigma_kept[j].sqrt());
+            let keep: Vec<usize> = (0..samples.len()).filter(|&i| samples.weights.map_or(true, |w| w[i] > 0.0)).collect();
+            let root_weights: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
+            let y00 = 0.5 / std::f64::consts::PI.sqrt();
+            let has_constant = !unpenalised.is_empty();
+            let (centre, share) = if has_constant { (y00 * hu / guu, y00 * y00 / guu) } else { (0.0, 0.0) };
+            Some(PointRows {
+                projected_data: keep.iter().zip(&root_weights).map(|(&i, s)| s * (samples.values[i] - centre)).collect(),
+                base_leverage: root_weights.iter().map(|s| s * s * share).collect(),
+                d: sigma_kept.iter().zip(&projected_kept).map(|(s, c)| c / s.sqrt()).collect(),
+                keep,
+                root_weights,
+                source: RowSource::Primal {
+                    map,
+                    shift: if has_constant { gup.iter().map(|v| v / guu).collect() } else { vec![0.0; m] },
+                    first: unpenalised.len(),
+                    lmax,
+                },
+            })
+        } else {
+            None
+        };
         let trace_gram: f64 = (0..k).map(|j| g(j, j)).sum();
         let trace_penalty: f64 = penalty.iter().sum();
         Ok(Spectrum {
@@ -182,6 +256,7 @@ impl Spectrum {
             unpenalised: unpenalised.len(),
             points: system.effective_points(),
             nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+            rows,
         })
     }
 
@@ -193,6 +268,10 @@ impl Spectrum {
     /// and for eigenvectors `u_i` of the latter `c_i² = σ_i (u_iᵀΠW^½b)²`. By the addition
     /// theorem `K_ij = √(w_i w_j) Σ_l (2l+1)/(4π R_l) P_l(u_i·u_j)`, so `A` is never formed.
     pub fn from_kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
+        Self::kernel(samples, lmax, regulariser, false)
+    }
+
+    fn kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
         samples.validate()?;
         if samples.ncomp != 1 {
             return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
@@ -264,14 +343,25 @@ impl Spectrum {
         let top = sigma.iter().cloned().fold(0.0f64, f64::max);
         let floor = top * f64::EPSILON * n as f64;
         let (mut sigma_kept, mut projected_kept, mut explained) = (Vec::new(), Vec::new(), 0.0);
+        let (mut kept, mut d_kept) = (Vec::new(), Vec::new());
         for (i, &s) in sigma.iter().enumerate() {
             if s > floor {
                 let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a]).sum();
                 explained += d * d;
                 sigma_kept.push(s);
                 projected_kept.push(s.sqrt() * d);
+                kept.push(i);
+                d_kept.push(d);
             }
         }
+        let rows = keep_rows.then(|| PointRows {
+            base_leverage: t.iter().map(|v| v * v / tau.max(f64::MIN_POSITIVE)).collect(),
+            projected_data: projected_b.clone(),
+            d: d_kept,
+            source: RowSource::Kernel(Mat::<f64>::from_fn(n, kept.len(), |a, j| vectors[(a, kept[j])])),
+            keep: keep.clone(),
+            root_weights: sw.clone(),
+        });
         let k = sh::num_coefficients(lmax);
         let trace_penalty: f64 = (0..k).map(|j| regulariser.penalty(sh::degree(j))).sum();
         // trace(AᵀWA) = Σ_i w_i Σ_j Y_j(u_i)² = Σ_i w_i k/(4π) by the addition theorem.
@@ -283,6 +373,7 @@ impl Spectrum {
             unpenalised,
             points: n,
             nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+            rows,
         })
     }
 
@@ -311,6 +402,98 @@ impl Spectrum {
         } else {
             n * self.rss(nu) / (free * free)
         }
+    }
+
+    /// The exact leave-one-out mean absolute residual at each ν: the mean over points with
+    /// weight > 0 of `|b_i − f_i^(−i)| = |r_i|/(1 − H_ii)`, where `f^(−i)` is the fit without
+    /// point `i` and `r_i` its residual in the fit with it. Infinite where some `H_ii`
+    /// reaches 1 (the fit interpolates that point, so leaving it out is not predicted).
+    ///
+    /// The spectrum must have been built with its point rows (by [`choose_nu`] for
+    /// [`Criterion::Loo`]). Costs one `n × k × rank` product in the primal form, to form the
+    /// left singular vectors block by block, plus `O(n · rank)` per ν.
+    pub fn loo_scores(&self, samples: &Samples<'_>, nus: &[f64], interrupt: fit::Interrupt<'_>) -> Result<Vec<f64>> {
+        let rows = self
+            .rows
+            .as_ref()
+            .ok_or_else(|| ShrsError::Internal("leave-one-out scores need the spectrum's point rows".into()))?;
+        let rank = self.sigma.len();
+        let grid = nus.len();
+        // Shrinkage factors f_j(ν) = σ_j/(σ_j+ν), alone (for H_ii) and times d_j (for the fit).
+        let factors = Mat::<f64>::from_fn(rank, grid, |j, c| self.sigma[j] / (self.sigma[j] + nus[c]));
+        let shrunk = Mat::<f64>::from_fn(rank, grid, |j, c| factors[(j, c)] * rows.d[j]);
+        let mut totals = vec![0.0; grid];
+        let mut interpolated = vec![false; grid];
+        // Adds the points `start..start + len` (rows of U in `u`) to the totals.
+        let mut accumulate = |u: MatRef<'_, f64>, start: usize| {
+            let len = u.nrows();
+            let mut fitted = Mat::<f64>::zeros(len, grid);
+            let mut leverage = Mat::<f64>::zeros(len, grid);
+            let squared = Mat::<f64>::from_fn(len, rank, |i, j| u[(i, j)] * u[(i, j)]);
+            parallel::install(|| {
+                let par = parallel::faer_par();
+                faer::linalg::matmul::matmul(fitted.as_mut(), Accum::Replace, u, shrunk.as_ref(), 1.0, par);
+                faer::linalg::matmul::matmul(leverage.as_mut(), Accum::Replace, squared.as_ref(), factors.as_ref(), 1.0, par);
+            });
+            for i in 0..len {
+                let p = start + i;
+                for c in 0..grid {
+                    let free = 1.0 - rows.base_leverage[p] - leverage[(i, c)];
+                    if free <= 1e-10 {
+                        interpolated[c] = true;
+                    } else {
+                        totals[c] += ((rows.projected_data[p] - fitted[(i, c)]) / rows.root_weights[p]).abs() / free;
+                    }
+                }
+            }
+        };
+        match &rows.source {
+            RowSource::Kernel(u) => accumulate(u.as_ref(), 0),
+            RowSource::Primal { map, shift, first, lmax } => {
+                let (lmax, first) = (*lmax, *first);
+                let k = sh::num_coefficients(lmax);
+                let penalised = k - first;
+                let legendre = sh::Legendre::new(lmax);
+                let block = ((64usize << 20) / (8 * k)).clamp(256, 8192);
+                memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + 2 * grid) as u128))?;
+                let mut basis = vec![0.0; block * k];
+                let mut u = Mat::<f64>::zeros(block, rank);
+                for start in (0..rows.keep.len()).step_by(block) {
+                    if interrupt() {
+                        return Err(ShrsError::Interrupted);
+                    }
+                    let len = block.min(rows.keep.len() - start);
+                    let basis = &mut basis[..len * k];
+                    parallel::install(|| {
+                        basis.par_chunks_mut(k).enumerate().for_each_init(
+                            || vec![0.0; lmax + 1],
+                            |scratch, (i, row)| {
+                                let p = rows.keep[start + i];
+                                sh::fill_row(&legendre, samples.theta[p], samples.phi[p], row, scratch);
+                                let (y00, s) = (row[0], rows.root_weights[start + i]);
+                                for (a, v) in row[first..].iter_mut().enumerate() {
+                                    *v = s * (*v - y00 * shift[a]);
+                                }
+                            },
+                        );
+                        // Row-major `len × k` read as column-major is its transpose.
+                        let at = MatRef::from_column_major_slice(&*basis, k, len);
+                        let ap = at.subrows(first, penalised).transpose();
+                        faer::linalg::matmul::matmul(
+                            u.as_mut().subrows_mut(0, len),
+                            Accum::Replace,
+                            ap,
+                            map.as_ref(),
+                            1.0,
+                            parallel::faer_par(),
+                        );
+                    });
+                    accumulate(u.as_ref().subrows(0, len), start);
+                }
+            }
+        }
+        let count = rows.keep.len().max(1) as f64;
+        Ok(totals.iter().zip(&interpolated).map(|(t, bad)| if *bad { f64::INFINITY } else { t / count }).collect())
     }
 
     /// `trace(AᵀWA)/trace(R)`: ν over this number is independent of mesh units, vertex
@@ -372,6 +555,10 @@ pub struct NuSearch {
     /// See [`Spectrum::nu_scale`].
     pub nu_scale: f64,
 }
+
+/// Grid density of the leave-one-out search: a step of 10^0.1 ≈ 1.26 in ν, far finer than
+/// the held-out optimum's own uncertainty (its valley is about a decade wide on meshes).
+const LOO_PER_DECADE: f64 = 10.0;
 
 fn log_grid(lo: f64, hi: f64, count: usize) -> Vec<f64> {
     let (a, b) = (lo.ln(), hi.ln());
@@ -435,14 +622,16 @@ pub fn choose_nu(
     regulariser: Regulariser,
     criterion: Criterion,
     grid_points: usize,
+    interrupt: fit::Interrupt<'_>,
 ) -> Result<NuSearch> {
     if grid_points < 5 {
         return Err(ShrsError::param("grid_points", format!("{grid_points}: the nu search needs at least 5 points")));
     }
+    let keep_rows = criterion == Criterion::Loo;
     let spectrum = if system.effective_points() < sh::num_coefficients(lmax) {
-        Spectrum::from_kernel(samples, lmax, regulariser)?
+        Spectrum::kernel(samples, lmax, regulariser, keep_rows)?
     } else {
-        Spectrum::new(system, samples, lmax, regulariser)?
+        Spectrum::primal(system, samples, lmax, regulariser, keep_rows)?
     };
     let (lo, hi) = spectrum.nu_range();
     let nus = log_grid(lo, hi, grid_points);
@@ -458,6 +647,16 @@ pub fn choose_nu(
             let dense = log_grid(lo, hi, 40 * grid_points);
             let kappa = curvatures(&spectrum, &dense);
             (dense[argmax(&kappa)], curvatures_on(&spectrum, &nus))
+        }
+        Criterion::Loo => {
+            // No cheap refinement exists (each ν needs every point's leverage), so the
+            // recorded grid and a dense one, LOO_PER_DECADE points a decade, share one pass.
+            let decades = (hi / lo).log10().max(1.0);
+            let dense = log_grid(lo, hi, (LOO_PER_DECADE * decades).ceil() as usize + 1);
+            let all: Vec<f64> = nus.iter().chain(&dense).copied().collect();
+            let scores = spectrum.loo_scores(samples, &all, interrupt)?;
+            let best = scores.iter().enumerate().fold(0, |b, (i, s)| if *s < scores[b] { i } else { b });
+            (all[best], scores[..nus.len()].to_vec())
         }
     };
     Ok(NuSearch {
@@ -491,9 +690,9 @@ pub fn fit_auto(
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let search = choose_nu(&system, samples, lmax, regulariser, criterion, grid_points)?;
+    let search = choose_nu(&system, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
     let options = FitOptions { lmax, nu: search.nu, regulariser };
-    let solution = system.solve(&options)?;
+    let solution = system.solve_interruptible(&options, interrupt)?;
     Ok((fit::finish(samples, &options, solution, interrupt)?, search))
 }
 
@@ -597,8 +796,54 @@ mod tests {
         assert!(error(&fit_gcv.coefficients) < 0.5 * error(&ls.coefficients));
         assert!(search.dof > 1.0 && search.dof < k as f64);
         assert_eq!(search.nus.len(), 30);
+        // With i.i.d. noise on near-uniform directions, leave-one-out and GCV agree.
+        let (fit_loo, loo) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Loo, 30, &fit::never).unwrap();
+        assert!(error(&fit_loo.coefficients) < 0.5 * error(&ls.coefficients));
+        assert!(loo.nu > search.nu / 4.0 && loo.nu < search.nu * 4.0, "loo {} gcv {}", loo.nu, search.nu);
         let (_, lcurve) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::LCurve, 30, &fit::never).unwrap();
         assert!(lcurve.nu > search.nus[0] && lcurve.nu < search.nus[29]);
+    }
+
+    /// Leave-one-out scores from the spectrum must equal brute force: refit without each
+    /// point in turn and predict it. Primal (n > k) and kernel (n < k) forms, both penalties.
+    #[test]
+    fn leave_one_out_scores_equal_refits_without_each_point() {
+        for (n, lmax) in [(120usize, 5usize), (30, 6)] {
+            let (theta, phi) = directions(n);
+            let radii: Vec<f64> = theta
+                .iter()
+                .zip(&phi)
+                .enumerate()
+                .map(|(i, (t, p))| 2.0 + 0.3 * (2.0 * t).cos() + 0.2 * p.sin() * t.sin() + 0.03 * ((i * 7919) % 17) as f64 / 17.0)
+                .collect();
+            let weights: Vec<f64> = (0..n).map(|i| if i % 11 == 3 { 0.0 } else { 0.5 + (i % 4) as f64 * 0.5 }).collect();
+            for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
+                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: Some(&weights) };
+                let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
+                let spectrum = if n < sh::num_coefficients(lmax) {
+                    Spectrum::kernel(&samples, lmax, regulariser, true).unwrap()
+                } else {
+                    Spectrum::primal(&system, &samples, lmax, regulariser, true).unwrap()
+                };
+                let nus = [1e-4, 1e-2, 1.0];
+                let scores = spectrum.loo_scores(&samples, &nus, &fit::never).unwrap();
+                for (nu, score) in nus.iter().zip(&scores) {
+                    let options = FitOptions { lmax, nu: *nu, regulariser };
+                    let (mut total, mut count) = (0.0, 0);
+                    for i in (0..n).filter(|&i| weights[i] > 0.0) {
+                        let mut without = weights.clone();
+                        without[i] = 0.0;
+                        let s = Samples { weights: Some(&without), ..samples };
+                        let x = NormalEquations::assemble(&s, lmax, &fit::never).unwrap().solve(&options).unwrap().coefficients;
+                        let predicted = fit::synthesize(&theta[i..=i], &phi[i..=i], &x, 1, lmax).unwrap()[0];
+                        total += (radii[i] - predicted).abs();
+                        count += 1;
+                    }
+                    let brute = total / count as f64;
+                    assert!((score - brute).abs() <= 1e-8 * brute, "n {n} nu {nu} {regulariser:?}: {score} vs {brute}");
+                }
+            }
+        }
     }
 
     #[test]

@@ -6,6 +6,8 @@ with numpy from the basis matrix, and held-out error of fits on 90% of a mesh's 
 
 from __future__ import annotations
 
+import functools
+
 import numpy as np
 import pytest
 import scipy.linalg
@@ -117,61 +119,128 @@ def test_cli_nu_gcv(tmp_path, capsys):
 
 
 # ---------------------------------------------------------------------------------------
-# GCV against held-out error on real meshes
+# Automatic ν against held-out error on real meshes
 
 
-def _held_out_best_nu(theta, phi, radii, test, lmax, centre_nu):
-    """ν minimising the held-out msd over a 0.2-decade grid of ±1.6 decades, by numpy."""
-    train = ~test
+@functools.lru_cache(maxsize=None)
+def _held_out_case(name, lmax):
+    """Training data, the held-out 10% and the normal equations of the training 90%."""
+    mesh = shrs.load(shared_mesh(name))
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    radii, theta, phi = _core.spherical_coordinates(vertices, vertices.mean(axis=0))
+    test = np.random.default_rng(0).random(len(vertices)) < 0.1
     k = (lmax + 1) ** 2
     gram = np.zeros((k, k))
     rhs = np.zeros(k)
-    index = np.flatnonzero(train)
+    index = np.flatnonzero(~test)
     for start in range(0, len(index), 2000):
         rows = index[start:start + 2000]
         a = shrs.real_sh(theta[rows], phi[rows], lmax)
         gram += a.T @ a
         rhs += a.T @ radii[rows]
-    a_test = shrs.real_sh(theta[test], phi[test], lmax)
-    penalty = _penalty(lmax)
-    grid = centre_nu * 10.0 ** np.arange(-1.6, 1.61, 0.2)
-    errors = []
-    for nu in grid:
-        x = scipy.linalg.cho_solve(scipy.linalg.cho_factor(gram + nu * np.diag(penalty)), rhs)
-        errors.append(np.abs(a_test @ x - radii[test]).mean())
+    return theta, phi, radii, test, gram, rhs, {}
+
+
+def _held_out_msd(name, lmax, nu):
+    """Mean |residual| on the held-out vertices of the ν fit to the other 90%, by scipy."""
+    theta, phi, radii, test, gram, rhs, cache = _held_out_case(name, lmax)
+    if nu not in cache:
+        x = scipy.linalg.cho_solve(scipy.linalg.cho_factor(gram + nu * np.diag(_penalty(lmax))), rhs)
+        cache[nu] = np.abs(shrs.real_sh(theta[test], phi[test], lmax) @ x - radii[test]).mean()
+    return cache[nu]
+
+
+def _held_out_best_nu(name, lmax, centre_nu):
+    """ν minimising the held-out msd over a 0.2-decade grid of ±1.6 decades."""
+    # The grid is anchored at 10^(0.2 j), not at centre_nu, so two rules share its points.
+    first = np.round(np.log10(centre_nu) / 0.2) - 8
+    grid = 10.0 ** (0.2 * (first + np.arange(17)))
+    errors = [_held_out_msd(name, lmax, nu) for nu in grid]
     best = int(np.argmin(errors))
     assert 0 < best < len(grid) - 1, "held-out optimum at the grid's edge; widen the grid"
     return grid[best]
 
 
-def _gcv_against_held_out(name, lmax):
-    mesh = shrs.load(shared_mesh(name))
-    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
-    radii, theta, phi = _core.spherical_coordinates(vertices, vertices.mean(axis=0))
-    test = np.random.default_rng(0).random(len(vertices)) < 0.1
-    chosen = _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", "gcv", 30, (~test).astype(float))
-    best = _held_out_best_nu(theta, phi, radii, test, lmax, chosen["nu"])
-    return chosen["nu"], best
+def _rule_against_held_out(name, lmax, rule):
+    theta, phi, radii, test, *_ = _held_out_case(name, lmax)
+    # The rule sees exactly the training 90% (weight 0 for the held-out vertices), same centre.
+    chosen = _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", rule, 30, (~test).astype(float))
+    return chosen["nu"], _held_out_best_nu(name, lmax, chosen["nu"])
 
 
-# GCV matches held-out error at lmax 40 when there are 3 or more points per coefficient.
-# At lmax 60 on these meshes (n/k = 1.8 and 3.1), and when n < k, GCV (and exact
-# leave-one-out too, checked by hand on tutte) prefers about 10-50x more smoothing than the
-# held-out vertices do. Those cases are strict expected failures, so a fix shows up as an
-# XPASS; see docs/paper-reproduction.md.
+# Plain GCV matches held-out error at lmax 40 when there are 3 or more points per
+# coefficient, and misses by 13-56x elsewhere: it replaces each vertex's leverage H_ii by the
+# mean, and mesh vertices are far from evenly spread over the sphere. Exact leave-one-out of
+# the msd ("loo") uses each vertex's own leverage and meets the factor 4 in every case.
+# The GCV misses are strict expected failures, so a fix shows up as an XPASS; the numbers
+# are in docs/paper-reproduction.md.
 _OVERSMOOTHS = pytest.mark.xfail(strict=True, reason="GCV oversmooths these meshes at this lmax")
+_SLOW = pytest.mark.slow
 HELD_OUT = [
-    pytest.param("matthew__mannequin.off", 40),                      # n/k = 4.0
-    pytest.param("igltut__decimated-max.obj", 40),                   # n/k = 3.1
-    pytest.param("vhacd__egea.off", 40, marks=pytest.mark.slow),     # n/k = 4.9
-    pytest.param("vhacd__mannequin.off", 40, marks=pytest.mark.slow),  # n/k = 7.0
-    pytest.param("tutte__mannequin.obj", 40, marks=_OVERSMOOTHS),    # n/k = 0.75
-    pytest.param("matthew__mannequin.off", 60, marks=[pytest.mark.slow, _OVERSMOOTHS]),  # n/k = 1.8
-    pytest.param("vhacd__mannequin.off", 60, marks=[pytest.mark.slow, _OVERSMOOTHS]),    # n/k = 3.1
+    ("matthew__mannequin.off", 40, ()),       # n/k = 3.6
+    ("igltut__decimated-max.obj", 40, ()),    # n/k = 2.8
+    ("vhacd__egea.off", 40, (_SLOW,)),        # n/k = 4.4
+    ("vhacd__mannequin.off", 40, (_SLOW,)),   # n/k = 6.2
+    ("igltut__bunny.off", 40, ("gcv-miss",)),  # n/k = 1.9 (not star-shaped; radial fit anyway)
+    ("tutte__mannequin.obj", 40, ("gcv-miss",)),                  # n/k = 0.68
+    ("matthew__mannequin.off", 60, (_SLOW, "gcv-miss")),          # n/k = 1.6
+    ("vhacd__mannequin.off", 60, (_SLOW, "gcv-miss")),            # n/k = 2.8
 ]
 
 
-@pytest.mark.parametrize("name,lmax", HELD_OUT)
+def _cases(rule):
+    out = []
+    for name, lmax, tags in HELD_OUT:
+        marks = [t for t in tags if t != "gcv-miss"]
+        if rule == "gcv" and "gcv-miss" in tags:
+            marks.append(_OVERSMOOTHS)
+        out.append(pytest.param(name, lmax, marks=marks, id=f"{name}-{lmax}"))
+    return out
+
+
+@pytest.mark.parametrize("name,lmax", _cases("loo"))
+def test_loo_nu_is_within_a_factor_4_of_the_held_out_optimum(name, lmax):
+    chosen, best = _rule_against_held_out(name, lmax, "loo")
+    assert best / 4 <= chosen <= best * 4, f"leave-one-out nu {chosen:.3g}, held-out best {best:.3g}"
+
+
+@pytest.mark.parametrize("name,lmax", _cases("gcv"))
 def test_gcv_nu_is_within_a_factor_4_of_the_held_out_optimum(name, lmax):
-    chosen, best = _gcv_against_held_out(name, lmax)
+    chosen, best = _rule_against_held_out(name, lmax, "gcv")
     assert best / 4 <= chosen <= best * 4, f"GCV nu {chosen:.3g}, held-out best {best:.3g}"
+
+
+def test_loo_and_gcv_agree_with_truth_on_iid_noise_with_uneven_sampling():
+    """Known coefficients plus i.i.d. noise, directions crowded towards one pole: both rules
+    must pick a ν whose error against the noise-free surface is near the best on a grid
+    (brute-force numpy solves), where GCV is known to be near-optimal."""
+    rng = np.random.default_rng(11)
+    n, lmax = 2500, 16
+    z = 1 - 2 * rng.random(n) ** 1.6          # density rises towards z = -1 ... +1 unevenly
+    theta, phi = np.arccos(z), rng.uniform(-np.pi, np.pi, n)
+    degree = np.floor(np.sqrt(np.arange((lmax + 1) ** 2)))
+    truth = rng.normal(size=degree.size) * 0.2 / (1 + degree) ** 2.5
+    truth[0] = 8.0
+    a = shrs.real_sh(theta, phi, lmax)
+    clean = a @ truth
+    radii = clean + rng.normal(scale=0.01, size=n)
+    penalty = _penalty(lmax)
+    gram, rhs = a.T @ a, a.T @ radii
+    grid = 10.0 ** np.arange(-8, 0.01, 0.1)
+    errors = [np.abs(a @ np.linalg.solve(gram + nu * np.diag(penalty), rhs) - clean).mean() for nu in grid]
+    best = np.min(errors)
+    for rule in ("loo", "gcv"):
+        chosen = _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", rule, 30, None)
+        error = np.abs(a @ chosen["coefficients"][:, 0] - clean).mean()
+        assert error <= 1.15 * best, f"{rule}: nu {chosen['nu']:.3g}, error {error:.3g} vs best {best:.3g}"
+
+
+def test_cli_nu_loo(capsys):
+    from shrs.cli import main
+
+    code = main(["fit", str(shared_mesh("igltut__bumpy.off")), "--lmax", "8", "--nu", "loo", "--json"])
+    assert code == 0
+    import json
+
+    report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
+    assert report["nu_rule"] == "loo" and report["nu"] > 0 and report["dof"] > 1

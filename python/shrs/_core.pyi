@@ -104,7 +104,7 @@ def flipped_faces(sphere: _F2, faces: _I2) -> int: ...
 # (m,) index of the spherical-mesh face containing each query direction.
 def locate_on_sphere(sphere: _F2, faces: _I2, queries: _F2) -> _I1: ...
 
-# A radial fit with nu chosen by "gcv" or "lcurve": the fit_directions keys plus nu, nus,
+# A radial fit with nu chosen by "loo", "gcv" or "lcurve": the fit_directions keys plus nu, nus,
 # scores, dof and nu_scale.
 def fit_auto_nu(
     theta: _F1, phi: _F1, radii: _F1, lmax: int, regulariser: str, criterion: str,

@@ -26,7 +26,7 @@ from .errors import (
 REGULARISERS = ("laplace-beltrami", "identity", "none")
 STAR_CHECKS = ("warn", "error", "ignore")
 #: Rules that choose ν automatically (``fit(..., nu="gcv")``).
-NU_RULES = ("gcv", "lcurve")
+NU_RULES = ("loo", "gcv", "lcurve")
 #: Flipped-area share above which a mesh counts as "not star-shaped" for warnings (0.1%).
 STAR_TOLERANCE = 0.001
 _FORMAT_VERSION = 1
@@ -62,10 +62,10 @@ def check_nu(nu: Any) -> float:
 
 
 def check_nu_or_rule(nu: Any):
-    """Return ``(ν, None)`` for a number or ``(None, rule)`` for ``"gcv"``/``"lcurve"``."""
+    """Return ``(ν, None)`` for a number or ``(None, rule)`` for ``"loo"``/``"gcv"``/``"lcurve"``."""
     if isinstance(nu, str):
         if nu not in NU_RULES:
-            raise ParameterError(f'nu must be a number >= 0, "gcv" or "lcurve", got {nu!r}')
+            raise ParameterError(f'nu must be a number >= 0, "loo", "gcv" or "lcurve", got {nu!r}')
         return None, nu
     return check_nu(nu), None
 
@@ -194,10 +194,11 @@ class SHFit:
     nu : float
         Regularisation weight ν (the chosen one when a rule picked it).
     nu_rule : str
-        ``"fixed"`` when ν was given, else the rule that chose it (``"gcv"``, ``"lcurve"``).
+        ``"fixed"`` when ν was given, else the rule that chose it (``"loo"``, ``"gcv"``, ``"lcurve"``).
     nu_grid, nu_scores : (g,) float ndarray
-        The rule's curve: the ν values it scored (log-spaced) and its score at each (GCV
-        score, or L-curve curvature); empty for a fixed ν.
+        The rule's curve: the ν values it scored (log-spaced) and its score at each
+        (leave-one-out mean absolute residual, GCV score, or L-curve curvature); empty for
+        a fixed ν.
     dof : float
         Effective degrees of freedom ``trace H`` at the chosen ν; NaN for a fixed ν.
     nu_scale : float
@@ -611,12 +612,14 @@ def fit(
         The surface: a mesh, a mesh file, or points.
     lmax : int
         Highest degree, ``>= 0``; ``k = (lmax + 1)²`` coefficients.
-    nu : float or {"gcv", "lcurve"}, default 0.0
+    nu : float or {"loo", "gcv", "lcurve"}, default 0.0
         Regularisation weight ``ν >= 0``; 0 is ordinary least squares. It applies to the
         orthonormal basis and the mesh's own units, as in the paper (divide by
-        ``SHFit.nu_scale`` for a scale-free value). ``"gcv"`` chooses ν by generalised
-        cross-validation, ``"lcurve"`` at the L-curve's corner; both score 30 log-spaced
-        ν from one eigendecomposition, refine, and record the curve in the result.
+        ``SHFit.nu_scale`` for a scale-free value). ``"loo"`` chooses the ν that minimises
+        the exact leave-one-out msd (each vertex predicted by the fit without it; the
+        recommended rule on meshes), ``"gcv"`` minimises the generalised cross-validation
+        score, ``"lcurve"`` takes the L-curve's corner. All score log-spaced ν from one
+        eigendecomposition and record a 30-point curve in the result.
     regulariser : {"laplace-beltrami", "identity", "none"}
         ``R = diag(l²(l+1)²)``, ``R = I``, or no penalty.
     centre : {"centroid", "area"} or (3,) array_like of float

@@ -67,12 +67,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _nu(text: str):
-    if text in ("gcv", "lcurve"):
+    if text in ("loo", "gcv", "lcurve"):
         return text
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, gcv or lcurve") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, loo, gcv or lcurve") from None
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -81,7 +81,7 @@ def _parser() -> argparse.ArgumentParser:
     fit_opts = argparse.ArgumentParser(add_help=False)
     fit_opts.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
     fit_opts.add_argument("--nu", type=_nu, default=0.0,
-                          help="regularisation weight nu >= 0 (default 0: least squares), or gcv / lcurve to choose it")
+                          help="regularisation weight nu >= 0 (default 0: least squares), or loo / gcv / lcurve to choose it")
     fit_opts.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
     fit_opts.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
     fit_opts.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")

@@ -9,7 +9,7 @@ use crate::fit::{Regulariser, Samples};
 use crate::nu_select::{self, Criterion};
 use crate::sh;
 
-/// Radial fit with ν chosen by "gcv" or "lcurve"; the dict of `fit_directions` plus the
+/// Radial fit with ν chosen by "loo", "gcv" or "lcurve"; the dict of `fit_directions` plus the
 /// chosen nu, the recorded curve (nus, scores, residual_norms, penalty_norms, dofs), the
 /// effective dof and nu_scale.
 #[pyfunction]
