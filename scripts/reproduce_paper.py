@@ -144,16 +144,19 @@ def main() -> None:
     for name in MESHES:
         mesh = loaded[name]
         for l in (40, 60):
-            t0 = time.perf_counter()
+            loo = shrs.fit(mesh, l, nu="loo", star_check="ignore")
             gcv = shrs.fit(mesh, l, nu="gcv", star_check="ignore")
-            t1 = time.perf_counter()
             lc = shrs.fit(mesh, l, nu="lcurve", star_check="ignore")
-            t2 = time.perf_counter()
             scales[name] = gcv.nu_scale
-            auto_rows.append([name, l, f"{gcv.nu:.3g}", f"{gcv.nu / gcv.nu_scale:.3g}", f"{gcv.dof:.0f}",
-                              f"{gcv.msd:.4g}", f"{lc.nu:.3g}", f"{lc.nu / lc.nu_scale:.3g}", f"{lc.dof:.0f}",
-                              f"{gcv.nu_scale:.3g}"])
+            auto_rows.append([name, l] + [cell for f in (loo, gcv) for cell in
+                                          (f"{f.nu:.3g}", f"{f.nu / f.nu_scale:.3g}", f"{f.dof:.0f}", f"{f.msd:.4g}")]
+                             + [f"{lc.nu:.3g}", f"{lc.nu / lc.nu_scale:.3g}", f"{lc.dof:.0f}", f"{gcv.nu_scale:.3g}"])
         print(f"{name}: automatic nu done ({time.perf_counter() - started:.0f} s)", flush=True)
+    held_rows = []
+    for name, l in [(m, l) for m in MESHES for l in (40, 60)] + [("igltut__bunny.off", 40)]:
+        mesh = loaded.get(name) or shrs.load(meshes_dir / name)
+        held_rows.append(held_out_row(mesh, name, l))
+        print(f"{name} lmax {l}: held-out check done ({time.perf_counter() - started:.0f} s)", flush=True)
     doc += ["## ν, raw and scale-free", "",
             "The API takes the **raw** ν of `(AᵀWA + νR)x = AᵀWb`, as the paper does: orthonormal basis, radii in mesh "
             "units, unweighted (or area weights normalised to mean 1), `R = diag(l²(l+1)²)`. Both terms scale with the "
@@ -162,19 +165,46 @@ def main() -> None:
             "`ν·trace(R)/trace(AᵀWA)`; `SHFit.nu_scale = trace(AᵀWA)/trace(R)` (set by the automatic rules), so the "
             "scale-free value is `fit.nu / fit.nu_scale`.", "",
             "## Automatic ν", "",
-            "`shrs.fit(mesh, lmax, nu=\"gcv\")` minimises the GCV score, `nu=\"lcurve\"` takes the corner of "
-            "(log‖residual‖, log‖Γx‖); both score 30 log-spaced ν from one eigendecomposition and refine. dof = "
-            "trace of the influence matrix.", "",
-            table(["mesh", "lmax", "GCV ν", "scale-free", "dof", "msd", "L-curve ν", "scale-free", "dof", "nu_scale"], auto_rows), "",
-            "Against held-out vertices (tests/test_paper_nu.py: fit on 90% of the vertices, find the ν minimising "
-            "the msd of the other 10% on a 0.2-decade grid): GCV's ν is within a factor 4 of that optimum at lmax 40 "
-            "on matthew, decimated-max, egea and vhacd mannequin (3 or more vertices per coefficient). It is **not** "
-            "on tutte at lmax 40 (1,267 vertices for 1,681 coefficients: GCV ν ≈ 50× the held-out optimum; exact "
-            "leave-one-out agrees with GCV there, so it is the criterion, not the eigen shortcut) nor at lmax 60 on "
-            "matthew and vhacd mannequin (n/k = 1.8 and 3.1): GCV oversmooths when the vertices barely determine the "
-            "coefficients. Those cases are strict expected failures in the tests.", "",
-            "The L-curve corner is less reliable: where the curve has two corners it can take the interpolating one "
-            "(ν ≈ 0 on tutte at lmax 60) or the heavily smoothed one (dof 43 on vhacd at lmax 60). Prefer GCV.", ""]
+            "`shrs.fit(mesh, lmax, nu=\"loo\")` minimises the exact leave-one-out msd, the mean over vertices of "
+            "`|r_i|/(1 − H_ii)` (each vertex's residual in the fit without it; `H` the influence matrix); "
+            "`nu=\"gcv\"` minimises the GCV score `n·RSS/(n − trace H)²`; `nu=\"lcurve\"` takes the corner of "
+            "(log‖residual‖, log‖Γx‖). All come from one eigendecomposition (of the k×k standard-form matrix, or of "
+            "the n×n kernel matrix when n < k). dof = trace H.", "",
+            table(["mesh", "lmax", "LOO ν", "scale-free", "dof", "msd", "GCV ν", "scale-free", "dof", "msd",
+                   "L-curve ν", "scale-free", "dof", "nu_scale"], auto_rows), "",
+            "### Against held-out vertices", "",
+            "As in tests/test_paper_nu.py: hold out a random 10% of the vertices (seed 0), give each rule the other 90% "
+            "(weight 0 for the held-out ones, same centre), and fit the 90% at every ν of a 0.2-decade grid; the "
+            "held-out optimum minimises the msd (mean |residual|) of the held-out 10%. The issue asks for the rule's "
+            "ν within a factor 4 of it. `valley` is the ν range where the held-out msd is within 2% of its minimum "
+            "(a miss inside it would not matter); `msd loss` the held-out msd at the rule's ν over the minimum.", "",
+            table(["mesh", "lmax", "n/k", "held-out best ν (msd)", "valley", "best ν (mean square)",
+                   "LOO ν", "LOO/best", "LOO msd loss", "GCV ν", "GCV/best", "GCV msd loss"], held_rows), "",
+            "Leave-one-out is within the factor 4 in every case; plain GCV misses wherever the vertices are few per "
+            "coefficient or unevenly spread, by more than the valley's width, and at a real cost in held-out msd. Why:", "",
+            "- **Not the norm.** The held-out optimum under mean *squared* error is at or below the msd optimum, "
+            "never above it, while GCV's ν is above both; so GCV's estimating squared rather than absolute error "
+            "does not explain the oversmoothing. (Exact leave-one-out of the squared error, ordinary "
+            "cross-validation, lands between: `scripts/nu_diagnosis.py` prints all five curves' minimisers.)", "",
+            "- **Leverage.** GCV is leave-one-out with every vertex's leverage `H_ii` replaced by the mean "
+            "trace(H)/n. That is harmless when the points are spread evenly (the synthetic i.i.d.-noise check in the "
+            "tests: GCV, LOO and the truth's optimum agree), but mesh vertices crowd where the surface is detailed "
+            "and thin out elsewhere (the open neck, flat cheeks), so leverages range from near 0 to near 1. Near the "
+            "held-out optimum most vertices of a dense region have small leverage while the mean is large "
+            "(dof/n = 0.5–0.6 at the optimum on tutte), so GCV inflates their residuals by `(1 − mean H)⁻²`, "
+            "far more than their own `(1 − H_ii)⁻¹`, overestimates the prediction error of low-ν fits and picks a "
+            "larger ν.", "",
+            "- **The literature's variants go the wrong way.** Robust GCV (Lukas 2006) multiplies the score by "
+            "`γ + (1 − γ)·trace(H²)/n`, and modified GCV (Cummins, Filloon & Nychka 2001; Kim & Gu 2004) uses "
+            "`(n − ω·trace H)²` with ω > 1; both factors grow as ν falls, so both can only move the minimiser to a "
+            "*larger* ν. They guard against undersmoothing under i.i.d. noise; here GCV already oversmooths.", "",
+            "- So `nu=\"loo\"` is the rule to use on meshes: it scores the quantity the check measures (held-out "
+            "mean |residual|), point by point, exactly (the shortcut `r_i/(1 − H_ii)` is exact for a linear smoother; "
+            "the Rust tests compare it with refits that drop each point). `nu=\"gcv\"` stays available by name, and "
+            "its misses stay strict expected failures in the tests. Its price: the primal form needs the left "
+            "singular vectors' rows, one n × k × rank product (see docs/benchmarks.md).", "",
+            "The L-curve corner is less reliable still: where the curve has two corners it can take the interpolating "
+            "one or the heavily smoothed one. Prefer `loo`.", ""]
 
     # ---------------- area weights and spikes
     spike_rows = []
@@ -235,10 +265,43 @@ def main() -> None:
     print("wrote docs/paper-reproduction.md, docs/benchmarks.md (its automatic-ν section) and docs/img/paper-*.png")
 
 
+def held_out_row(mesh, name, lmax):
+    """One row of the held-out table: the rules' ν against the held-out msd optimum."""
+    vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
+    radii, theta, phi = _core.spherical_coordinates(vertices, vertices.mean(axis=0))
+    test = np.random.default_rng(0).random(len(vertices)) < 0.1
+    weights = (~test).astype(float)
+    chosen = {rule: _core.fit_auto_nu(theta, phi, radii, lmax, "laplace-beltrami", rule, 30, weights)["nu"]
+              for rule in ("loo", "gcv")}
+    low = np.floor(np.log10(min(chosen.values())) / 0.2) - 8
+    high = np.ceil(np.log10(max(chosen.values())) / 0.2) + 8
+    grid = 10.0 ** (0.2 * np.arange(low, high + 1))
+
+    def errors(nu):
+        fit = _core.fit_directions(theta, phi, radii.reshape(-1, 1), lmax, float(nu), "laplace-beltrami", weights)
+        held = fit["residuals"][test, 0]
+        return np.abs(held).mean(), (held ** 2).mean()
+
+    table_ = np.array([errors(nu) for nu in grid])
+    msd, square = table_[:, 0], table_[:, 1]
+    best = grid[np.argmin(msd)]
+    valley = grid[msd <= 1.02 * msd.min()]
+
+    def at(nu):
+        return errors(nu)[0] / msd.min()
+
+    return [name, lmax, f"{(~test).sum() / (lmax + 1) ** 2:.2f}", f"{best:.3g}", f"{valley.min():.2g}–{valley.max():.2g}",
+            f"{grid[np.argmin(square)]:.3g}", f"{chosen['loo']:.3g}", f"{chosen['loo'] / best:.2g}", f"{at(chosen['loo']):.3f}",
+            f"{chosen['gcv']:.3g}", f"{chosen['gcv'] / best:.2g}", f"{at(chosen['gcv']):.3f}"]
+
+
 def benchmark_nu(meshes_dir: Path):
-    """Wall time of nu="gcv" against one fit at the GCV's ν, per mesh and lmax, in one run."""
+    """Wall time of nu="gcv" and nu="loo" against one fit at a fixed ν, per mesh and lmax, in one run."""
+    import os
+
     warnings.simplefilter("ignore", shrs.StarShapeWarning)
     rows = []
+    load_before = os.getloadavg()[0]
     for name in MESHES:
         mesh = shrs.load(meshes_dir / name)
         for l in (40, 60):
@@ -247,17 +310,29 @@ def benchmark_nu(meshes_dir: Path):
             t1 = time.perf_counter()
             shrs.fit(mesh, l, nu=gcv.nu, star_check="ignore")
             t2 = time.perf_counter()
+            shrs.fit(mesh, l, nu="loo", star_check="ignore")
+            t3 = time.perf_counter()
             route = "kernel n×n" if len(mesh.vertices) < (l + 1) ** 2 else "primal k×k"
-            rows.append([name, len(mesh.vertices), l, route, f"{t2 - t1:.2f}", f"{t1 - t0:.2f}", f"{(t1 - t0) / (t2 - t1):.2f}"])
+            one = t2 - t1
+            rows.append([name, len(mesh.vertices), l, route, f"{one:.2f}", f"{t1 - t0:.2f}", f"{(t1 - t0) / one:.1f}",
+                         f"{t3 - t2:.2f}", f"{(t3 - t2) / one:.1f}"])
             print(rows[-1], flush=True)
+    load_after = os.getloadavg()[0]
     return ["## Automatic ν: cost of a 30-point search", "",
-            "Measured by `scripts/reproduce_paper.py` (alone: `--bench-only`) in one run (wall time on the 2 shared cores, so "
-            "noisy): one fit at a fixed ν against `nu=\"gcv\"` (assembly, Schur complement, one symmetric "
-            "eigendecomposition — of the k×k standard-form matrix, or of the n×n kernel matrix when n < k — 30-point "
-            "scoring plus refinement, final solve). The issue's bound is a ratio ≤ 5.", "",
-            table(["mesh", "V", "lmax", "eigenproblem", "one fit (s)", "GCV fit (s)", "ratio"], rows), "",
-            "Where n ≥ k the k×k eigendecomposition (about 9k³ flops) is the extra cost, so the ratio grows as n/k "
-            "falls: it is largest at lmax 60 on meshes with a few thousand vertices.", ""]
+            "Measured by `scripts/reproduce_paper.py` (alone: `--bench-only`) in one run (wall time on the 2 shared cores, "
+            f"1-minute load average {load_before:.1f} before and {load_after:.1f} after, so noisy): one fit at a fixed ν "
+            "against `nu=\"gcv\"` (assembly, Schur complement, one symmetric eigendecomposition — of the k×k "
+            "standard-form matrix, or of the n×n kernel matrix when n < k — 30-point scoring plus refinement, final "
+            "solve) and `nu=\"loo\"` (the same, plus every point's leverage on a 10-per-decade grid). The issue's "
+            "bound is a ratio ≤ 5.", "",
+            table(["mesh", "V", "lmax", "eigenproblem", "one fit (s)", "GCV fit (s)", "GCV ratio", "LOO fit (s)",
+                   "LOO ratio"], rows), "",
+            "The bound does not hold, and cannot with a dense eigensolver: one fit's cost is the Gram assembly "
+            "(from moments, cheap) plus one Cholesky, k³/3 flops at GEMM speed, while a symmetric "
+            "eigendecomposition with vectors is about 9k³ flops, half of it in memory-bound tridiagonalisation "
+            "(numpy/LAPACK `eigh` took 10.5 s at k = 1,680 where its Cholesky took 0.37 s, on this machine, "
+            "load ~5). Leave-one-out adds one n × k × rank product to form the left singular vectors' rows. "
+            "Where n < k the n×n kernel eigenproblem is smaller and the ratio lower.", ""]
 
 
 def write_section(path: Path, lines) -> None:

@@ -86,7 +86,7 @@ impl Criterion {
 pub struct Spectrum {
     /// Eigenvalues σ_i ≥ 0 of the standard-form normal matrix (ascending).
     sigma: Vec<f64>,
-    /// `c = Vᵀ R_p^-½ ĥ`.
+    /// `Σ_comp c_i²` with `c = Vᵀ R_p^-½ ĥ` per component (the scores need only this sum).
     projected: Vec<f64>,
     /// The weighted residual sum of squares at ν → 0 (least squares, or its minimum-norm
     /// limit when the points do not determine every coefficient).
@@ -112,11 +112,13 @@ struct PointRows {
     keep: Vec<usize>,
     /// `√w_i` of those points.
     root_weights: Vec<f64>,
-    /// `(Πb̃)_i`.
+    /// `(Πb̃)_i`, row-major `points × components`.
     projected_data: Vec<f64>,
+    /// Components per point.
+    ncomp: usize,
     /// `t_i²/τ`, the constant's share of the leverage.
     base_leverage: Vec<f64>,
-    /// `d_j = c_j/√σ_j`.
+    /// `d_j = c_j/√σ_j`, row-major `rank × components`.
     d: Vec<f64>,
     source: RowSource,
 }
@@ -130,10 +132,11 @@ enum RowSource {
     Primal { map: Mat<f64>, shift: Vec<f64>, first: usize, lmax: usize },
 }
 
-/// Weighted `‖b‖²` of single-component samples.
+/// Weighted `‖b‖²` of the samples, over every component.
 fn weighted_norm_squared(samples: &Samples<'_>) -> f64 {
+    let nc = samples.ncomp.max(1);
     match samples.weights {
-        Some(w) => samples.values.iter().zip(w).map(|(b, w)| w * b * b).sum(),
+        Some(w) => samples.values.iter().enumerate().map(|(i, b)| w[i / nc] * b * b).sum(),
         None => samples.values.iter().map(|b| b * b).sum(),
     }
 }
@@ -153,8 +156,9 @@ impl Spectrum {
         regulariser: Regulariser,
         keep_rows: bool,
     ) -> Result<Self> {
-        if samples.ncomp != 1 {
-            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
+        let nc = samples.ncomp;
+        if nc != system.rhs().ncols() {
+            return Err(ShrsError::Internal("the samples' components do not match the assembled system".into()));
         }
         if regulariser == Regulariser::None {
             return Err(ShrsError::param(
@@ -184,11 +188,11 @@ impl Spectrum {
                 if !(guu > 0.0) {
                     return Err(ShrsError::EmptyInput { what: "point set with positive weight" });
                 }
-                (guu, penalised.iter().map(|&p| g(p, u)).collect::<Vec<_>>(), rhs[(u, 0)])
+                (guu, penalised.iter().map(|&p| g(p, u)).collect::<Vec<_>>(), (0..nc).map(|c| rhs[(u, c)]).collect())
             }
-            None => (1.0, vec![0.0; penalised.len()], 0.0),
+            None => (1.0, vec![0.0; penalised.len()], vec![0.0; nc]),
         };
-        base -= hu * hu / guu;
+        base -= hu.iter().map(|h| h * h).sum::<f64>() / guu;
         let m = penalised.len();
         // The standard-form matrix, its eigenvectors and the solver's workspace.
         memory::check("the nu search's eigendecomposition", memory::f64_bytes(3 * (m as u128) * (m as u128)))?;
@@ -201,13 +205,19 @@ impl Spectrum {
                 standard[(b, a)] = v;
             }
         }
-        let reduced_rhs: Vec<f64> =
-            (0..m).map(|a| (rhs[(penalised[a], 0)] - gup[a] * hu / guu) * scale[a]).collect();
+        let reduced_rhs = Mat::<f64>::from_fn(m, nc, |a, c| (rhs[(penalised[a], c)] - gup[a] * hu[c] / guu) * scale[a]);
         let (sigma, vectors) = parallel::install(|| eigen(standard.as_ref()))?;
-        let mut projected = vec![0.0; m];
-        for (i, c) in projected.iter_mut().enumerate() {
-            *c = (0..m).map(|a| vectors[(a, i)] * reduced_rhs[a]).sum();
-        }
+        // Row-major `m × nc`: c = Vᵀ R_p^-½ ĥ per component.
+        let mut projected = vec![0.0; m * nc];
+        parallel::install(|| {
+            let mut out = Mat::<f64>::zeros(m, nc);
+            faer::linalg::matmul::matmul(out.as_mut(), Accum::Replace, vectors.transpose(), reduced_rhs.as_ref(), 1.0, parallel::faer_par());
+            for i in 0..m {
+                for c in 0..nc {
+                    projected[i * nc + c] = out[(i, c)];
+                }
+            }
+        });
         // Eigenvalues at round-off level belong to directions the points do not see; their
         // c_i are round-off too, so they are dropped rather than divided by.
         let top = sigma.iter().cloned().fold(0.0f64, f64::max);
@@ -215,13 +225,16 @@ impl Spectrum {
         let mut sigma_kept = Vec::with_capacity(m);
         let mut projected_kept = Vec::with_capacity(m);
         let mut kept = Vec::with_capacity(m);
+        let mut d = Vec::with_capacity(m * nc);
         let mut explained = 0.0;
-        for (i, (s, c)) in sigma.iter().zip(&projected).enumerate() {
+        for (i, (s, c)) in sigma.iter().zip(projected.chunks(nc)).enumerate() {
             if *s > floor {
-                explained += c * c / s;
+                let squared: f64 = c.iter().map(|v| v * v).sum();
+                explained += squared / s;
                 sigma_kept.push(*s);
-                projected_kept.push(*c);
+                projected_kept.push(squared);
                 kept.push(i);
+                d.extend(c.iter().map(|v| v / s.sqrt()));
             }
         }
         let rows = if keep_rows {
@@ -230,11 +243,18 @@ impl Spectrum {
             let root_weights: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
             let y00 = 0.5 / std::f64::consts::PI.sqrt();
             let has_constant = !unpenalised.is_empty();
-            let (centre, share) = if has_constant { (y00 * hu / guu, y00 * y00 / guu) } else { (0.0, 0.0) };
+            let share = if has_constant { y00 * y00 / guu } else { 0.0 };
+            let centre: Vec<f64> = hu.iter().map(|h| if has_constant { y00 * h / guu } else { 0.0 }).collect();
             Some(PointRows {
-                projected_data: keep.iter().zip(&root_weights).map(|(&i, s)| s * (samples.values[i] - centre)).collect(),
+                projected_data: keep
+                    .iter()
+                    .zip(&root_weights)
+                    .flat_map(|(&i, s)| (0..nc).map(move |c| (i, c, s)))
+                    .map(|(i, c, s)| s * (samples.values[i * nc + c] - centre[c]))
+                    .collect(),
                 base_leverage: root_weights.iter().map(|s| s * s * share).collect(),
-                d: sigma_kept.iter().zip(&projected_kept).map(|(s, c)| c / s.sqrt()).collect(),
+                d,
+                ncomp: nc,
                 keep,
                 root_weights,
                 source: RowSource::Primal {
@@ -273,9 +293,7 @@ impl Spectrum {
 
     fn kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
         samples.validate()?;
-        if samples.ncomp != 1 {
-            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
-        }
+        let nc = samples.ncomp;
         if regulariser == Regulariser::None {
             return Err(ShrsError::param("regulariser", "\"none\" has no penalty, so there is no nu to choose"));
         }
@@ -287,7 +305,9 @@ impl Spectrum {
         memory::check("the nu search's kernel matrix", memory::f64_bytes(3 * (n as u128) * (n as u128)))?;
         let sw: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
         let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| geometry::direction(samples.theta[i], samples.phi[i])).collect();
-        let b: Vec<f64> = keep.iter().zip(&sw).map(|(&i, s)| s * samples.values[i]).collect();
+        // Row-major `n × nc`.
+        let b: Vec<f64> =
+            keep.iter().zip(&sw).flat_map(|(&i, s)| (0..nc).map(move |c| s * samples.values[i * nc + c])).collect();
         let four_pi = 4.0 * std::f64::consts::PI;
         let weight: Vec<f64> = (0..=lmax)
             .map(|l| {
@@ -335,8 +355,10 @@ impl Spectrum {
                     kernel[(i, j)] += -kt[i] * t[j] / tau - t[i] * kt[j] / tau + t[i] * t[j] * tkt / (tau * tau);
                 }
             }
-            let tb: f64 = t.iter().zip(&b).map(|(a, b)| a * b).sum();
-            projected_b.iter_mut().zip(&t).for_each(|(v, ti)| *v -= ti * tb / tau);
+            for c in 0..nc {
+                let tb: f64 = (0..n).map(|i| t[i] * b[i * nc + c]).sum();
+                (0..n).for_each(|i| projected_b[i * nc + c] -= t[i] * tb / tau);
+            }
         }
         let base: f64 = projected_b.iter().map(|v| v * v).sum();
         let (sigma, vectors) = parallel::install(|| eigen(kernel.as_ref()))?;
@@ -346,18 +368,23 @@ impl Spectrum {
         let (mut kept, mut d_kept) = (Vec::new(), Vec::new());
         for (i, &s) in sigma.iter().enumerate() {
             if s > floor {
-                let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a]).sum();
-                explained += d * d;
+                let mut squared = 0.0;
+                for c in 0..nc {
+                    let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a * nc + c]).sum();
+                    squared += d * d;
+                    d_kept.push(d);
+                }
+                explained += squared;
                 sigma_kept.push(s);
-                projected_kept.push(s.sqrt() * d);
+                projected_kept.push(s * squared);
                 kept.push(i);
-                d_kept.push(d);
             }
         }
         let rows = keep_rows.then(|| PointRows {
             base_leverage: t.iter().map(|v| v * v / tau.max(f64::MIN_POSITIVE)).collect(),
             projected_data: projected_b.clone(),
             d: d_kept,
+            ncomp: nc,
             source: RowSource::Kernel(Mat::<f64>::from_fn(n, kept.len(), |a, j| vectors[(a, kept[j])])),
             keep: keep.clone(),
             root_weights: sw.clone(),
@@ -385,12 +412,12 @@ impl Spectrum {
     /// The weighted residual sum of squares `‖W^½(Ax − b)‖²` at ν.
     pub fn rss(&self, nu: f64) -> f64 {
         self.rss_floor
-            + self.sigma.iter().zip(&self.projected).map(|(s, c)| (nu / (s + nu)).powi(2) * c * c / s).sum::<f64>()
+            + self.sigma.iter().zip(&self.projected).map(|(s, c2)| (nu / (s + nu)).powi(2) * c2 / s).sum::<f64>()
     }
 
     /// The squared penalty norm `‖Γx‖² = xᵀRx` at ν.
     pub fn penalty_squared(&self, nu: f64) -> f64 {
-        self.sigma.iter().zip(&self.projected).map(|(s, c)| (c / (s + nu)).powi(2)).sum()
+        self.sigma.iter().zip(&self.projected).map(|(s, c2)| c2 / (s + nu).powi(2)).sum()
     }
 
     /// The GCV score `n·RSS/(n − trace H)²`; infinite where the fit interpolates.
@@ -406,7 +433,8 @@ impl Spectrum {
 
     /// The exact leave-one-out mean absolute residual at each ν: the mean over points with
     /// weight > 0 of `|b_i − f_i^(−i)| = |r_i|/(1 − H_ii)`, where `f^(−i)` is the fit without
-    /// point `i` and `r_i` its residual in the fit with it. Infinite where some `H_ii`
+    /// point `i` and `r_i` its residual in the fit with it (Euclidean norms over the
+    /// components when there are several: they share `H`). Infinite where some `H_ii`
     /// reaches 1 (the fit interpolates that point, so leaving it out is not predicted).
     ///
     /// The spectrum must have been built with its point rows (by [`choose_nu`] for
@@ -420,14 +448,16 @@ impl Spectrum {
         let rank = self.sigma.len();
         let grid = nus.len();
         // Shrinkage factors f_j(ν) = σ_j/(σ_j+ν), alone (for H_ii) and times d_j (for the fit).
+        let nc = rows.ncomp;
         let factors = Mat::<f64>::from_fn(rank, grid, |j, c| self.sigma[j] / (self.sigma[j] + nus[c]));
-        let shrunk = Mat::<f64>::from_fn(rank, grid, |j, c| factors[(j, c)] * rows.d[j]);
+        // Column `c·nc + comp`: component `comp` at ν_c.
+        let shrunk = Mat::<f64>::from_fn(rank, grid * nc, |j, col| factors[(j, col / nc)] * rows.d[j * nc + col % nc]);
         let mut totals = vec![0.0; grid];
         let mut interpolated = vec![false; grid];
         // Adds the points `start..start + len` (rows of U in `u`) to the totals.
         let mut accumulate = |u: MatRef<'_, f64>, start: usize| {
             let len = u.nrows();
-            let mut fitted = Mat::<f64>::zeros(len, grid);
+            let mut fitted = Mat::<f64>::zeros(len, grid * nc);
             let mut leverage = Mat::<f64>::zeros(len, grid);
             let squared = Mat::<f64>::from_fn(len, rank, |i, j| u[(i, j)] * u[(i, j)]);
             parallel::install(|| {
@@ -442,7 +472,11 @@ impl Spectrum {
                     if free <= 1e-10 {
                         interpolated[c] = true;
                     } else {
-                        totals[c] += ((rows.projected_data[p] - fitted[(i, c)]) / rows.root_weights[p]).abs() / free;
+                        let residual = (0..nc)
+                            .map(|comp| (rows.projected_data[p * nc + comp] - fitted[(i, c * nc + comp)]).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        totals[c] += residual / rows.root_weights[p] / free;
                     }
                 }
             }
@@ -455,7 +489,7 @@ impl Spectrum {
                 let penalised = k - first;
                 let legendre = sh::Legendre::new(lmax);
                 let block = ((64usize << 20) / (8 * k)).clamp(256, 8192);
-                memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + 2 * grid) as u128))?;
+                memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + (nc + 1) * grid) as u128))?;
                 let mut basis = vec![0.0; block * k];
                 let mut u = Mat::<f64>::zeros(block, rank);
                 for start in (0..rows.keep.len()).step_by(block) {
@@ -808,17 +842,20 @@ mod tests {
     /// point in turn and predict it. Primal (n > k) and kernel (n < k) forms, both penalties.
     #[test]
     fn leave_one_out_scores_equal_refits_without_each_point() {
-        for (n, lmax) in [(120usize, 5usize), (30, 6)] {
+        for (n, lmax, nc) in [(120usize, 5usize, 1usize), (30, 6, 1), (100, 4, 3), (24, 5, 3)] {
             let (theta, phi) = directions(n);
             let radii: Vec<f64> = theta
                 .iter()
                 .zip(&phi)
                 .enumerate()
-                .map(|(i, (t, p))| 2.0 + 0.3 * (2.0 * t).cos() + 0.2 * p.sin() * t.sin() + 0.03 * ((i * 7919) % 17) as f64 / 17.0)
+                .flat_map(|(i, (t, p))| (0..nc).map(move |c| (i, c, t, p)))
+                .map(|(i, c, t, p)| {
+                    2.0 + 0.3 * (2.0 * t + c as f64).cos() + 0.2 * (p + c as f64).sin() * t.sin() + 0.03 * ((i * 7919 + c) % 17) as f64 / 17.0
+                })
                 .collect();
             let weights: Vec<f64> = (0..n).map(|i| if i % 11 == 3 { 0.0 } else { 0.5 + (i % 4) as f64 * 0.5 }).collect();
             for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
-                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: Some(&weights) };
+                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: nc, weights: Some(&weights) };
                 let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
                 let spectrum = if n < sh::num_coefficients(lmax) {
                     Spectrum::kernel(&samples, lmax, regulariser, true).unwrap()
@@ -835,12 +872,25 @@ mod tests {
                         without[i] = 0.0;
                         let s = Samples { weights: Some(&without), ..samples };
                         let x = NormalEquations::assemble(&s, lmax, &fit::never).unwrap().solve(&options).unwrap().coefficients;
-                        let predicted = fit::synthesize(&theta[i..=i], &phi[i..=i], &x, 1, lmax).unwrap()[0];
-                        total += (radii[i] - predicted).abs();
+                        let predicted = fit::synthesize(&theta[i..=i], &phi[i..=i], &x, nc, lmax).unwrap();
+                        total += (0..nc).map(|c| (radii[i * nc + c] - predicted[c]).powi(2)).sum::<f64>().sqrt();
                         count += 1;
                     }
                     let brute = total / count as f64;
-                    assert!((score - brute).abs() <= 1e-8 * brute, "n {n} nu {nu} {regulariser:?}: {score} vs {brute}");
+                    assert!((score - brute).abs() <= 1e-8 * brute, "n {n} nc {nc} nu {nu} {regulariser:?}: {score} vs {brute}");
+                    // And the GCV score sums the components' residuals over one trace.
+                    let dof = spectrum.dof(*nu);
+                    let fitted = system.solve(&options).unwrap().coefficients;
+                    let values = fit::synthesize(&theta, &phi, &fitted, nc, lmax).unwrap();
+                    let rss: f64 = (0..n * nc).map(|j| weights[j / nc] * (radii[j] - values[j]).powi(2)).sum();
+                    let m = weights.iter().filter(|w| **w > 0.0).count() as f64;
+                    if m - dof >= 0.5 {
+                        let gcv = m * rss / (m - dof).powi(2);
+                        assert!((spectrum.gcv(*nu) - gcv).abs() <= 1e-7 * gcv, "gcv {} vs {gcv}", spectrum.gcv(*nu));
+                    } else {
+                        // Interpolating (n < k, tiny ν): scored infinite by design.
+                        assert!(spectrum.gcv(*nu).is_infinite());
+                    }
                 }
             }
         }

@@ -244,3 +244,34 @@ def test_cli_nu_loo(capsys):
 
     report = json.loads(capsys.readouterr().out.strip().splitlines()[-1])
     assert report["nu_rule"] == "loo" and report["nu"] > 0 and report["dof"] > 1
+
+
+@pytest.mark.parametrize("rule", ["gcv", "loo"])
+def test_spherical_map_rules_match_brute_force_numpy(rule):
+    """x, y, z share one influence matrix; the scores sum their residuals (numpy reference)."""
+    mesh = shrs.load(shared_mesh("igltut__bumpy.off"))
+    lmax = 8
+    result = shrs.fit(mesh, lmax, nu=rule, method="spherical-map")
+    assert result.method == "spherical-map" and result.nu_rule == rule and result.nu > 0
+    a = shrs.real_sh(result.theta, result.phi, lmax)
+    points = np.asarray(mesh.vertices, dtype=np.float64)
+    n = len(points)
+    penalty = _penalty(lmax)
+
+    def scores(nu):
+        m = a.T @ a + nu * np.diag(penalty)
+        hat = a @ np.linalg.solve(m, a.T)
+        residual = points - hat @ points
+        if rule == "gcv":
+            return n * (residual ** 2).sum() / (n - np.trace(hat)) ** 2
+        return (np.linalg.norm(residual, axis=1) / (1 - np.diag(hat))).mean()
+
+    picks = [8, 14, 20, 26]
+    expected = [scores(nu) for nu in result.nu_grid[picks]]
+    np.testing.assert_allclose(result.nu_scores[picks], expected, rtol=1e-7)
+    # The chosen ν is the brute-force minimum (to the rule's grid step for loo).
+    dense = result.nu * np.logspace(-0.5, 0.5, 11)
+    values = [scores(nu) for nu in dense]
+    assert values[5] <= min(values) * (1 + (1e-9 if rule == "gcv" else 2e-3))
+    fixed = shrs.fit(mesh, lmax, nu=result.nu, method="spherical-map")
+    np.testing.assert_allclose(result.coefficients, fixed.coefficients, rtol=1e-9, atol=1e-12)

@@ -104,10 +104,10 @@ def flipped_faces(sphere: _F2, faces: _I2) -> int: ...
 # (m,) index of the spherical-mesh face containing each query direction.
 def locate_on_sphere(sphere: _F2, faces: _I2, queries: _F2) -> _I1: ...
 
-# A radial fit with nu chosen by "loo", "gcv" or "lcurve": the fit_directions keys plus nu, nus,
-# scores, dof and nu_scale.
+# A fit with nu chosen by "loo", "gcv" or "lcurve": the fit_directions keys plus nu, nus,
+# scores, dof and nu_scale. radii is (n,) for a radial fit or (n, c) for c components.
 def fit_auto_nu(
-    theta: _F1, phi: _F1, radii: _F1, lmax: int, regulariser: str, criterion: str,
+    theta: _F1, phi: _F1, radii: Union[_F1, _F2], lmax: int, regulariser: str, criterion: str,
     grid_points: int = 30, weights: Optional[_F1] = None,
 ) -> Dict[str, Any]: ...
 

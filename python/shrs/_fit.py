@@ -619,7 +619,9 @@ def fit(
         the exact leave-one-out msd (each vertex predicted by the fit without it; the
         recommended rule on meshes), ``"gcv"`` minimises the generalised cross-validation
         score, ``"lcurve"`` takes the L-curve's corner. All score log-spaced ν from one
-        eigendecomposition and record a 30-point curve in the result.
+        eigendecomposition and record a 30-point curve in the result. For
+        ``method="spherical-map"`` one ν serves x, y and z, which share the influence
+        matrix; the scores sum (GCV) or take the norm of (leave-one-out) their residuals.
     regulariser : {"laplace-beltrami", "identity", "none"}
         ``R = diag(l²(l+1)²)``, ``R = I``, or no penalty.
     centre : {"centroid", "area"} or (3,) array_like of float
@@ -677,12 +679,8 @@ def fit(
             fold_area = _core.radial_folds(vertices, faces, centre_point)[1]
         method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
         if method == "spherical-map":
-            if nu_rule is not None:
-                raise ParameterError(
-                    f'nu="{nu_rule}" is implemented for radial fits only; give the spherical-map fit a number'
-                )
-            return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre,
-                                      point_weights, weights_kind, reason, solver)
+            return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
+                                      regulariser, centre, point_weights, weights_kind, reason, solver)
     else:
         reason = "requested"
     _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
@@ -750,6 +748,11 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
     mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights,
                                                              solver=solver)
     seconds = time.perf_counter() - start
+    search = {"nu_rule": "fixed"}
+    if isinstance(nu, str):
+        nu = float(result["nu"])
+        search = {"nu_rule": result["criterion"], "nu_grid": result["nus"], "nu_scores": result["scores"],
+                  "dof": float(result["dof"]), "nu_scale": float(result["nu_scale"])}
     signed = result["residuals"]
     summary = mapping.summary()
     summary["fit_seconds"] = fit_seconds
@@ -771,7 +774,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         condition_estimate=float(result["condition_estimate"]),
         radial_fold_fraction=float("nan"),
         radial_fold_area_fraction=float("nan"),
-        solver=result["solver"],
+        solver=result.get("solver", "normal-equations"),
         method="spherical-map",
         method_reason=reason,
         seconds=seconds,
@@ -781,6 +784,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         map_points=mapping.welded_points,
         map_faces=mapping.faces,
         map_original_faces=mapping.original_faces,
+        **search,
     )
 
 

@@ -13,7 +13,7 @@ from __future__ import annotations
 import time
 import warnings
 from dataclasses import dataclass, field
-from typing import Any, Optional
+from typing import Any, Optional, Union
 
 import numpy as np
 
@@ -160,9 +160,13 @@ def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, to
     return "spherical-map", f"auto: not star-shaped about its centre: {share}, so rays would cross the surface more than once"
 
 
-def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: float, regulariser: str,
+def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: Union[float, str], regulariser: str,
                   point_weights: Optional[np.ndarray], mapping: Optional[SphericalMap] = None, solver: str = "auto"):
-    """Fit x, y, z over a spherical map; returns (map, fit dict from the core, seconds of the fit)."""
+    """Fit x, y, z over a spherical map; returns (map, fit dict from the core, seconds of the fit).
+
+    A rule name for ``nu`` ("loo", "gcv", "lcurve") chooses one ν for all three coordinates:
+    they share the influence matrix, and the scores sum their residuals.
+    """
     if mapping is None:
         mapping = spherical_map(vertices, faces)
     if mapping.flipped:
@@ -174,8 +178,11 @@ def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: float,
         )
     theta, phi = directions_to_angles(mapping.points)
     start = time.perf_counter()
-    result = _core.fit_directions(theta, phi, np.ascontiguousarray(vertices, dtype=np.float64), lmax, nu,
-                                  regulariser, point_weights, solver)
+    points = np.ascontiguousarray(vertices, dtype=np.float64)
+    if isinstance(nu, str):
+        result = _core.fit_auto_nu(theta, phi, points, lmax, regulariser, nu, 30, point_weights)
+    else:
+        result = _core.fit_directions(theta, phi, points, lmax, nu, regulariser, point_weights, solver)
     return mapping, result, theta, phi, time.perf_counter() - start
 
 
