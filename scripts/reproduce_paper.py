@@ -182,8 +182,9 @@ def main() -> None:
                    "LOO ν", "LOO/best", "LOO msd loss", "GCV ν", "GCV/best", "GCV msd loss"], held_rows), "",
             "Leave-one-out is within the factor 4 in every case; plain GCV misses wherever the vertices are few per "
             "coefficient or unevenly spread, by more than the valley's width, and at a real cost in held-out msd. Why:", "",
-            "- **Not the norm.** The held-out optimum under mean *squared* error is at or below the msd optimum, "
-            "never above it, while GCV's ν is above both; so GCV's estimating squared rather than absolute error "
+            "- **Not the norm.** In every row above the held-out optimum under mean *squared* error is at or below "
+            "the msd optimum (it is the noisier of the two: other hold-out seeds move it more), while GCV's ν is above "
+            "both; so GCV's estimating squared rather than absolute error "
             "does not explain the oversmoothing. (Exact leave-one-out of the squared error, ordinary "
             "cross-validation, lands between: `scripts/nu_diagnosis.py` prints all five curves' minimisers.)", "",
             "- **Leverage.** GCV is leave-one-out with every vertex's leverage `H_ii` replaced by the mean "
