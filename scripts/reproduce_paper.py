@@ -333,7 +333,7 @@ def benchmark_nu(meshes_dir: Path):
             "eigendecomposition with vectors is about 9k³ flops, half of it in memory-bound tridiagonalisation "
             "(numpy/LAPACK `eigh` took 10.5 s at k = 1,680 where its Cholesky took 0.37 s, on this machine, "
             "load ~5). Leave-one-out adds one n × k × rank product to form the left singular vectors' rows. "
-            "Where n < k (tutte) the spectrum comes from the smaller n×n kernel eigenproblem, but the search still assembles the k×k normal equations and solves the final fit by a k×k Cholesky; taking the final fit from the kernel route instead (as a fixed-ν fit does) would remove both (not done yet). The previous run of this table (ratios 1.5–4.9) timed one fit by the normal equations; the route dispatcher now fits 5–15× faster, which is most of the change.", ""]
+            "Where n < k (tutte) the spectrum comes from the smaller n×n kernel eigenproblem and the final fit from the kernel route (as a fixed-ν fit), so AᵀWA is never assembled; the n×n eigendecomposition is the extra cost. The previous run of this table (ratios 1.5–4.9) timed one fit by the normal equations; the route dispatcher now fits 5–15× faster, which is most of the change.", ""]
 
 
 def write_section(path: Path, lines) -> None:

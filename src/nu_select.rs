@@ -646,11 +646,11 @@ fn golden_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
     (0.5 * (a + b)).exp()
 }
 
-/// Choose ν for the degree-`lmax` fit of an assembled system by `criterion`, recording the
-/// criterion on `grid_points` log-spaced values of ν. The spectrum comes from the kernel
-/// form when there are fewer points than coefficients, else from `AᵀWA`.
+/// Choose ν for the degree-`lmax` fit by `criterion`, recording the criterion on
+/// `grid_points` log-spaced values of ν. The spectrum comes from the kernel form when there
+/// are fewer points than coefficients or no assembled `system` is given, else from `AᵀWA`.
 pub fn choose_nu(
-    system: &NormalEquations,
+    system: Option<&NormalEquations>,
     samples: &Samples<'_>,
     lmax: usize,
     regulariser: Regulariser,
@@ -662,10 +662,11 @@ pub fn choose_nu(
         return Err(ShrsError::param("grid_points", format!("{grid_points}: the nu search needs at least 5 points")));
     }
     let keep_rows = criterion == Criterion::Loo;
-    let spectrum = if system.effective_points() < sh::num_coefficients(lmax) {
-        Spectrum::kernel(samples, lmax, regulariser, keep_rows)?
-    } else {
-        Spectrum::primal(system, samples, lmax, regulariser, keep_rows)?
+    let spectrum = match system {
+        Some(system) if system.effective_points() >= sh::num_coefficients(lmax) => {
+            Spectrum::primal(system, samples, lmax, regulariser, keep_rows)?
+        }
+        _ => Spectrum::kernel(samples, lmax, regulariser, keep_rows)?,
     };
     let (lo, hi) = spectrum.nu_range();
     let nus = log_grid(lo, hi, grid_points);
@@ -720,11 +721,22 @@ pub fn fit_auto(
     grid_points: usize,
     interrupt: fit::Interrupt<'_>,
 ) -> Result<(fit::Fit, NuSearch)> {
+    if lmax > fit::MAX_LMAX {
+        return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {}", fit::MAX_LMAX)));
+    }
+    if samples.validate()? < sh::num_coefficients(lmax) {
+        // Fewer points than coefficients: the spectrum comes from the n×n kernel, and so can
+        // the final fit (the route dispatcher's kernel form), so AᵀWA is never assembled.
+        let search = choose_nu(None, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
+        let options = FitOptions { lmax, nu: search.nu, regulariser };
+        let (fit, _) = crate::routes::fit(samples, &options, None, interrupt)?;
+        return Ok((fit, search));
+    }
     let system = NormalEquations::assemble(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let search = choose_nu(&system, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
+    let search = choose_nu(Some(&system), samples, lmax, regulariser, criterion, grid_points, interrupt)?;
     let options = FitOptions { lmax, nu: search.nu, regulariser };
     let solution = system.solve_interruptible(&options, interrupt)?;
     Ok((fit::finish(samples, &options, solution, interrupt)?, search))
