@@ -34,7 +34,7 @@
 
 use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::diag::Diag;
-use faer::{Mat, MatRef};
+use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 use faer::dyn_stack::{MemBuffer, MemStack};
 
@@ -52,6 +52,9 @@ pub enum Criterion {
     Gcv,
     /// Maximise the curvature of `(log ‖residual‖, log ‖Γx‖)` over log ν.
     LCurve,
+    /// Minimise the exact leave-one-out mean absolute residual `mean_i |r_i|/(1 − H_ii)`:
+    /// the held-out msd predicted point by point (see [`Spectrum::loo_scores`]).
+    Loo,
 }
 
 impl Criterion {
@@ -60,7 +63,11 @@ impl Criterion {
         match name {
             "gcv" => Ok(Criterion::Gcv),
             "lcurve" => Ok(Criterion::LCurve),
-            other => Err(ShrsError::param("nu", format!("{other:?} is not a number or a known rule; use \"gcv\" or \"lcurve\""))),
+            "loo" => Ok(Criterion::Loo),
+            other => Err(ShrsError::param(
+                "nu",
+                format!("{other:?} is not a number or a known rule; use \"loo\", \"gcv\" or \"lcurve\""),
+            )),
         }
     }
 
@@ -69,6 +76,7 @@ impl Criterion {
         match self {
             Criterion::Gcv => "gcv",
             Criterion::LCurve => "lcurve",
+            Criterion::Loo => "loo",
         }
     }
 }
@@ -78,7 +86,7 @@ impl Criterion {
 pub struct Spectrum {
     /// Eigenvalues σ_i ≥ 0 of the standard-form normal matrix (ascending).
     sigma: Vec<f64>,
-    /// `c = Vᵀ R_p^-½ ĥ`.
+    /// `Σ_comp c_i²` with `c = Vᵀ R_p^-½ ĥ` per component (the scores need only this sum).
     projected: Vec<f64>,
     /// The weighted residual sum of squares at ν → 0 (least squares, or its minimum-norm
     /// limit when the points do not determine every coefficient).
@@ -89,12 +97,46 @@ pub struct Spectrum {
     points: usize,
     /// `trace(AᵀWA) / trace(R)` over the coefficients: ν divided by this is scale-free.
     nu_scale: f64,
+    /// What the leave-one-out criterion needs per point; only built when asked for.
+    rows: Option<PointRows>,
 }
 
-/// Weighted `‖b‖²` of single-component samples.
+/// Per-point data for leverages `H_ii` and residuals, for the points with weight > 0.
+///
+/// With `ΠÃ = U Σ^½ Vᵀ` (Π removes the weighted constant, `Ã = W^½A_pR_p^-½`):
+/// `H_ii = t_i²/τ + Σ_j U_ij² σ_j/(σ_j+ν)` and the weighted residual is
+/// `ρ = Πb̃ − U (σ/(σ+ν) ⊙ d)` with `d = Uᵀ Πb̃`.
+#[derive(Debug, Clone)]
+struct PointRows {
+    /// Indices of the points with weight > 0.
+    keep: Vec<usize>,
+    /// `√w_i` of those points.
+    root_weights: Vec<f64>,
+    /// `(Πb̃)_i`, row-major `points × components`.
+    projected_data: Vec<f64>,
+    /// Components per point.
+    ncomp: usize,
+    /// `t_i²/τ`, the constant's share of the leverage.
+    base_leverage: Vec<f64>,
+    /// `d_j = c_j/√σ_j`, row-major `rank × components`.
+    d: Vec<f64>,
+    source: RowSource,
+}
+
+#[derive(Debug, Clone)]
+enum RowSource {
+    /// `U` itself (`points × kept`): the kernel form's eigenvectors.
+    Kernel(Mat<f64>),
+    /// `U_i = √w_i (a_p,i − Y₀₀ g_up/G_uu)ᵀ R_p^-½ V Σ^-½`, built from basis rows on the fly:
+    /// `map = R_p^-½ V Σ^-½` (`penalised × kept`), `shift = g_up/G_uu` (zero without a constant).
+    Primal { map: Mat<f64>, shift: Vec<f64>, first: usize, lmax: usize },
+}
+
+/// Weighted `‖b‖²` of the samples, over every component.
 fn weighted_norm_squared(samples: &Samples<'_>) -> f64 {
+    let nc = samples.ncomp.max(1);
     match samples.weights {
-        Some(w) => samples.values.iter().zip(w).map(|(b, w)| w * b * b).sum(),
+        Some(w) => samples.values.iter().enumerate().map(|(i, b)| w[i / nc] * b * b).sum(),
         None => samples.values.iter().map(|b| b * b).sum(),
     }
 }
@@ -104,8 +146,19 @@ impl Spectrum {
     ///
     /// `samples` must be the ones `system` was assembled from (for `‖b‖²_W`).
     pub fn new(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
-        if samples.ncomp != 1 {
-            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
+        Self::primal(system, samples, lmax, regulariser, false)
+    }
+
+    fn primal(
+        system: &NormalEquations,
+        samples: &Samples<'_>,
+        lmax: usize,
+        regulariser: Regulariser,
+        keep_rows: bool,
+    ) -> Result<Self> {
+        let nc = samples.ncomp;
+        if nc != system.rhs().ncols() {
+            return Err(ShrsError::Internal("the samples' components do not match the assembled system".into()));
         }
         if regulariser == Regulariser::None {
             return Err(ShrsError::param(
@@ -135,11 +188,11 @@ impl Spectrum {
                 if !(guu > 0.0) {
                     return Err(ShrsError::EmptyInput { what: "point set with positive weight" });
                 }
-                (guu, penalised.iter().map(|&p| g(p, u)).collect::<Vec<_>>(), rhs[(u, 0)])
+                (guu, penalised.iter().map(|&p| g(p, u)).collect::<Vec<_>>(), (0..nc).map(|c| rhs[(u, c)]).collect())
             }
-            None => (1.0, vec![0.0; penalised.len()], 0.0),
+            None => (1.0, vec![0.0; penalised.len()], vec![0.0; nc]),
         };
-        base -= hu * hu / guu;
+        base -= hu.iter().map(|h| h * h).sum::<f64>() / guu;
         let m = penalised.len();
         // The standard-form matrix, its eigenvectors and the solver's workspace.
         memory::check("the nu search's eigendecomposition", memory::f64_bytes(3 * (m as u128) * (m as u128)))?;
@@ -152,27 +205,68 @@ impl Spectrum {
                 standard[(b, a)] = v;
             }
         }
-        let reduced_rhs: Vec<f64> =
-            (0..m).map(|a| (rhs[(penalised[a], 0)] - gup[a] * hu / guu) * scale[a]).collect();
+        let reduced_rhs = Mat::<f64>::from_fn(m, nc, |a, c| (rhs[(penalised[a], c)] - gup[a] * hu[c] / guu) * scale[a]);
         let (sigma, vectors) = parallel::install(|| eigen(standard.as_ref()))?;
-        let mut projected = vec![0.0; m];
-        for (i, c) in projected.iter_mut().enumerate() {
-            *c = (0..m).map(|a| vectors[(a, i)] * reduced_rhs[a]).sum();
-        }
+        // Row-major `m × nc`: c = Vᵀ R_p^-½ ĥ per component.
+        let mut projected = vec![0.0; m * nc];
+        parallel::install(|| {
+            let mut out = Mat::<f64>::zeros(m, nc);
+            faer::linalg::matmul::matmul(out.as_mut(), Accum::Replace, vectors.transpose(), reduced_rhs.as_ref(), 1.0, parallel::faer_par());
+            for i in 0..m {
+                for c in 0..nc {
+                    projected[i * nc + c] = out[(i, c)];
+                }
+            }
+        });
         // Eigenvalues at round-off level belong to directions the points do not see; their
         // c_i are round-off too, so they are dropped rather than divided by.
         let top = sigma.iter().cloned().fold(0.0f64, f64::max);
         let floor = top * f64::EPSILON * m.max(1) as f64;
         let mut sigma_kept = Vec::with_capacity(m);
         let mut projected_kept = Vec::with_capacity(m);
+        let mut kept = Vec::with_capacity(m);
+        let mut d = Vec::with_capacity(m * nc);
         let mut explained = 0.0;
-        for (s, c) in sigma.iter().zip(&projected) {
+        for (i, (s, c)) in sigma.iter().zip(projected.chunks(nc)).enumerate() {
             if *s > floor {
-                explained += c * c / s;
+                let squared: f64 = c.iter().map(|v| v * v).sum();
+                explained += squared / s;
                 sigma_kept.push(*s);
-                projected_kept.push(*c);
+                projected_kept.push(squared);
+                kept.push(i);
+                d.extend(c.iter().map(|v| v / s.sqrt()));
             }
         }
+        let rows = if keep_rows {
+            let map = Mat::<f64>::from_fn(m, kept.len(), |a, j| scale[a] * vectors[(a, kept[j])] / sigma_kept[j].sqrt());
+            let keep: Vec<usize> = (0..samples.len()).filter(|&i| samples.weights.map_or(true, |w| w[i] > 0.0)).collect();
+            let root_weights: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
+            let y00 = 0.5 / std::f64::consts::PI.sqrt();
+            let has_constant = !unpenalised.is_empty();
+            let share = if has_constant { y00 * y00 / guu } else { 0.0 };
+            let centre: Vec<f64> = hu.iter().map(|h| if has_constant { y00 * h / guu } else { 0.0 }).collect();
+            Some(PointRows {
+                projected_data: keep
+                    .iter()
+                    .zip(&root_weights)
+                    .flat_map(|(&i, s)| (0..nc).map(move |c| (i, c, s)))
+                    .map(|(i, c, s)| s * (samples.values[i * nc + c] - centre[c]))
+                    .collect(),
+                base_leverage: root_weights.iter().map(|s| s * s * share).collect(),
+                d,
+                ncomp: nc,
+                keep,
+                root_weights,
+                source: RowSource::Primal {
+                    map,
+                    shift: if has_constant { gup.iter().map(|v| v / guu).collect() } else { vec![0.0; m] },
+                    first: unpenalised.len(),
+                    lmax,
+                },
+            })
+        } else {
+            None
+        };
         let trace_gram: f64 = (0..k).map(|j| g(j, j)).sum();
         let trace_penalty: f64 = penalty.iter().sum();
         Ok(Spectrum {
@@ -182,6 +276,7 @@ impl Spectrum {
             unpenalised: unpenalised.len(),
             points: system.effective_points(),
             nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+            rows,
         })
     }
 
@@ -193,10 +288,12 @@ impl Spectrum {
     /// and for eigenvectors `u_i` of the latter `c_i² = σ_i (u_iᵀΠW^½b)²`. By the addition
     /// theorem `K_ij = √(w_i w_j) Σ_l (2l+1)/(4π R_l) P_l(u_i·u_j)`, so `A` is never formed.
     pub fn from_kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
+        Self::kernel(samples, lmax, regulariser, false)
+    }
+
+    fn kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
         samples.validate()?;
-        if samples.ncomp != 1 {
-            return Err(ShrsError::param("nu", "automatic nu needs single-component (radial) values"));
-        }
+        let nc = samples.ncomp;
         if regulariser == Regulariser::None {
             return Err(ShrsError::param("regulariser", "\"none\" has no penalty, so there is no nu to choose"));
         }
@@ -208,7 +305,9 @@ impl Spectrum {
         memory::check("the nu search's kernel matrix", memory::f64_bytes(3 * (n as u128) * (n as u128)))?;
         let sw: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
         let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| geometry::direction(samples.theta[i], samples.phi[i])).collect();
-        let b: Vec<f64> = keep.iter().zip(&sw).map(|(&i, s)| s * samples.values[i]).collect();
+        // Row-major `n × nc`.
+        let b: Vec<f64> =
+            keep.iter().zip(&sw).flat_map(|(&i, s)| (0..nc).map(move |c| s * samples.values[i * nc + c])).collect();
         let four_pi = 4.0 * std::f64::consts::PI;
         let weight: Vec<f64> = (0..=lmax)
             .map(|l| {
@@ -256,22 +355,40 @@ impl Spectrum {
                     kernel[(i, j)] += -kt[i] * t[j] / tau - t[i] * kt[j] / tau + t[i] * t[j] * tkt / (tau * tau);
                 }
             }
-            let tb: f64 = t.iter().zip(&b).map(|(a, b)| a * b).sum();
-            projected_b.iter_mut().zip(&t).for_each(|(v, ti)| *v -= ti * tb / tau);
+            for c in 0..nc {
+                let tb: f64 = (0..n).map(|i| t[i] * b[i * nc + c]).sum();
+                (0..n).for_each(|i| projected_b[i * nc + c] -= t[i] * tb / tau);
+            }
         }
         let base: f64 = projected_b.iter().map(|v| v * v).sum();
         let (sigma, vectors) = parallel::install(|| eigen(kernel.as_ref()))?;
         let top = sigma.iter().cloned().fold(0.0f64, f64::max);
         let floor = top * f64::EPSILON * n as f64;
         let (mut sigma_kept, mut projected_kept, mut explained) = (Vec::new(), Vec::new(), 0.0);
+        let (mut kept, mut d_kept) = (Vec::new(), Vec::new());
         for (i, &s) in sigma.iter().enumerate() {
             if s > floor {
-                let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a]).sum();
-                explained += d * d;
+                let mut squared = 0.0;
+                for c in 0..nc {
+                    let d: f64 = (0..n).map(|a| vectors[(a, i)] * projected_b[a * nc + c]).sum();
+                    squared += d * d;
+                    d_kept.push(d);
+                }
+                explained += squared;
                 sigma_kept.push(s);
-                projected_kept.push(s.sqrt() * d);
+                projected_kept.push(s * squared);
+                kept.push(i);
             }
         }
+        let rows = keep_rows.then(|| PointRows {
+            base_leverage: t.iter().map(|v| v * v / tau.max(f64::MIN_POSITIVE)).collect(),
+            projected_data: projected_b.clone(),
+            d: d_kept,
+            ncomp: nc,
+            source: RowSource::Kernel(Mat::<f64>::from_fn(n, kept.len(), |a, j| vectors[(a, kept[j])])),
+            keep: keep.clone(),
+            root_weights: sw.clone(),
+        });
         let k = sh::num_coefficients(lmax);
         let trace_penalty: f64 = (0..k).map(|j| regulariser.penalty(sh::degree(j))).sum();
         // trace(AᵀWA) = Σ_i w_i Σ_j Y_j(u_i)² = Σ_i w_i k/(4π) by the addition theorem.
@@ -283,6 +400,7 @@ impl Spectrum {
             unpenalised,
             points: n,
             nu_scale: if trace_penalty > 0.0 { trace_gram / trace_penalty } else { 1.0 },
+            rows,
         })
     }
 
@@ -294,12 +412,12 @@ impl Spectrum {
     /// The weighted residual sum of squares `‖W^½(Ax − b)‖²` at ν.
     pub fn rss(&self, nu: f64) -> f64 {
         self.rss_floor
-            + self.sigma.iter().zip(&self.projected).map(|(s, c)| (nu / (s + nu)).powi(2) * c * c / s).sum::<f64>()
+            + self.sigma.iter().zip(&self.projected).map(|(s, c2)| (nu / (s + nu)).powi(2) * c2 / s).sum::<f64>()
     }
 
     /// The squared penalty norm `‖Γx‖² = xᵀRx` at ν.
     pub fn penalty_squared(&self, nu: f64) -> f64 {
-        self.sigma.iter().zip(&self.projected).map(|(s, c)| (c / (s + nu)).powi(2)).sum()
+        self.sigma.iter().zip(&self.projected).map(|(s, c2)| c2 / (s + nu).powi(2)).sum()
     }
 
     /// The GCV score `n·RSS/(n − trace H)²`; infinite where the fit interpolates.
@@ -311,6 +429,105 @@ impl Spectrum {
         } else {
             n * self.rss(nu) / (free * free)
         }
+    }
+
+    /// The exact leave-one-out mean absolute residual at each ν: the mean over points with
+    /// weight > 0 of `|b_i − f_i^(−i)| = |r_i|/(1 − H_ii)`, where `f^(−i)` is the fit without
+    /// point `i` and `r_i` its residual in the fit with it (Euclidean norms over the
+    /// components when there are several: they share `H`). Infinite where some `H_ii`
+    /// reaches 1 (the fit interpolates that point, so leaving it out is not predicted).
+    ///
+    /// The spectrum must have been built with its point rows (by [`choose_nu`] for
+    /// [`Criterion::Loo`]). Costs one `n × k × rank` product in the primal form, to form the
+    /// left singular vectors block by block, plus `O(n · rank)` per ν.
+    pub fn loo_scores(&self, samples: &Samples<'_>, nus: &[f64], interrupt: fit::Interrupt<'_>) -> Result<Vec<f64>> {
+        let rows = self
+            .rows
+            .as_ref()
+            .ok_or_else(|| ShrsError::Internal("leave-one-out scores need the spectrum's point rows".into()))?;
+        let rank = self.sigma.len();
+        let grid = nus.len();
+        // Shrinkage factors f_j(ν) = σ_j/(σ_j+ν), alone (for H_ii) and times d_j (for the fit).
+        let nc = rows.ncomp;
+        let factors = Mat::<f64>::from_fn(rank, grid, |j, c| self.sigma[j] / (self.sigma[j] + nus[c]));
+        // Column `c·nc + comp`: component `comp` at ν_c.
+        let shrunk = Mat::<f64>::from_fn(rank, grid * nc, |j, col| factors[(j, col / nc)] * rows.d[j * nc + col % nc]);
+        let mut totals = vec![0.0; grid];
+        let mut interpolated = vec![false; grid];
+        // Adds the points `start..start + len` (rows of U in `u`) to the totals.
+        let mut accumulate = |u: MatRef<'_, f64>, start: usize| {
+            let len = u.nrows();
+            let mut fitted = Mat::<f64>::zeros(len, grid * nc);
+            let mut leverage = Mat::<f64>::zeros(len, grid);
+            let squared = Mat::<f64>::from_fn(len, rank, |i, j| u[(i, j)] * u[(i, j)]);
+            parallel::install(|| {
+                let par = parallel::faer_par();
+                faer::linalg::matmul::matmul(fitted.as_mut(), Accum::Replace, u, shrunk.as_ref(), 1.0, par);
+                faer::linalg::matmul::matmul(leverage.as_mut(), Accum::Replace, squared.as_ref(), factors.as_ref(), 1.0, par);
+            });
+            for i in 0..len {
+                let p = start + i;
+                for c in 0..grid {
+                    let free = 1.0 - rows.base_leverage[p] - leverage[(i, c)];
+                    if free <= 1e-10 {
+                        interpolated[c] = true;
+                    } else {
+                        let residual = (0..nc)
+                            .map(|comp| (rows.projected_data[p * nc + comp] - fitted[(i, c * nc + comp)]).powi(2))
+                            .sum::<f64>()
+                            .sqrt();
+                        totals[c] += residual / rows.root_weights[p] / free;
+                    }
+                }
+            }
+        };
+        match &rows.source {
+            RowSource::Kernel(u) => accumulate(u.as_ref(), 0),
+            RowSource::Primal { map, shift, first, lmax } => {
+                let (lmax, first) = (*lmax, *first);
+                let k = sh::num_coefficients(lmax);
+                let penalised = k - first;
+                let legendre = sh::Legendre::new(lmax);
+                let block = ((64usize << 20) / (8 * k)).clamp(256, 8192);
+                memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + (nc + 1) * grid) as u128))?;
+                let mut basis = vec![0.0; block * k];
+                let mut u = Mat::<f64>::zeros(block, rank);
+                for start in (0..rows.keep.len()).step_by(block) {
+                    if interrupt() {
+                        return Err(ShrsError::Interrupted);
+                    }
+                    let len = block.min(rows.keep.len() - start);
+                    let basis = &mut basis[..len * k];
+                    parallel::install(|| {
+                        basis.par_chunks_mut(k).enumerate().for_each_init(
+                            || vec![0.0; lmax + 1],
+                            |scratch, (i, row)| {
+                                let p = rows.keep[start + i];
+                                sh::fill_row(&legendre, samples.theta[p], samples.phi[p], row, scratch);
+                                let (y00, s) = (row[0], rows.root_weights[start + i]);
+                                for (a, v) in row[first..].iter_mut().enumerate() {
+                                    *v = s * (*v - y00 * shift[a]);
+                                }
+                            },
+                        );
+                        // Row-major `len × k` read as column-major is its transpose.
+                        let at = MatRef::from_column_major_slice(&*basis, k, len);
+                        let ap = at.subrows(first, penalised).transpose();
+                        faer::linalg::matmul::matmul(
+                            u.as_mut().subrows_mut(0, len),
+                            Accum::Replace,
+                            ap,
+                            map.as_ref(),
+                            1.0,
+                            parallel::faer_par(),
+                        );
+                    });
+                    accumulate(u.as_ref().subrows(0, len), start);
+                }
+            }
+        }
+        let count = rows.keep.len().max(1) as f64;
+        Ok(totals.iter().zip(&interpolated).map(|(t, bad)| if *bad { f64::INFINITY } else { t / count }).collect())
     }
 
     /// `trace(AᵀWA)/trace(R)`: ν over this number is independent of mesh units, vertex
@@ -373,6 +590,10 @@ pub struct NuSearch {
     pub nu_scale: f64,
 }
 
+/// Grid density of the leave-one-out search: a step of 10^0.1 ≈ 1.26 in ν, far finer than
+/// the held-out optimum's own uncertainty (its valley is about a decade wide on meshes).
+const LOO_PER_DECADE: f64 = 10.0;
+
 fn log_grid(lo: f64, hi: f64, count: usize) -> Vec<f64> {
     let (a, b) = (lo.ln(), hi.ln());
     (0..count).map(|i| (a + (b - a) * i as f64 / (count.max(2) - 1) as f64).exp()).collect()
@@ -425,24 +646,27 @@ fn golden_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
     (0.5 * (a + b)).exp()
 }
 
-/// Choose ν for the degree-`lmax` fit of an assembled system by `criterion`, recording the
-/// criterion on `grid_points` log-spaced values of ν. The spectrum comes from the kernel
-/// form when there are fewer points than coefficients, else from `AᵀWA`.
+/// Choose ν for the degree-`lmax` fit by `criterion`, recording the criterion on
+/// `grid_points` log-spaced values of ν. The spectrum comes from the kernel form when there
+/// are fewer points than coefficients or no assembled `system` is given, else from `AᵀWA`.
 pub fn choose_nu(
-    system: &NormalEquations,
+    system: Option<&NormalEquations>,
     samples: &Samples<'_>,
     lmax: usize,
     regulariser: Regulariser,
     criterion: Criterion,
     grid_points: usize,
+    interrupt: fit::Interrupt<'_>,
 ) -> Result<NuSearch> {
     if grid_points < 5 {
         return Err(ShrsError::param("grid_points", format!("{grid_points}: the nu search needs at least 5 points")));
     }
-    let spectrum = if system.effective_points() < sh::num_coefficients(lmax) {
-        Spectrum::from_kernel(samples, lmax, regulariser)?
-    } else {
-        Spectrum::new(system, samples, lmax, regulariser)?
+    let keep_rows = criterion == Criterion::Loo;
+    let spectrum = match system {
+        Some(system) if system.effective_points() >= sh::num_coefficients(lmax) => {
+            Spectrum::primal(system, samples, lmax, regulariser, keep_rows)?
+        }
+        _ => Spectrum::kernel(samples, lmax, regulariser, keep_rows)?,
     };
     let (lo, hi) = spectrum.nu_range();
     let nus = log_grid(lo, hi, grid_points);
@@ -458,6 +682,16 @@ pub fn choose_nu(
             let dense = log_grid(lo, hi, 40 * grid_points);
             let kappa = curvatures(&spectrum, &dense);
             (dense[argmax(&kappa)], curvatures_on(&spectrum, &nus))
+        }
+        Criterion::Loo => {
+            // No cheap refinement exists (each ν needs every point's leverage), so the
+            // recorded grid and a dense one, LOO_PER_DECADE points a decade, share one pass.
+            let decades = (hi / lo).log10().max(1.0);
+            let dense = log_grid(lo, hi, (LOO_PER_DECADE * decades).ceil() as usize + 1);
+            let all: Vec<f64> = nus.iter().chain(&dense).copied().collect();
+            let scores = spectrum.loo_scores(samples, &all, interrupt)?;
+            let best = scores.iter().enumerate().fold(0, |b, (i, s)| if *s < scores[b] { i } else { b });
+            (all[best], scores[..nus.len()].to_vec())
         }
     };
     Ok(NuSearch {
@@ -487,13 +721,24 @@ pub fn fit_auto(
     grid_points: usize,
     interrupt: fit::Interrupt<'_>,
 ) -> Result<(fit::Fit, NuSearch)> {
+    if lmax > fit::MAX_LMAX {
+        return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {}", fit::MAX_LMAX)));
+    }
+    if samples.validate()? < sh::num_coefficients(lmax) {
+        // Fewer points than coefficients: the spectrum comes from the n×n kernel, and so can
+        // the final fit (the route dispatcher's kernel form), so AᵀWA is never assembled.
+        let search = choose_nu(None, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
+        let options = FitOptions { lmax, nu: search.nu, regulariser };
+        let (fit, _) = crate::routes::fit(samples, &options, None, interrupt)?;
+        return Ok((fit, search));
+    }
     let system = NormalEquations::assemble(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let search = choose_nu(&system, samples, lmax, regulariser, criterion, grid_points)?;
+    let search = choose_nu(Some(&system), samples, lmax, regulariser, criterion, grid_points, interrupt)?;
     let options = FitOptions { lmax, nu: search.nu, regulariser };
-    let solution = system.solve(&options)?;
+    let solution = system.solve_interruptible(&options, interrupt)?;
     Ok((fit::finish(samples, &options, solution, interrupt)?, search))
 }
 
@@ -597,8 +842,70 @@ mod tests {
         assert!(error(&fit_gcv.coefficients) < 0.5 * error(&ls.coefficients));
         assert!(search.dof > 1.0 && search.dof < k as f64);
         assert_eq!(search.nus.len(), 30);
+        // With i.i.d. noise on near-uniform directions, leave-one-out and GCV agree.
+        let (fit_loo, loo) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Loo, 30, &fit::never).unwrap();
+        assert!(error(&fit_loo.coefficients) < 0.5 * error(&ls.coefficients));
+        assert!(loo.nu > search.nu / 4.0 && loo.nu < search.nu * 4.0, "loo {} gcv {}", loo.nu, search.nu);
         let (_, lcurve) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::LCurve, 30, &fit::never).unwrap();
         assert!(lcurve.nu > search.nus[0] && lcurve.nu < search.nus[29]);
+    }
+
+    /// Leave-one-out scores from the spectrum must equal brute force: refit without each
+    /// point in turn and predict it. Primal (n > k) and kernel (n < k) forms, both penalties.
+    #[test]
+    fn leave_one_out_scores_equal_refits_without_each_point() {
+        for (n, lmax, nc) in [(120usize, 5usize, 1usize), (30, 6, 1), (100, 4, 3), (24, 5, 3)] {
+            let (theta, phi) = directions(n);
+            let radii: Vec<f64> = theta
+                .iter()
+                .zip(&phi)
+                .enumerate()
+                .flat_map(|(i, (t, p))| (0..nc).map(move |c| (i, c, t, p)))
+                .map(|(i, c, t, p)| {
+                    2.0 + 0.3 * (2.0 * t + c as f64).cos() + 0.2 * (p + c as f64).sin() * t.sin() + 0.03 * ((i * 7919 + c) % 17) as f64 / 17.0
+                })
+                .collect();
+            let weights: Vec<f64> = (0..n).map(|i| if i % 11 == 3 { 0.0 } else { 0.5 + (i % 4) as f64 * 0.5 }).collect();
+            for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
+                let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: nc, weights: Some(&weights) };
+                let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
+                let spectrum = if n < sh::num_coefficients(lmax) {
+                    Spectrum::kernel(&samples, lmax, regulariser, true).unwrap()
+                } else {
+                    Spectrum::primal(&system, &samples, lmax, regulariser, true).unwrap()
+                };
+                let nus = [1e-4, 1e-2, 1.0];
+                let scores = spectrum.loo_scores(&samples, &nus, &fit::never).unwrap();
+                for (nu, score) in nus.iter().zip(&scores) {
+                    let options = FitOptions { lmax, nu: *nu, regulariser };
+                    let (mut total, mut count) = (0.0, 0);
+                    for i in (0..n).filter(|&i| weights[i] > 0.0) {
+                        let mut without = weights.clone();
+                        without[i] = 0.0;
+                        let s = Samples { weights: Some(&without), ..samples };
+                        let x = NormalEquations::assemble(&s, lmax, &fit::never).unwrap().solve(&options).unwrap().coefficients;
+                        let predicted = fit::synthesize(&theta[i..=i], &phi[i..=i], &x, nc, lmax).unwrap();
+                        total += (0..nc).map(|c| (radii[i * nc + c] - predicted[c]).powi(2)).sum::<f64>().sqrt();
+                        count += 1;
+                    }
+                    let brute = total / count as f64;
+                    assert!((score - brute).abs() <= 1e-8 * brute, "n {n} nc {nc} nu {nu} {regulariser:?}: {score} vs {brute}");
+                    // And the GCV score sums the components' residuals over one trace.
+                    let dof = spectrum.dof(*nu);
+                    let fitted = system.solve(&options).unwrap().coefficients;
+                    let values = fit::synthesize(&theta, &phi, &fitted, nc, lmax).unwrap();
+                    let rss: f64 = (0..n * nc).map(|j| weights[j / nc] * (radii[j] - values[j]).powi(2)).sum();
+                    let m = weights.iter().filter(|w| **w > 0.0).count() as f64;
+                    if m - dof >= 0.5 {
+                        let gcv = m * rss / (m - dof).powi(2);
+                        assert!((spectrum.gcv(*nu) - gcv).abs() <= 1e-7 * gcv, "gcv {} vs {gcv}", spectrum.gcv(*nu));
+                    } else {
+                        // Interpolating (n < k, tiny ν): scored infinite by design.
+                        assert!(spectrum.gcv(*nu).is_infinite());
+                    }
+                }
+            }
+        }
     }
 
     #[test]
