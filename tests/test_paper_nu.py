@@ -191,6 +191,10 @@ HELD_OUT = [
 def _cases(rule):
     out = []
     for name, lmax, tags in HELD_OUT:
+        if rule == "gcv" and "gcv-miss" in tags and lmax > 40:
+            # About 80 s each, to show a miss the lmax-40 cases already show; the
+            # lmax-60 GCV figures are in docs/paper-reproduction.md.
+            continue
         marks = [t for t in tags if t != "gcv-miss"]
         if rule == "gcv" and "gcv-miss" in tags:
             marks.append(_OVERSMOOTHS)
