@@ -32,12 +32,12 @@
 // `!(x > 0.0)` is deliberate throughout: NaN must count as degenerate.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
+mod cholesky;
 pub mod locate;
 pub mod topology;
 
-use faer::sparse::linalg::solvers::{Llt, SymbolicLlt};
 use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
-use faer::{Mat, Side};
+use faer::Mat;
 use glam::DVec3;
 use rayon::prelude::*;
 
@@ -557,6 +557,76 @@ struct Pass {
     steps: usize,
 }
 
+/// Per unknown vertex, the springs at it: (other vertex, weight slot `3·face + corner`),
+/// in face order, so residuals can be gathered per vertex in parallel and still be summed
+/// in the same order as a scatter over faces.
+struct Springs {
+    start: Vec<usize>,
+    entries: Vec<(u32, u32)>,
+    vertex: Vec<u32>,
+}
+
+
+impl Springs {
+    fn new(faces: &[[u32; 3]], cut: usize, unknown: &[u32], nu: usize) -> Springs {
+        let edges = || {
+            faces.iter().enumerate().filter(move |&(f, _)| f != cut).flat_map(|(f, face)| {
+                (0..3).map(move |k| (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize, (3 * f + k) as u32))
+            })
+        };
+        let mut start = vec![0usize; nu + 1];
+        let mut vertex = vec![0u32; nu];
+        for (v, &u) in unknown.iter().enumerate() {
+            if u != u32::MAX {
+                vertex[u as usize] = v as u32;
+            }
+        }
+        for (a, b, _) in edges() {
+            for v in [a, b] {
+                if unknown[v] != u32::MAX {
+                    start[unknown[v] as usize + 1] += 1;
+                }
+            }
+        }
+        for u in 0..nu {
+            start[u + 1] += start[u];
+        }
+        let mut fill = start.clone();
+        let mut entries = vec![(0u32, 0u32); start[nu]];
+        for (a, b, slot) in edges() {
+            for (v, other) in [(a, b), (b, a)] {
+                if unknown[v] != u32::MAX {
+                    let u = unknown[v] as usize;
+                    entries[fill[u]] = (other as u32, slot);
+                    fill[u] += 1;
+                }
+            }
+        }
+        Springs { start, entries, vertex }
+    }
+
+    /// `Σ w (x_other − x_v)` per unknown, summed in double-double: nearby coordinates
+    /// subtract exactly and the product's rounding error is exact by FMA.
+    fn residual(&self, weights: &[f64], plane: &[[f64; 2]]) -> Vec<[Compensated; 2]> {
+        (0..self.vertex.len())
+            .into_par_iter()
+            .map(|u| {
+                let v = self.vertex[u] as usize;
+                let mut sum = [Compensated::default(); 2];
+                for &(other, slot) in &self.entries[self.start[u]..self.start[u + 1]] {
+                    let w = weights[slot as usize];
+                    for c in 0..2 {
+                        let d = plane[other as usize][c] - plane[v][c];
+                        let product = w * d;
+                        sum[c].add(product, w.mul_add(d, -product));
+                    }
+                }
+                sum
+            })
+            .collect()
+    }
+}
+
 /// The cut triangle with its own shape in the plane, centred, with RMS corner radius `radius`.
 fn own_shape_corners(geometry: &[[f64; 3]], boundary: [u32; 3], radius: f64) -> Result<[[f64; 2]; 3]> {
     let p = |i: u32| DVec3::from_array(geometry[i as usize]);
@@ -633,6 +703,7 @@ fn planar_pass(
         }
     }
     let nu = count as usize;
+    let springs = Springs::new(faces, cut, &unknown, nu);
 
     // Positive spring weights per face corner (for the edge opposite it), from the
     // cotangent weights clamped into a range where Floater's theorem applies and the
@@ -667,7 +738,7 @@ fn planar_pass(
     let solver_error = |what: &str| ShrsError::Internal(format!("sparse solve of the spherical map failed: {what}"));
     let (symbolic, argsort) =
         SymbolicSparseColMat::try_new_from_indices(nu, nu, &pairs).map_err(|e| solver_error(&format!("{e:?}")))?;
-    let symbolic_llt = SymbolicLlt::try_new(symbolic.as_ref(), Side::Lower).map_err(|e| solver_error(&format!("{e:?}")))?;
+    let mut factor = cholesky::Cholesky::new(symbolic.as_ref(), 2)?;
 
     let mut values = Vec::with_capacity(pairs.len());
     let mut rhs = Mat::<f64>::zeros(nu, 2);
@@ -719,9 +790,8 @@ fn planar_pass(
             }
         }
         let matrix = SparseColMat::new_from_argsort(symbolic.clone(), &argsort, &values).map_err(|e| solver_error(&format!("{e:?}")))?;
-        let llt = Llt::try_new_with_symbolic(symbolic_llt.clone(), matrix.as_ref(), Side::Lower)
-            .map_err(|e| solver_error(&format!("{e:?}")))?;
-        faer::linalg::solvers::Solve::solve_in_place(&llt, rhs.as_mut());
+        factor.factor(matrix.as_ref())?;
+        factor.solve(rhs.as_mut());
         let store = |plane: &mut Vec<[f64; 2]>, x: &Mat<f64>, add: bool| {
             for v in 0..n {
                 let u = unknown[v];
@@ -735,35 +805,13 @@ fn planar_pass(
         // Area correction drives the weights over many orders of magnitude; the forward
         // error of one solve then folds the smallest triangles. Iterative refinement with
         // residuals accumulated in double-double arithmetic recovers the lost digits.
-        let mut residual = vec![[Compensated::default(); 2]; nu];
         for _ in 0..REFINEMENT_STEPS {
-            residual.iter_mut().for_each(|r| *r = [Compensated::default(); 2]);
-            for (f, face) in faces.iter().enumerate() {
-                if f == cut {
-                    continue;
-                }
-                for k in 0..3 {
-                    let w = weights[3 * f + k];
-                    let (va, vb) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
-                    for c in 0..2 {
-                        // Nearby coordinates subtract exactly; the product's error is exact by FMA.
-                        let d = plane[vb][c] - plane[va][c];
-                        let product = w * d;
-                        let error = w.mul_add(d, -product);
-                        if unknown[va] != FIXED {
-                            residual[unknown[va] as usize][c].add(product, error);
-                        }
-                        if unknown[vb] != FIXED {
-                            residual[unknown[vb] as usize][c].add(-product, -error);
-                        }
-                    }
-                }
-            }
+            let residual = springs.residual(&weights, &plane);
             for (u, r) in residual.iter().enumerate() {
                 rhs[(u, 0)] = r[0].value();
                 rhs[(u, 1)] = r[1].value();
             }
-            faer::linalg::solvers::Solve::solve_in_place(&llt, rhs.as_mut());
+            factor.solve(rhs.as_mut());
             store(&mut plane, &rhs, true);
         }
         if let Some(v) = plane.iter().position(|q| !(q[0].is_finite() && q[1].is_finite())) {
@@ -877,6 +925,47 @@ mod tests {
         let centre = moved.iter().zip(&weight).fold(DVec3::ZERO, |acc, (p, w)| acc + *w * DVec3::from_array(*p));
         assert!(centre.length() < 1e-9 * weight.iter().sum::<f64>());
         assert_eq!(flipped_faces(&moved, faces), 0);
+    }
+
+    #[test]
+    fn springs_residual_is_the_laplacian_residual_scattered_over_faces() {
+        let sphere = icosphere(2).unwrap();
+        let faces = &sphere.faces;
+        let (n, cut) = (sphere.vertices.len(), 5);
+        let mut unknown = vec![0u32; n];
+        let mut count = 0;
+        for (v, slot) in unknown.iter_mut().enumerate() {
+            *slot = if faces[cut].contains(&(v as u32)) {
+                u32::MAX
+            } else {
+                count += 1;
+                count - 1
+            };
+        }
+        let springs = Springs::new(faces, cut, &unknown, count as usize);
+        let weights: Vec<f64> = (0..3 * faces.len()).map(|i| 10f64.powf(((i * 37) % 11) as f64 - 5.0)).collect();
+        let plane: Vec<[f64; 2]> = (0..n).map(|v| [(v as f64 * 0.7).sin(), (v as f64 * 1.3).cos()]).collect();
+        let mut expected = vec![[0.0f64; 2]; count as usize];
+        for (f, face) in faces.iter().enumerate().filter(|&(f, _)| f != cut) {
+            for k in 0..3 {
+                let (a, b) = (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize);
+                for c in 0..2 {
+                    let flow = weights[3 * f + k] * (plane[b][c] - plane[a][c]);
+                    if unknown[a] != u32::MAX {
+                        expected[unknown[a] as usize][c] += flow;
+                    }
+                    if unknown[b] != u32::MAX {
+                        expected[unknown[b] as usize][c] -= flow;
+                    }
+                }
+            }
+        }
+        let got = springs.residual(&weights, &plane);
+        for (g, e) in got.iter().zip(&expected) {
+            for c in 0..2 {
+                assert!((g[c].value() - e[c]).abs() <= 1e-9 * (1.0 + e[c].abs()), "{} vs {}", g[c].value(), e[c]);
+            }
+        }
     }
 
     #[test]
