@@ -119,6 +119,16 @@ pub enum ShrsError {
         /// The first offending index.
         index: usize,
     },
+    /// The conjugate-gradient solver could not certify a 1e-9 accurate answer.
+    #[error("the \"pcg\" solver did not converge after {iterations} iterations (relative residual {relative_residual:.2e}): {reason}; use solver=\"auto\" (which then solves directly), a direct solver, or raise nu")]
+    NotConverged {
+        /// Iterations run.
+        iterations: usize,
+        /// The last preconditioned relative residual.
+        relative_residual: f64,
+        /// Why it stopped.
+        reason: String,
+    },
     /// An edge is shared by the wrong number of faces, or two faces disagree on its direction.
     #[error("edge ({vertex_a}, {vertex_b}) of the welded mesh is not a manifold edge ({faces} faces): {reason}; the spherical map needs one consistently oriented manifold surface: repair the mesh, or use method=\"radial\"")]
     NonManifoldMesh {
@@ -182,7 +192,7 @@ impl ShrsError {
             | NonManifoldMesh { .. }
             | NotGenusZero { .. }
             | UnreferencedVertex { .. } => ErrorKind::Mesh,
-            Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } => {
+            Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } | NotConverged { .. } => {
                 ErrorKind::Solve
             }
             MemoryLimit { .. } => ErrorKind::Memory,

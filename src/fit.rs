@@ -375,7 +375,7 @@ impl NormalEquations {
             if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / self.ncomp });
             }
-            Ok(Solution { coefficients, condition_estimate: crate::routes::condition_estimate(&l) })
+            Ok(Solution { coefficients, condition_estimate: crate::routes::condition_estimate(&l), iterative: None })
         })
     }
 }
@@ -465,6 +465,25 @@ pub struct Solution {
     /// `(max L_jj / min L_jj)²` from the Cholesky factor: a cheap lower bound on the
     /// condition number of the regularised normal matrix.
     pub condition_estimate: f64,
+    /// How an iterative route got there; `None` for the direct routes.
+    pub iterative: Option<IterativeInfo>,
+}
+
+/// The record of an iterative solve ([`crate::routes::pcg`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct IterativeInfo {
+    /// Conjugate-gradient iterations run.
+    pub iterations: usize,
+    /// Worst column's final preconditioned relative residual `‖r‖_M⁻¹ / ‖b‖_M⁻¹`,
+    /// recomputed from scratch.
+    pub relative_residual: f64,
+    /// Estimated condition number of the preconditioned system (Lanczos/Ritz values); its
+    /// product with `relative_residual` bounds the relative error.
+    pub condition: f64,
+    /// The preconditioner's name.
+    pub preconditioner: &'static str,
+    /// Why the answer came from the dense solve instead, if it did.
+    pub fallback: Option<String>,
 }
 
 /// A finished fit.
@@ -486,6 +505,8 @@ pub struct Fit {
     pub xsd: f64,
     /// See [`Solution::condition_estimate`].
     pub condition_estimate: f64,
+    /// See [`Solution::iterative`].
+    pub iterative: Option<IterativeInfo>,
 }
 
 /// Fit an SH series to `samples` by the route [`crate::routes::choose`] picks.
@@ -517,6 +538,7 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
         msd,
         xsd,
         condition_estimate: solution.condition_estimate,
+        iterative: solution.iterative,
     })
 }
 

@@ -181,6 +181,7 @@ pub fn solve(
     Ok(Solution {
         coefficients,
         condition_estimate: super::condition_estimate(&factor),
+        iterative: None,
     })
 }
 

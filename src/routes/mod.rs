@@ -10,6 +10,9 @@
 //!   by exact quadrature ([`moments`]), `O(n lmax² + lmax⁵)`: for `n ≫ k`.
 //! * [`Route::KernelForm`]: the `n × n` dual system ([`kernel`]), `O(n² lmax + n³)`:
 //!   for `n < k` with a penalty on every non-constant coefficient (ν > 0).
+//! * [`Route::ConjugateGradient`]: preconditioned CG with `AᵀWA` applied matrix-free from
+//!   the same moments ([`pcg`]), `O(n lmax² + iterations · lmax³)`; certified to 1e-9,
+//!   and falling back to the moment route's dense solve when it cannot certify.
 //!
 //! [`choose`] estimates each route's time with a flop model and takes the cheapest one
 //! that applies; [`fit()`] runs it and reports which it took.
@@ -17,6 +20,7 @@
 pub mod batch;
 pub mod kernel;
 pub mod moments;
+pub mod pcg;
 pub mod quadrature;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -39,14 +43,17 @@ pub enum Route {
     GramFromMoments,
     /// The dual `n × n` system `K + W⁻¹` (a truncated spherical smoothing spline).
     KernelForm,
+    /// Preconditioned conjugate gradients, `AᵀWA` applied from sample moments.
+    ConjugateGradient,
 }
 
 impl Route {
     /// Every route, in the order the dispatcher prefers on a tie.
-    pub const ALL: [Route; 3] = [
+    pub const ALL: [Route; 4] = [
         Route::NormalEquations,
         Route::GramFromMoments,
         Route::KernelForm,
+        Route::ConjugateGradient,
     ];
 
     /// The name recorded in a fit (`SHFit.solver`) and accepted by [`Route::from_name`].
@@ -55,6 +62,7 @@ impl Route {
             Route::NormalEquations => "normal-equations",
             Route::GramFromMoments => "gram-moments",
             Route::KernelForm => "kernel-form",
+            Route::ConjugateGradient => "pcg",
         }
     }
 
@@ -66,7 +74,7 @@ impl Route {
         Route::ALL.into_iter().find(|r| r.name() == name).map(Some).ok_or_else(|| {
             ShrsError::param(
                 "solver",
-                format!("{name:?} is unknown; use \"auto\", \"normal-equations\", \"gram-moments\" or \"kernel-form\""),
+                format!("{name:?} is unknown; use \"auto\", \"normal-equations\", \"gram-moments\", \"kernel-form\" or \"pcg\""),
             )
         })
     }
@@ -74,7 +82,7 @@ impl Route {
     /// Whether the route can solve this problem at all (not whether it is fast).
     pub fn applies(self, options: &FitOptions) -> bool {
         match self {
-            Route::NormalEquations | Route::GramFromMoments => true,
+            Route::NormalEquations | Route::GramFromMoments | Route::ConjugateGradient => true,
             Route::KernelForm => kernel::applies(options),
         }
     }
@@ -96,6 +104,11 @@ mod cost {
     pub const ADJOINT: f64 = 0.5e-9;
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
     pub const KERNEL_STEP: f64 = 0.3e-9;
+    /// Seconds per `lmax³` of one CG operator product and preconditioner solve per
+    /// component (two half-table GEMMs, the ring FFTs and the order-block solves).
+    pub const CG_ITERATION: f64 = 2.0e-9;
+    /// Iterations the dispatcher assumes for the order-block preconditioned CG.
+    pub const CG_ITERATIONS: f64 = 40.0;
 }
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
@@ -122,6 +135,16 @@ pub fn estimated_seconds(
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
             (n * (k2 + k * c) * cost::ADJOINT + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
         }
+        Route::ConjugateGradient => {
+            let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
+            // Moments and AᵀWb, the μ rings (degree-2·lmax tables on 2·lmax rings), the
+            // order blocks (~4·lmax⁴ flops) and their factors, then the iterations.
+            (n * (k2 + k * c) * cost::ADJOINT
+                + 2.0 * l * k2 * cost::BASIS
+                + 4.0 * l.powi(4) * cost::SMALL_GEMM
+                + cost::CG_ITERATIONS * c * (l + 1.0).powi(3) * cost::CG_ITERATION)
+                / t
+        }
         Route::KernelForm => {
             0.5 * n * n * l * cost::KERNEL_STEP / t
                 + n * n * n / 3.0 * cost::CHOLESKY / t
@@ -143,7 +166,7 @@ pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
     let regularised = options.nu > 0.0 && options.regulariser != Regulariser::None;
     Route::ALL
         .into_iter()
-        .filter(|&r| r != Route::GramFromMoments || regularised || n >= 2 * k)
+        .filter(|&r| !matches!(r, Route::GramFromMoments | Route::ConjugateGradient) || regularised || n >= 2 * k)
         .filter_map(|r| estimated_seconds(r, n, options, ncomp, threads).map(|s| (r, s)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(Route::NormalEquations, |(r, _)| r)
@@ -155,6 +178,21 @@ pub fn fit(
     samples: &Samples<'_>,
     options: &FitOptions,
     route: Option<Route>,
+    interrupt: Interrupt<'_>,
+) -> Result<(fit::Fit, Route)> {
+    // CG may fall back to a dense solve only when the caller left the choice to us.
+    let settings = pcg::Settings { fallback: route.is_none(), ..Default::default() };
+    fit_with(samples, options, route, &settings, interrupt)
+}
+
+/// [`fit()`] with explicit conjugate-gradient settings (iteration cap, fallback,
+/// preconditioner). The route returned is the one whose answer was used: a CG run that
+/// fell back reports [`Route::GramFromMoments`], and says why in `Fit::iterative`.
+pub fn fit_with(
+    samples: &Samples<'_>,
+    options: &FitOptions,
+    route: Option<Route>,
+    settings: &pcg::Settings,
     interrupt: Interrupt<'_>,
 ) -> Result<(fit::Fit, Route)> {
     options.validate()?;
@@ -172,7 +210,12 @@ pub fn fit(
         Some(r) => r,
         None => choose(effective, options, samples.ncomp),
     };
-    let solution = solve(route, samples, options, interrupt)?;
+    let solution = match route {
+        Route::ConjugateGradient => pcg::solve(samples, options, settings, interrupt)?,
+        _ => solve(route, samples, options, interrupt)?,
+    };
+    let fell_back = solution.iterative.as_ref().is_some_and(|i| i.fallback.is_some());
+    let route = if fell_back { Route::GramFromMoments } else { route };
     Ok((fit::finish(samples, options, solution, interrupt)?, route))
 }
 
@@ -191,6 +234,7 @@ pub fn solve(
             moments::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
         }
         Route::KernelForm => kernel::solve(samples, options, interrupt),
+        Route::ConjugateGradient => pcg::solve(samples, options, &pcg::Settings::default(), interrupt),
     }
 }
 

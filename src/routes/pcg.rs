@@ -1,0 +1,1033 @@
+//! Preconditioned conjugate gradients on `(AᵀWA + νR) x = AᵀWb` without forming `AᵀWA`.
+//!
+//! The weighted moments `s_J = Σ_i w_i Y_J(u_i)` up to degree `2·lmax` define the
+//! band-limited sample measure `μ = Σ_J s_J Y_J`, and because `Y_a Y_b` has degree
+//! `≤ 2·lmax`, `(AᵀWA)_ab = ∫ Y_a Y_b μ dΩ` exactly (see [`super::moments`]). So
+//! `y = AᵀWA x` is: synthesise `f = Σ_b x_b Y_b` on a Gauss–Legendre (`2·lmax + 2` rings) ×
+//! uniform-φ (`≥ 4·lmax + 1` points) grid, multiply by μ there, and analyse back with the
+//! same quadrature, which is exact for the degree-`4·lmax` integrand. That costs
+//! `O(lmax³)` per product whatever the number of points; the `n`-dependent work is the
+//! moments and `AᵀWb`, once, by [`super::adjoint`].
+//!
+//! Rings come in mirror pairs `±x`, and `P̄_lm(−x) = (−1)^(l−m) P̄_lm(x)`, so only the
+//! northern tables are stored and each order's synthesis and analysis split into even and
+//! odd `l − m`: half the flops and memory. The φ transforms pack a ring pair into one
+//! complex FFT (rustfft).
+//!
+//! The preconditioner is the exact block diagonal of `AᵀWA + νR` per order `m` (the cos
+//! and sin functions of order m together): those entries need only the φ-mean of μ and its
+//! `2m` harmonic on each ring, so the blocks come from the same quadrature in `O(lmax⁴)`.
+//!
+//! CG stops when the preconditioned residual, multiplied by a condition estimate of the
+//! preconditioned operator (the extreme Ritz values of the Lanczos matrix that CG builds
+//! on the way), bounds the solution's relative error below [`ERROR_TARGET`]; the residual
+//! is then recomputed from scratch, so recursive-residual drift cannot fake convergence.
+//! When that cannot be reached (iteration cap, stagnation, or a condition estimate too
+//! large to certify in double precision) the route either falls back to the dense
+//! solve from the same moments, recording why, or fails with
+//! [`ShrsError::NotConverged`] when the caller forced it.
+
+use std::f64::consts::{PI, SQRT_2};
+use std::sync::Arc;
+
+use faer::{Accum, Mat, MatRef, Par};
+use rayon::prelude::*;
+use rustfft::num_complex::Complex64;
+use rustfft::{Fft, FftPlanner};
+
+use super::quadrature::gauss_legendre;
+use crate::error::{Result, ShrsError};
+use crate::fit::{FitOptions, Interrupt, IterativeInfo, NormalEquations, Samples, Solution};
+use crate::memory;
+use crate::parallel;
+use crate::sh::{self, Legendre};
+
+/// The relative error (in the preconditioner's norm) that convergence certifies: ten times
+/// below the 1e-9 every exact route promises, as a margin for the condition estimate.
+pub const ERROR_TARGET: f64 = 1e-10;
+
+/// The default iteration cap. Preconditioned, the systems shrs meets converge in tens to a
+/// few hundred iterations; a system that needs more is better solved directly.
+pub const DEFAULT_MAX_ITERATIONS: usize = 1000;
+
+/// Above this estimated condition number the certified residual would have to be below
+/// about 1e-16 relative, which double precision cannot deliver: stop early.
+const MAX_CERTIFIABLE_CONDITION: f64 = 1e6;
+
+/// Settings of the conjugate-gradient route.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Settings {
+    /// Stop after this many iterations.
+    pub max_iterations: usize,
+    /// When CG cannot certify the answer: solve directly from the same moments (and record
+    /// why) if `true`, fail with [`ShrsError::NotConverged`] if `false`.
+    pub fallback: bool,
+    /// The preconditioner.
+    pub preconditioner: Preconditioner,
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Settings { max_iterations: DEFAULT_MAX_ITERATIONS, fallback: true, preconditioner: Preconditioner::OrderBlocks }
+    }
+}
+
+/// Which approximation of `AᵀWA + νR` preconditions CG.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Preconditioner {
+    /// The exact diagonal.
+    Jacobi,
+    /// The exact block of each order m (cos and sin functions of every degree).
+    OrderBlocks,
+}
+
+impl Preconditioner {
+    /// The name recorded in the fit.
+    pub fn name(self) -> &'static str {
+        match self {
+            Preconditioner::Jacobi => "jacobi",
+            Preconditioner::OrderBlocks => "order-blocks",
+        }
+    }
+}
+
+/// Bytes the route needs at degree `lmax` with `ncomp` right-hand sides.
+pub fn bytes(lmax: usize, ncomp: usize) -> u64 {
+    let l = lmax as u128 + 1;
+    let k = l * l;
+    let k2 = sh::num_coefficients(2 * lmax) as u128;
+    let nphi = phi_points(lmax) as u128;
+    let threads = parallel::num_threads() as u128;
+    // Moments, northern tables, μ grid, ring coefficients, order blocks, CG vectors,
+    // per-thread adjoint accumulators.
+    memory::f64_bytes(k2 + l * k / 2 + 2 * l * nphi + 2 * l * (4 * l + 2) + 4 * l * k / 3 + 8 * k * ncomp as u128
+        + threads * 4 * (k2 + k * ncomp as u128))
+}
+
+/// Points per ring: enough to integrate `f·μ·cos(mφ)` (frequency ≤ 4·lmax) exactly, rounded
+/// up to a 2·3·5-smooth length for the FFT.
+fn phi_points(lmax: usize) -> usize {
+    let mut n = (4 * lmax + 1).max(2);
+    loop {
+        let mut r = n;
+        for p in [2, 3, 5] {
+            while r % p == 0 {
+                r /= p;
+            }
+        }
+        if r == 1 {
+            return n;
+        }
+        n += 1;
+    }
+}
+
+/// `AᵀWA` as an operator, from the moments of the sample measure.
+pub struct GramOperator {
+    lmax: usize,
+    /// Northern rings (half of the `2·lmax + 2`).
+    half: usize,
+    nphi: usize,
+    /// Per order m: `P̄_lm(x_r)` for `l − m` even (rows) × northern rings (columns), and odd.
+    even: Vec<Mat<f64>>,
+    odd: Vec<Mat<f64>>,
+    /// Per ring pair p: μ on the northern ring then on its mirror, `nphi` each, scaled by
+    /// the ring's Gauss–Legendre weight and `2π/nphi` so the analysis is a plain sum.
+    mu: Vec<f64>,
+    /// Per ring (all `2·half`, Gauss–Legendre order): the weight times the Fourier
+    /// coefficients of μ, `alpha[M]` (cos) and `beta[M]` (sin), M ≤ 2·lmax.
+    ring_alpha: Vec<Vec<f64>>,
+    ring_beta: Vec<Vec<f64>>,
+    forward: Arc<dyn Fft<f64>>,
+    inverse: Arc<dyn Fft<f64>>,
+}
+
+impl GramOperator {
+    /// Build the operator for moments `s` (j-ordered, degree `2·lmax`).
+    pub fn new(moments: &[f64], lmax: usize) -> Self {
+        let top = 2 * lmax;
+        debug_assert_eq!(moments.len(), sh::num_coefficients(top));
+        let rings = 2 * lmax + 2;
+        let half = rings / 2;
+        let nphi = phi_points(lmax);
+        let (nodes, weights) = gauss_legendre(rings);
+        let legendre = Legendre::new(top);
+        let mut planner = FftPlanner::<f64>::new();
+        let forward = planner.plan_fft_forward(nphi);
+        let inverse = planner.plan_fft_inverse(nphi);
+
+        struct Ring {
+            alpha: Vec<f64>,
+            beta: Vec<f64>,
+            /// Order-major `P̄_lm` for l ≤ lmax (northern rings only).
+            columns: Vec<f64>,
+        }
+        let table_len = sh::num_coefficients(lmax).div_ceil(2) + lmax + 1;
+        let per_ring: Vec<Ring> = parallel::install(|| {
+            (0..rings)
+                .into_par_iter()
+                .map_init(
+                    || vec![0.0; top + 1],
+                    |scratch, r| {
+                        let mut ring = Ring { alpha: vec![0.0; top + 1], beta: vec![0.0; top + 1], columns: Vec::new() };
+                        if r < half {
+                            ring.columns.reserve(table_len);
+                        }
+                        legendre.for_each_column(nodes[r].clamp(-1.0, 1.0).acos(), scratch, |m, column| {
+                            let norm = if m == 0 { 1.0 } else { SQRT_2 };
+                            let (mut a, mut b) = (0.0, 0.0);
+                            for (i, &p) in column.iter().enumerate() {
+                                let centre = (m + i) * (m + i) + m + i;
+                                a += moments[centre + m] * p;
+                                if m > 0 {
+                                    b += moments[centre - m] * p;
+                                }
+                            }
+                            ring.alpha[m] = norm * a * weights[r];
+                            ring.beta[m] = norm * b * weights[r];
+                            if r < half && m <= lmax {
+                                ring.columns.extend_from_slice(&column[..lmax + 1 - m]);
+                            }
+                        });
+                        ring
+                    },
+                )
+                .collect()
+        });
+        let mut offsets = Vec::with_capacity(lmax + 1);
+        let mut next = 0;
+        for m in 0..=lmax {
+            offsets.push(next);
+            next += lmax + 1 - m;
+        }
+        let mut even = Vec::with_capacity(lmax + 1);
+        let mut odd = Vec::with_capacity(lmax + 1);
+        for m in 0..=lmax {
+            let len = lmax + 1 - m;
+            let at = |i: usize, p: usize| per_ring[p].columns[offsets[m] + i];
+            even.push(Mat::from_fn(len.div_ceil(2), half, |i, p| at(2 * i, p)));
+            odd.push(Mat::from_fn(len / 2, half, |i, p| at(2 * i + 1, p)));
+        }
+        // μ on each ring by one inverse FFT of its (weighted) Fourier coefficients.
+        let scale = 2.0 * PI / nphi as f64;
+        let mut mu = vec![0.0; rings * nphi];
+        parallel::install(|| {
+            mu.par_chunks_mut(2 * nphi).enumerate().for_each_init(
+                || (vec![Complex64::default(); nphi], vec![Complex64::default(); inverse.get_inplace_scratch_len()]),
+                |(buffer, scratch), (p, out)| {
+                    let (north, south) = (&per_ring[p], &per_ring[rings - 1 - p]);
+                    buffer.fill(Complex64::default());
+                    // Two real signals in one transform: north + i·south.
+                    for mm in 0..=top {
+                        let zn = Complex64::new(north.alpha[mm], -north.beta[mm]) * if mm == 0 { 1.0 } else { 0.5 };
+                        let zs = Complex64::new(south.alpha[mm], -south.beta[mm]) * if mm == 0 { 1.0 } else { 0.5 };
+                        buffer[mm] += zn + Complex64::i() * zs;
+                        if mm > 0 {
+                            buffer[nphi - mm] += zn.conj() + Complex64::i() * zs.conj();
+                        }
+                    }
+                    inverse.process_with_scratch(buffer, scratch);
+                    for (j, z) in buffer.iter().enumerate() {
+                        out[j] = scale * z.re;
+                        out[nphi + j] = scale * z.im;
+                    }
+                },
+            )
+        });
+        let (ring_alpha, ring_beta) = per_ring.into_iter().map(|r| (r.alpha, r.beta)).unzip();
+        GramOperator { lmax, half, nphi, even, odd, mu, ring_alpha, ring_beta, forward, inverse }
+    }
+
+    /// The degree of the series the operator acts on.
+    pub fn lmax(&self) -> usize {
+        self.lmax
+    }
+
+    /// `y = AᵀWA x` for row-major `k × ncomp` blocks.
+    pub fn apply(&self, x: &[f64], ncomp: usize) -> Vec<f64> {
+        let lmax = self.lmax;
+        let k = sh::num_coefficients(lmax);
+        debug_assert_eq!(x.len(), k * ncomp);
+        let (half, nphi, width) = (self.half, self.nphi, 2 * ncomp);
+        let lm1 = lmax + 1;
+        parallel::install(|| {
+            // 1. Per order: the Fourier coefficients of f on every ring, north and south.
+            //    spectra[((p·2 + h)·2ncomp + col)·(lmax+1) + m], col < ncomp cos, else sin.
+            let per_order: Vec<(Mat<f64>, Mat<f64>)> = (0..=lmax)
+                .into_par_iter()
+                .map(|m| {
+                    let norm = if m == 0 { 1.0 } else { SQRT_2 };
+                    let gather = |parity: usize, rows: usize| {
+                        Mat::from_fn(rows, width, |i, col| {
+                            let l = m + 2 * i + parity;
+                            let signed = if col < ncomp { m as i64 } else { -(m as i64) };
+                            if m == 0 && col >= ncomp {
+                                0.0
+                            } else {
+                                norm * x[sh::index(l, signed) * ncomp + col % ncomp]
+                            }
+                        })
+                    };
+                    let (pe, po) = (self.even[m].as_ref(), self.odd[m].as_ref());
+                    let mut fe = Mat::<f64>::zeros(half, width);
+                    let mut fo = Mat::<f64>::zeros(half, width);
+                    product(fe.as_mut(), pe.transpose(), gather(0, pe.nrows()).as_ref());
+                    if po.nrows() > 0 {
+                        product(fo.as_mut(), po.transpose(), gather(1, po.nrows()).as_ref());
+                    }
+                    (fe, fo)
+                })
+                .collect();
+            let mut spectra = vec![0.0; half * 2 * width * lm1];
+            for (m, (fe, fo)) in per_order.iter().enumerate() {
+                for p in 0..half {
+                    for col in 0..width {
+                        let (e, o) = (fe[(p, col)], fo[(p, col)]);
+                        spectra[((p * 2) * width + col) * lm1 + m] = e + o;
+                        spectra[((p * 2 + 1) * width + col) * lm1 + m] = e - o;
+                    }
+                }
+            }
+            // 2. Per ring pair and component: to the grid, times μ, and back.
+            let mut coefficients = vec![0.0; half * 2 * width * lm1];
+            coefficients.par_chunks_mut(2 * width * lm1).enumerate().for_each_init(
+                || {
+                    let scratch = self.forward.get_inplace_scratch_len().max(self.inverse.get_inplace_scratch_len());
+                    (vec![Complex64::default(); nphi], vec![Complex64::default(); scratch])
+                },
+                |(buffer, scratch), (p, out)| {
+                    let mu_north = &self.mu[2 * p * nphi..(2 * p + 1) * nphi];
+                    let mu_south = &self.mu[(2 * p + 1) * nphi..(2 * p + 2) * nphi];
+                    for c in 0..ncomp {
+                        let spectrum = |h: usize, col: usize| {
+                            let at = ((p * 2 + h) * width + col) * lm1;
+                            &spectra[at..at + lm1]
+                        };
+                        let (an, bn, as_, bs) = (spectrum(0, c), spectrum(0, ncomp + c), spectrum(1, c), spectrum(1, ncomp + c));
+                        buffer.fill(Complex64::default());
+                        for m in 0..=lmax {
+                            let f = if m == 0 { 1.0 } else { 0.5 };
+                            let zn = Complex64::new(an[m], -bn[m]) * f;
+                            let zs = Complex64::new(as_[m], -bs[m]) * f;
+                            buffer[m] += zn + Complex64::i() * zs;
+                            if m > 0 {
+                                buffer[nphi - m] += zn.conj() + Complex64::i() * zs.conj();
+                            }
+                        }
+                        self.inverse.process_with_scratch(buffer, scratch);
+                        for (j, z) in buffer.iter_mut().enumerate() {
+                            *z = Complex64::new(z.re * mu_north[j], z.im * mu_south[j]);
+                        }
+                        self.forward.process_with_scratch(buffer, scratch);
+                        for m in 0..=lmax {
+                            let w = buffer[m];
+                            let v = buffer[(nphi - m) % nphi].conj();
+                            let (gn, gs) = (0.5 * (w + v), 0.5 * (w - v) * Complex64::new(0.0, -1.0));
+                            // ∫ g cos mφ = Re G[m] and ∫ g sin mφ = −Im G[m] (scales are in μ).
+                            out[(0 * width + c) * lm1 + m] = gn.re;
+                            out[(0 * width + ncomp + c) * lm1 + m] = -gn.im;
+                            out[(width + c) * lm1 + m] = gs.re;
+                            out[(width + ncomp + c) * lm1 + m] = -gs.im;
+                        }
+                    }
+                },
+            );
+            // 3. Per order: analyse back onto the coefficients.
+            let per_order: Vec<(Mat<f64>, Mat<f64>)> = (0..=lmax)
+                .into_par_iter()
+                .map(|m| {
+                    let (pe, po) = (self.even[m].as_ref(), self.odd[m].as_ref());
+                    let sums = |sign: f64| {
+                        Mat::from_fn(half, width, |p, col| {
+                            coefficients[((p * 2) * width + col) * lm1 + m]
+                                + sign * coefficients[((p * 2 + 1) * width + col) * lm1 + m]
+                        })
+                    };
+                    let mut ye = Mat::<f64>::zeros(pe.nrows(), width);
+                    let mut yo = Mat::<f64>::zeros(po.nrows(), width);
+                    product(ye.as_mut(), pe, sums(1.0).as_ref());
+                    if po.nrows() > 0 {
+                        product(yo.as_mut(), po, sums(-1.0).as_ref());
+                    }
+                    (ye, yo)
+                })
+                .collect();
+            let mut y = vec![0.0; k * ncomp];
+            for (m, (ye, yo)) in per_order.iter().enumerate() {
+                let norm = if m == 0 { 1.0 } else { SQRT_2 };
+                for i in 0..lm1 - m {
+                    let l = m + i;
+                    let (block, row) = if i % 2 == 0 { (ye, i / 2) } else { (yo, i / 2) };
+                    for c in 0..ncomp {
+                        y[sh::index(l, m as i64) * ncomp + c] = norm * block[(row, c)];
+                        if m > 0 {
+                            y[sh::index(l, -(m as i64)) * ncomp + c] = norm * block[(row, ncomp + c)];
+                        }
+                    }
+                }
+            }
+            y
+        })
+    }
+
+    /// `P̄_lm(x_r)` for l = m..=lmax (rows) over all rings in Gauss–Legendre order.
+    fn full_table(&self, m: usize) -> Mat<f64> {
+        let rings = 2 * self.half;
+        Mat::from_fn(self.lmax + 1 - m, rings, |i, r| {
+            let (p, sign) = if r < self.half { (r, 1.0) } else { (rings - 1 - r, if i % 2 == 0 { 1.0 } else { -1.0 }) };
+            sign * if i % 2 == 0 { self.even[m][(i / 2, p)] } else { self.odd[m][(i / 2, p)] }
+        })
+    }
+
+    /// The exact block of `AᵀWA` for order `m`: rows and columns are the cos functions of
+    /// degrees m..=lmax, then (for m > 0) the sin functions.
+    pub fn order_block(&self, m: usize) -> Mat<f64> {
+        let table = self.full_table(m);
+        let (len, rings) = (table.nrows(), table.ncols());
+        // ∫ cos² (or sin², cos·sin) against μ on a ring: the φ-mean of μ and its 2m harmonic.
+        let weighting = |pick: fn(f64, f64, f64) -> f64| {
+            let mut scaled = table.clone();
+            for r in 0..rings {
+                let (a0, a2, b2) = if m == 0 {
+                    (self.ring_alpha[r][0], 0.0, 0.0)
+                } else {
+                    (self.ring_alpha[r][0], self.ring_alpha[r][2 * m], self.ring_beta[r][2 * m])
+                };
+                let d = pick(a0, a2, b2);
+                for i in 0..len {
+                    scaled[(i, r)] *= d;
+                }
+            }
+            let mut out = Mat::<f64>::zeros(len, len);
+            product(out.as_mut(), scaled.as_ref(), table.transpose());
+            out
+        };
+        if m == 0 {
+            return weighting(|a0, _, _| 2.0 * PI * a0);
+        }
+        let cc = weighting(|a0, a2, _| 2.0 * PI * a0 + PI * a2);
+        let ss = weighting(|a0, a2, _| 2.0 * PI * a0 - PI * a2);
+        let cs = weighting(|_, _, b2| PI * b2);
+        Mat::from_fn(2 * len, 2 * len, |i, j| match (i < len, j < len) {
+            (true, true) => cc[(i, j)],
+            (false, false) => ss[(i - len, j - len)],
+            (true, false) => cs[(i, j - len)],
+            (false, true) => cs[(j, i - len)],
+        })
+    }
+}
+
+/// `out = a · b`, sequential (callers parallelise over orders or rings).
+fn product(out: faer::MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
+    faer::linalg::matmul::matmul(out, Accum::Replace, a, b, 1.0, Par::Seq);
+}
+
+/// The coefficient indices of order `m`'s block, in [`GramOperator::order_block`]'s order.
+fn block_indices(m: usize, lmax: usize) -> Vec<usize> {
+    let mut out: Vec<usize> = (m..=lmax).map(|l| sh::index(l, m as i64)).collect();
+    if m > 0 {
+        out.extend((m..=lmax).map(|l| sh::index(l, -(m as i64))));
+    }
+    out
+}
+
+/// The preconditioner `M ≈ AᵀWA + νR` and its inverse.
+enum Inverse {
+    /// `1 / diag`.
+    Diagonal(Vec<f64>),
+    /// Per order: the coefficient indices and the Cholesky factor of the block.
+    Blocks(Vec<(Vec<usize>, Mat<f64>)>),
+}
+
+impl Inverse {
+    fn build(op: &GramOperator, options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
+        let lmax = op.lmax;
+        let penalty = |j: usize| if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 };
+        let blocks: Vec<Result<(Vec<usize>, Mat<f64>)>> = parallel::install(|| {
+            (0..=lmax)
+                .into_par_iter()
+                .map(|m| {
+                    let indices = block_indices(m, lmax);
+                    let mut block = if kind == Preconditioner::Jacobi {
+                        let full = op.order_block(m);
+                        Mat::from_fn(indices.len(), indices.len(), |i, j| if i == j { full[(i, i)] } else { 0.0 })
+                    } else {
+                        op.order_block(m)
+                    };
+                    for (i, &j) in indices.iter().enumerate() {
+                        block[(i, i)] += penalty(j);
+                    }
+                    super::cholesky_in_place(block.as_mut(), Par::Seq).map_err(|i| ShrsError::NotPositiveDefinite {
+                        pivot: indices[i],
+                        degree: sh::degree(indices[i]),
+                        k: sh::num_coefficients(lmax),
+                    })?;
+                    Ok((indices, block))
+                })
+                .collect()
+        });
+        let blocks = blocks.into_iter().collect::<Result<Vec<_>>>()?;
+        // Pivots of a principal block bracket the spectrum of the whole SPD matrix, so their
+        // spread is a lower bound on its condition number, like the dense route's estimate.
+        let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
+        for (_, factor) in &blocks {
+            for i in 0..factor.nrows() {
+                lo = lo.min(factor[(i, i)]);
+                hi = hi.max(factor[(i, i)]);
+            }
+        }
+        let condition = (hi / lo).powi(2);
+        Ok(match kind {
+            Preconditioner::Jacobi => {
+                let mut diagonal = vec![0.0; sh::num_coefficients(lmax)];
+                for (indices, factor) in &blocks {
+                    for (i, &j) in indices.iter().enumerate() {
+                        diagonal[j] = 1.0 / (factor[(i, i)] * factor[(i, i)]);
+                    }
+                }
+                (Inverse::Diagonal(diagonal), condition)
+            }
+            Preconditioner::OrderBlocks => (Inverse::Blocks(blocks), condition),
+        })
+    }
+
+    fn apply(&self, r: &[f64], ncomp: usize) -> Vec<f64> {
+        match self {
+            Inverse::Diagonal(d) => r.iter().enumerate().map(|(i, v)| v * d[i / ncomp]).collect(),
+            Inverse::Blocks(blocks) => {
+                let solved: Vec<Mat<f64>> = parallel::install(|| {
+                    blocks
+                        .par_iter()
+                        .map(|(indices, factor)| {
+                            let mut rhs = Mat::from_fn(indices.len(), ncomp, |i, c| r[indices[i] * ncomp + c]);
+                            super::cholesky_solve_in_place(factor, rhs.as_mut(), Par::Seq);
+                            rhs
+                        })
+                        .collect()
+                });
+                let mut z = vec![0.0; r.len()];
+                for ((indices, _), block) in blocks.iter().zip(&solved) {
+                    for (i, &j) in indices.iter().enumerate() {
+                        for c in 0..ncomp {
+                            z[j * ncomp + c] = block[(i, c)];
+                        }
+                    }
+                }
+                z
+            }
+        }
+    }
+}
+
+/// The extreme eigenvalues' ratio of the symmetric tridiagonal Lanczos matrix of a CG run,
+/// from its step lengths `alpha` and residual ratios `beta`.
+fn lanczos_condition(alpha: &[f64], beta: &[f64]) -> f64 {
+    let n = alpha.len();
+    if n == 0 {
+        return 1.0;
+    }
+    let mut diagonal = vec![0.0; n];
+    let mut off = vec![0.0; n.saturating_sub(1)];
+    for j in 0..n {
+        diagonal[j] = 1.0 / alpha[j] + if j > 0 { beta[j - 1] / alpha[j - 1] } else { 0.0 };
+        if j + 1 < n {
+            off[j] = beta[j].sqrt() / alpha[j];
+        }
+    }
+    // Sturm counts: the number of eigenvalues below `x`.
+    let below = |x: f64| {
+        let mut count = 0;
+        let mut q = 1.0;
+        for j in 0..n {
+            let e2 = if j > 0 { off[j - 1] * off[j - 1] } else { 0.0 };
+            q = diagonal[j] - x - if j > 0 { e2 / q } else { 0.0 };
+            if q == 0.0 {
+                q = f64::MIN_POSITIVE;
+            }
+            if q < 0.0 {
+                count += 1;
+            }
+        }
+        count
+    };
+    let radius = (0..n)
+        .map(|j| diagonal[j].abs() + if j > 0 { off[j - 1].abs() } else { 0.0 } + if j + 1 < n { off[j].abs() } else { 0.0 })
+        .fold(0.0f64, f64::max);
+    let bisect = |index: usize| {
+        let (mut lo, mut hi) = (0.0, radius);
+        for _ in 0..200 {
+            let mid = 0.5 * (lo + hi);
+            if below(mid) > index {
+                hi = mid;
+            } else {
+                lo = mid;
+            }
+            if hi - lo <= 1e-15 * hi {
+                break;
+            }
+        }
+        0.5 * (lo + hi)
+    };
+    let (smallest, largest) = (bisect(0), bisect(n - 1));
+    if smallest > 0.0 {
+        largest / smallest
+    } else {
+        f64::INFINITY
+    }
+}
+
+/// What a CG run ended with.
+struct Outcome {
+    x: Vec<f64>,
+    iterations: usize,
+    /// Worst column's recomputed preconditioned relative residual.
+    relative_residual: f64,
+    condition: f64,
+    /// `None` when certified; else why not.
+    failure: Option<String>,
+}
+
+/// Preconditioned CG for each column of `rhs` (row-major `k × ncomp`), sharing the
+/// operator products across columns.
+fn conjugate_gradients(
+    op: &GramOperator,
+    options: &FitOptions,
+    inverse: &Inverse,
+    rhs: &[f64],
+    ncomp: usize,
+    settings: &Settings,
+    interrupt: Interrupt<'_>,
+) -> Result<Outcome> {
+    let k = sh::num_coefficients(op.lmax);
+    let penalty: Vec<f64> = (0..k)
+        .map(|j| if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 })
+        .collect();
+    let system = |v: &[f64]| {
+        let mut y = op.apply(v, ncomp);
+        for (i, out) in y.iter_mut().enumerate() {
+            *out += penalty[i / ncomp] * v[i];
+        }
+        y
+    };
+    let column_dot = |a: &[f64], b: &[f64]| {
+        let mut out = vec![0.0; ncomp];
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            out[i % ncomp] += x * y;
+        }
+        out
+    };
+    let mut x = vec![0.0; k * ncomp];
+    let mut r = rhs.to_vec();
+    let mut z = inverse.apply(&r, ncomp);
+    let reference = column_dot(&r, &z);
+    let mut rz = reference.clone();
+    let mut p = z.clone();
+    let mut active: Vec<bool> = reference.iter().map(|&v| v > 0.0).collect();
+    let mut history: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); ncomp];
+    let mut condition = vec![1.0f64; ncomp];
+    let mut relative = vec![0.0f64; ncomp];
+    let mut iterations = 0;
+    let relative_of = |rz: f64, c: usize| (rz.max(0.0) / reference[c]).sqrt();
+    let mut failure = None;
+    while active.iter().any(|&a| a) {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
+        }
+        if iterations >= settings.max_iterations {
+            failure = Some(format!("the iteration cap {} was reached", settings.max_iterations));
+            break;
+        }
+        iterations += 1;
+        let q = system(&p);
+        let pq = column_dot(&p, &q);
+        let mut alpha = vec![0.0; ncomp];
+        if (0..ncomp).any(|c| active[c] && !(pq[c] > 0.0)) {
+            failure = Some("the system lost positive definiteness in rounding (pᵀAp ≤ 0)".into());
+            break;
+        }
+        for c in 0..ncomp {
+            if active[c] {
+                alpha[c] = rz[c] / pq[c];
+            }
+        }
+        for i in 0..k * ncomp {
+            let a = alpha[i % ncomp];
+            x[i] += a * p[i];
+            r[i] -= a * q[i];
+        }
+        z = inverse.apply(&r, ncomp);
+        let rz_new = column_dot(&r, &z);
+        let mut beta = vec![0.0; ncomp];
+        let mut check = false;
+        for c in 0..ncomp {
+            if !active[c] {
+                continue;
+            }
+            beta[c] = rz_new[c] / rz[c];
+            history[c].0.push(alpha[c]);
+            history[c].1.push(beta[c]);
+            relative[c] = relative_of(rz_new[c], c);
+            check |= relative[c] <= ERROR_TARGET || iterations % 20 == 0;
+        }
+        if check {
+            for c in 0..ncomp {
+                if active[c] {
+                    condition[c] = condition[c].max(lanczos_condition(&history[c].0, &history[c].1));
+                }
+            }
+            if let Some(c) = (0..ncomp).find(|&c| active[c] && condition[c] > MAX_CERTIFIABLE_CONDITION) {
+                failure = Some(format!(
+                    "the preconditioned system's condition estimate {:.2e} is too large to certify 1e-9 in double precision",
+                    condition[c]
+                ));
+                break;
+            }
+        }
+        let claimed: Vec<usize> =
+            (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
+        if !claimed.is_empty() {
+            // Recompute the residual from scratch: the recursive one can drift below it.
+            let true_r: Vec<f64> = {
+                let ax = system(&x);
+                rhs.iter().zip(&ax).map(|(b, a)| b - a).collect()
+            };
+            let true_z = inverse.apply(&true_r, ncomp);
+            let true_rz = column_dot(&true_r, &true_z);
+            for c in 0..ncomp {
+                if !active[c] {
+                    continue;
+                }
+                relative[c] = relative_of(true_rz[c], c);
+                if relative[c] * condition[c] <= ERROR_TARGET {
+                    active[c] = false;
+                } else if claimed.contains(&c) {
+                    // Restart this column from the true residual.
+                    for i in (c..k * ncomp).step_by(ncomp) {
+                        r[i] = true_r[i];
+                        z[i] = true_z[i];
+                        p[i] = true_z[i];
+                    }
+                    rz[c] = true_rz[c];
+                    history[c] = (Vec::new(), Vec::new());
+                    continue;
+                }
+            }
+            for c in 0..ncomp {
+                if active[c] && !claimed.contains(&c) {
+                    // Keep its recursive residual; only the claimed columns were restarted.
+                    for i in (c..k * ncomp).step_by(ncomp) {
+                        p[i] = z[i] + beta[c] * p[i];
+                    }
+                    rz[c] = rz_new[c];
+                }
+            }
+            continue;
+        }
+        for i in 0..k * ncomp {
+            let c = i % ncomp;
+            if active[c] {
+                p[i] = z[i] + beta[c] * p[i];
+            }
+        }
+        for c in 0..ncomp {
+            if active[c] {
+                rz[c] = rz_new[c];
+            }
+        }
+    }
+    Ok(Outcome {
+        x,
+        iterations,
+        relative_residual: relative.iter().cloned().fold(0.0, f64::max),
+        condition: condition.iter().cloned().fold(1.0, f64::max),
+        failure,
+    })
+}
+
+/// Solve by CG from the samples' moments (see the module docs).
+pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, interrupt: Interrupt<'_>) -> Result<Solution> {
+    options.validate()?;
+    let effective = samples.validate()?;
+    let lmax = options.lmax;
+    if lmax > super::moments::MAX_LMAX {
+        return Err(ShrsError::param(
+            "lmax",
+            format!("{lmax} is above {}, the highest degree of the \"pcg\" solver; use \"normal-equations\"", super::moments::MAX_LMAX),
+        ));
+    }
+    let k = sh::num_coefficients(lmax);
+    let regularised = options.nu > 0.0 && options.regulariser != crate::fit::Regulariser::None;
+    if !regularised && effective < k {
+        let max_lmax = ((effective as f64).sqrt().floor() as usize).saturating_sub(1);
+        return Err(ShrsError::Underdetermined { n: effective, k, lmax, max_lmax });
+    }
+    let ncomp = samples.ncomp;
+    memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
+    let n = samples.len();
+    let weights: Vec<f64> = samples.weights.map_or_else(|| vec![1.0; n], |w| w.to_vec());
+    let moments = super::adjoint(samples.theta, samples.phi, &weights, 1, 2 * lmax, interrupt)?;
+    let weighted: Vec<f64> =
+        samples.values.chunks(ncomp).zip(&weights).flat_map(|(v, &w)| v.iter().map(move |x| w * x)).collect();
+    let rhs = super::adjoint(samples.theta, samples.phi, &weighted, ncomp, lmax, interrupt)?;
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let op = GramOperator::new(&moments, lmax);
+    let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
+    let outcome = Inverse::build(&op, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
+        conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
+    });
+    let (outcome, condition_estimate) = match outcome {
+        Ok(pair) => pair,
+        Err(ShrsError::NotPositiveDefinite { .. }) if settings.fallback => {
+            let info = IterativeInfo {
+                iterations: 0,
+                relative_residual: f64::NAN,
+                condition: f64::NAN,
+                preconditioner: settings.preconditioner.name(),
+                fallback: Some("a preconditioner block was not positive definite".into()),
+            };
+            return direct(&moments, &rhs, lmax, ncomp, effective, options, info, interrupt);
+        }
+        Err(e) => return Err(e),
+    };
+    let info = IterativeInfo {
+        iterations: outcome.iterations,
+        relative_residual: outcome.relative_residual,
+        condition: outcome.condition,
+        preconditioner: settings.preconditioner.name(),
+        fallback: None,
+    };
+    if let Some(reason) = outcome.failure {
+        if settings.fallback {
+            let info = IterativeInfo { fallback: Some(reason), ..info };
+            return direct(&moments, &rhs, lmax, ncomp, effective, options, info, interrupt);
+        }
+        return Err(ShrsError::NotConverged {
+            iterations: outcome.iterations,
+            relative_residual: outcome.relative_residual,
+            reason,
+        });
+    }
+    if let Some(index) = outcome.x.iter().position(|v| !v.is_finite()) {
+        return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
+    }
+    Ok(Solution { coefficients: outcome.x, condition_estimate, iterative: Some(info) })
+}
+
+/// The dense solve from the same moments, for when CG cannot certify its answer.
+#[allow(clippy::too_many_arguments)]
+fn direct(
+    moments: &[f64],
+    rhs: &[f64],
+    lmax: usize,
+    ncomp: usize,
+    effective: usize,
+    options: &FitOptions,
+    info: IterativeInfo,
+    interrupt: Interrupt<'_>,
+) -> Result<Solution> {
+    let k = sh::num_coefficients(lmax);
+    let gram = super::moments::gram_from_moments(moments, lmax);
+    let rhs = Mat::from_fn(k, ncomp, |j, c| rhs[j * ncomp + c]);
+    let system = NormalEquations::from_parts(lmax, ncomp, gram, rhs, effective);
+    let solution = system.solve_interruptible(options, interrupt)?;
+    Ok(Solution { iterative: Some(info), ..solution })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::super::test_support::*;
+    use super::*;
+    use crate::fit::{self, Regulariser};
+
+    fn moments_of(theta: &[f64], phi: &[f64], weights: &[f64], lmax: usize) -> Vec<f64> {
+        crate::routes::adjoint(theta, phi, weights, 1, 2 * lmax, &fit::never).unwrap()
+    }
+
+    fn test_vector(k: usize, ncomp: usize) -> Vec<f64> {
+        (0..k * ncomp).map(|i| (((i * 7919) % 1013) as f64 / 1013.0 - 0.5) / (1.0 + sh::degree(i / ncomp) as f64)).collect()
+    }
+
+    #[test]
+    fn operator_equals_the_dense_gram_product() {
+        let (theta, phi) = directions(700, 21);
+        let weights: Vec<f64> = (0..700).map(|i| 0.3 + ((i * 11) % 7) as f64 / 3.0).collect();
+        for lmax in [0usize, 1, 2, 7, 30] {
+            let moments = moments_of(&theta, &phi, &weights, lmax);
+            let gram = super::super::moments::gram_from_moments(&moments, lmax);
+            let op = GramOperator::new(&moments, lmax);
+            let k = sh::num_coefficients(lmax);
+            for ncomp in [1usize, 3] {
+                let x = test_vector(k, ncomp);
+                let got = op.apply(&x, ncomp);
+                let mut want = vec![0.0; k * ncomp];
+                for a in 0..k {
+                    for b in 0..k {
+                        for c in 0..ncomp {
+                            want[a * ncomp + c] += gram[(a, b)] * x[b * ncomp + c];
+                        }
+                    }
+                }
+                let diff = relative_difference(&got, &want);
+                assert!(diff < 1e-12, "lmax {lmax} ncomp {ncomp}: {diff}");
+            }
+        }
+    }
+
+    #[test]
+    fn operator_is_exact_at_degree_100() {
+        let (theta, phi) = directions(300, 8);
+        let weights = vec![1.0; 300];
+        let lmax = 100;
+        let moments = moments_of(&theta, &phi, &weights, lmax);
+        let gram = super::super::moments::gram_from_moments(&moments, lmax);
+        let op = GramOperator::new(&moments, lmax);
+        let k = sh::num_coefficients(lmax);
+        let x = test_vector(k, 1);
+        let got = op.apply(&x, 1);
+        let want: Vec<f64> = (0..k).map(|a| (0..k).map(|b| gram[(a, b)] * x[b]).sum()).collect();
+        let diff = relative_difference(&got, &want);
+        assert!(diff < 1e-12, "{diff}");
+    }
+
+    #[test]
+    fn order_blocks_are_the_gram_matrix_entries() {
+        let (theta, phi) = directions(500, 4);
+        let weights: Vec<f64> = (0..500).map(|i| 1.0 + (i % 3) as f64).collect();
+        let lmax = 9;
+        let moments = moments_of(&theta, &phi, &weights, lmax);
+        let gram = super::super::moments::gram_from_moments(&moments, lmax);
+        let op = GramOperator::new(&moments, lmax);
+        let scale = (0..gram.nrows()).map(|j| gram[(j, j)]).fold(0.0, f64::max);
+        for m in 0..=lmax {
+            let block = op.order_block(m);
+            let indices = block_indices(m, lmax);
+            for (i, &a) in indices.iter().enumerate() {
+                for (j, &b) in indices.iter().enumerate() {
+                    assert!((block[(i, j)] - gram[(a, b)]).abs() < 1e-13 * scale, "m {m} ({a}, {b})");
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn lanczos_condition_of_a_known_spectrum() {
+        // CG on diag(1, 2, …, 50) from b = ones: the Ritz values after 50 steps are exact.
+        let n = 50;
+        let a: Vec<f64> = (1..=n).map(|v| v as f64).collect();
+        let (mut x, mut r) = (vec![0.0; n], vec![1.0; n]);
+        let mut p = r.clone();
+        let mut rr: f64 = r.iter().map(|v| v * v).sum();
+        let (mut alphas, mut betas) = (Vec::new(), Vec::new());
+        for _ in 0..n {
+            let q: Vec<f64> = p.iter().zip(&a).map(|(p, a)| p * a).collect();
+            let alpha = rr / p.iter().zip(&q).map(|(p, q)| p * q).sum::<f64>();
+            for i in 0..n {
+                x[i] += alpha * p[i];
+                r[i] -= alpha * q[i];
+            }
+            let rr_new: f64 = r.iter().map(|v| v * v).sum();
+            alphas.push(alpha);
+            betas.push(rr_new / rr);
+            for i in 0..n {
+                p[i] = r[i] + rr_new / rr * p[i];
+            }
+            rr = rr_new;
+        }
+        let kappa = lanczos_condition(&alphas, &betas);
+        assert!((kappa - 50.0).abs() < 1e-6, "{kappa}");
+    }
+
+    fn reference(samples: &Samples<'_>, options: &FitOptions) -> Vec<f64> {
+        NormalEquations::assemble(samples, options.lmax, &fit::never).unwrap().solve(options).unwrap().coefficients
+    }
+
+    #[test]
+    fn cg_matches_the_primal_solution_for_every_regulariser_weights_and_components() {
+        let lmax = 14;
+        let n = 1500;
+        let (theta, phi) = directions(n, 9);
+        let radii = radii(&theta, &phi);
+        let three: Vec<f64> =
+            theta.iter().zip(&phi).flat_map(|(t, p)| [t.sin() * p.cos(), t.sin() * p.sin() * 1.3, t.cos() + 0.1 * (5.0 * p).sin()]).collect();
+        let weights: Vec<f64> = (0..n).map(|i| if i % 40 == 0 { 0.0 } else { 0.2 + ((i * 7) % 5) as f64 }).collect();
+        for (values, ncomp) in [(&radii, 1usize), (&three, 3)] {
+            for weighted in [false, true] {
+                let samples = Samples { theta: &theta, phi: &phi, values, ncomp, weights: weighted.then_some(&weights[..]) };
+                for (regulariser, nu) in
+                    [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)]
+                {
+                    let options = FitOptions { lmax, nu, regulariser };
+                    for preconditioner in [Preconditioner::Jacobi, Preconditioner::OrderBlocks] {
+                        let settings = Settings { fallback: false, preconditioner, ..Settings::default() };
+                        let got = solve(&samples, &options, &settings, &fit::never).unwrap();
+                        let info = got.iterative.clone().unwrap();
+                        let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+                        assert!(
+                            diff < 1e-9,
+                            "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})"
+                        );
+                        assert!(info.iterations > 1 && info.relative_residual * info.condition <= ERROR_TARGET, "{info:?}");
+                        assert!(info.fallback.is_none());
+                    }
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn cg_is_exact_when_points_barely_outnumber_coefficients_with_a_penalty() {
+        let lmax = 20;
+        let k = sh::num_coefficients(lmax);
+        let (theta, phi) = directions(k + 20, 13);
+        let radii = radii(&theta, &phi);
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let options = FitOptions { lmax, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
+        let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
+        let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+        assert!(diff < 1e-9, "{diff} {:?}", got.iterative);
+    }
+
+    #[test]
+    fn a_cap_too_small_fails_when_forced_and_falls_back_otherwise() {
+        let lmax = 12;
+        let (theta, phi) = directions(800, 2);
+        let radii = radii(&theta, &phi);
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let options = FitOptions { lmax, nu: 1e-5, regulariser: Regulariser::LaplaceBeltrami };
+        let forced = Settings { max_iterations: 2, fallback: false, ..Settings::default() };
+        match solve(&samples, &options, &forced, &fit::never) {
+            Err(ShrsError::NotConverged { iterations: 2, relative_residual, .. }) => assert!(relative_residual > 0.0),
+            other => panic!("expected NotConverged, got {other:?}"),
+        }
+        let lenient = Settings { fallback: true, ..forced };
+        let got = solve(&samples, &options, &lenient, &fit::never).unwrap();
+        let info = got.iterative.clone().unwrap();
+        assert_eq!(info.iterations, 2);
+        assert!(info.fallback.unwrap().contains("cap"));
+        assert!(relative_difference(&got.coefficients, &reference(&samples, &options)) < 1e-9);
+    }
+
+    #[test]
+    fn an_interrupt_stops_the_iterations() {
+        let (theta, phi) = directions(500, 3);
+        let radii = radii(&theta, &phi);
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let options = FitOptions { lmax: 10, nu: 0.0, regulariser: Regulariser::None };
+        let polls = std::sync::atomic::AtomicUsize::new(0);
+        // The two adjoints poll once each; fire on the first poll inside CG.
+        let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 3;
+        let err = solve(&samples, &options, &Settings::default(), &interrupt).unwrap_err();
+        assert_eq!(err, ShrsError::Interrupted);
+    }
+
+    #[test]
+    fn the_grid_is_fft_friendly_and_large_enough() {
+        for lmax in [0usize, 1, 5, 60, 100, 200] {
+            let n = phi_points(lmax);
+            assert!(n > 4 * lmax);
+            assert!(n <= 4 * lmax + 1 + 4 * lmax / 10 + 3, "{lmax}: {n}");
+        }
+    }
+}
