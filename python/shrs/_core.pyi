@@ -35,7 +35,9 @@ def real_sh(theta: _F1, phi: _F1, lmax: int) -> _F2: ...
 def synthesize(theta: _F1, phi: _F1, coefficients: _F2, lmax: int) -> _F2: ...
 
 # Keys: coefficients (k, ncomp), residuals (n, ncomp), residual_norms (n,), msd, xsd, condition_estimate,
-# solver (the route taken; `solver` "auto" lets the dispatcher choose).
+# solver (the route taken; `solver` "auto" lets the dispatcher choose), solver_info (dict: iterations,
+# relative_residual, condition, error_bound, preconditioner, fallback of the "pcg" route; empty otherwise).
+# `max_iterations` caps the "pcg" route's iterations.
 def fit_directions(
     theta: _F1,
     phi: _F1,
@@ -45,7 +47,8 @@ def fit_directions(
     regulariser: str,
     weights: Optional[_F1] = None,
     solver: str = "auto",
-) -> Dict[str, Union[_F1, _F2, float, str]]: ...
+    max_iterations: Optional[int] = None,
+) -> Dict[str, Any]: ...
 
 # (msd, xsd), each (len(lmaxes), len(nus)).
 def sweep(

@@ -228,6 +228,12 @@ class SHFit:
         (NaN for a point set or with ``star_check="ignore"``).
     solver : str
         The route that solved the system.
+    solver_info : dict
+        For the ``"pcg"`` route: ``iterations``, ``relative_residual`` (preconditioned,
+        recomputed at the end), ``condition`` (estimated condition number of the
+        preconditioned system), ``error_bound`` (their product, a bound on the relative
+        error), ``preconditioner`` and ``fallback`` (why the dense solve was used instead,
+        or ``""``). Empty for the direct routes.
     method : str
         ``"radial"`` (a radius per direction) or ``"spherical-map"`` (x, y, z per direction
         of a bijective map of the mesh onto the sphere; see ``docs/nonstar.md``).
@@ -267,7 +273,7 @@ class SHFit:
                  "ray_multi_crossing_fraction": float("nan")}
 
     def __init__(self, **fields: Any):
-        for name in self._ARRAYS + self._SCALARS + ("faces", "metadata", "spherical_map"):
+        for name in self._ARRAYS + self._SCALARS + ("faces", "metadata", "spherical_map", "solver_info"):
             setattr(self, name, fields.get(name, self._DEFAULTS.get(name)))
         for name, shape in self._MAP_ARRAYS.items():
             setattr(self, name, fields.get(name, np.zeros(shape)))
@@ -277,6 +283,8 @@ class SHFit:
             self.metadata = {}
         if self.spherical_map is None:
             self.spherical_map = {}
+        if self.solver_info is None:
+            self.solver_info = {}
 
     @property
     def is_cartesian(self) -> bool:
@@ -534,6 +542,7 @@ class SHFit:
         for name in self._MAP_SCALARS:
             payload[name] = np.asarray(getattr(self, name))
         payload["spherical_map_json"] = np.asarray(json.dumps(self.spherical_map))
+        payload["solver_info_json"] = np.asarray(json.dumps(self.solver_info))
         payload["metadata_json"] = np.asarray(json.dumps(self.metadata, default=str))
         with atomic_path(target, force=force) as tmp:
             with open(tmp, "wb") as handle:
@@ -582,6 +591,8 @@ class SHFit:
                         fields[name] = data[name].item()
                 if "spherical_map_json" in data.files:
                     fields["spherical_map"] = json.loads(str(data["spherical_map_json"]))
+                if "solver_info_json" in data.files:
+                    fields["solver_info"] = json.loads(str(data["solver_info_json"]))
         except (OSError, KeyError, ValueError) as exc:
             raise MeshFileError(f"{path}: not a shrs fit file ({exc})") from exc
         fields["lmax"] = int(fields["lmax"])
@@ -634,9 +645,12 @@ def fit(
         ``"auto"`` uses radial when at most ``STAR_TOLERANCE`` of the area faces away from
         the centre and the map otherwise; ``SHFit.method`` and ``SHFit.method_reason``
         record the choice.
-    solver : {"auto", "normal-equations", "gram-moments", "kernel-form"}
-        The exact route that solves the system; ``"auto"`` picks the fastest by a cost
-        model (see docs/performance.md). All give the same coefficients to rounding.
+    solver : {"auto", "normal-equations", "gram-moments", "kernel-form", "pcg"}
+        The route that solves the system; ``"auto"`` picks the fastest by a cost model
+        (see docs/performance.md). All give the same coefficients to 1e-9 relative.
+        ``"pcg"`` (conjugate gradients) certifies that accuracy or raises
+        :class:`SolveError`; under ``"auto"`` an uncertified CG run falls back to a dense
+        solve, recorded in ``SHFit.solver_info``.
 
     Returns
     -------
@@ -727,6 +741,7 @@ def fit(
         radial_fold_area_fraction=float(fold_area),
         ray_multi_crossing_fraction=float(multi_crossing),
         solver=result.get("solver", "normal-equations"),
+        solver_info=dict(result.get("solver_info", {})),
         method="radial",
         method_reason=reason,
         seconds=seconds,
@@ -769,6 +784,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         radial_fold_fraction=float("nan"),
         radial_fold_area_fraction=float("nan"),
         solver=result["solver"],
+        solver_info=dict(result.get("solver_info", {})),
         method="spherical-map",
         method_reason=reason,
         seconds=seconds,

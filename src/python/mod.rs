@@ -114,10 +114,11 @@ fn synthesize<'py>(
 }
 
 /// Least-squares fit; returns a dict of coefficients (k, ncomp), residuals (n, ncomp),
-/// residual_norms (n,), msd, xsd, condition_estimate and solver (the route taken; `solver`
-/// "auto" lets the dispatcher choose).
+/// residual_norms (n,), msd, xsd, condition_estimate, solver (the route taken; `solver`
+/// "auto" lets the dispatcher choose) and solver_info (iterations, residual and fallback of
+/// the "pcg" route; empty for direct routes). `max_iterations` caps CG's iterations.
 #[pyfunction]
-#[pyo3(signature = (theta, phi, values, lmax, nu, regulariser, weights=None, solver="auto"))]
+#[pyo3(signature = (theta, phi, values, lmax, nu, regulariser, weights=None, solver="auto", max_iterations=None))]
 #[allow(clippy::too_many_arguments)]
 fn fit_directions<'py>(
     py: Python<'py>,
@@ -129,6 +130,7 @@ fn fit_directions<'py>(
     regulariser: &str,
     weights: Option<PyReadonlyArray1<'py, f64>>,
     solver: &str,
+    max_iterations: Option<usize>,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
     let ncomp = values.shape()[1];
@@ -141,7 +143,12 @@ fn fit_directions<'py>(
     let options = FitOptions { lmax, nu, regulariser };
     let samples = Samples { theta: t, phi: p, values: v, ncomp, weights: w };
     let route = crate::routes::Route::from_name(solver).map_err(to_pyerr)?;
-    let (result, route) = run(py, |interrupt| crate::routes::fit(&samples, &options, route, interrupt))?;
+    let settings = crate::routes::pcg::Settings {
+        fallback: route.is_none(),
+        max_iterations: max_iterations.unwrap_or(crate::routes::pcg::DEFAULT_MAX_ITERATIONS),
+        ..Default::default()
+    };
+    let (result, route) = run(py, |interrupt| crate::routes::fit_with(&samples, &options, route, &settings, interrupt))?;
     let n = t.len();
     let k = sh::num_coefficients(lmax);
     let out = PyDict::new(py);
@@ -152,6 +159,17 @@ fn fit_directions<'py>(
     out.set_item("xsd", result.xsd)?;
     out.set_item("condition_estimate", result.condition_estimate)?;
     out.set_item("solver", route.name())?;
+    let info = PyDict::new(py);
+    if let Some(it) = &result.iterative {
+        info.set_item("method", "pcg")?;
+        info.set_item("iterations", it.iterations)?;
+        info.set_item("relative_residual", it.relative_residual)?;
+        info.set_item("condition", it.condition)?;
+        info.set_item("error_bound", it.relative_residual * it.condition)?;
+        info.set_item("preconditioner", it.preconditioner)?;
+        info.set_item("fallback", it.fallback.clone().unwrap_or_default())?;
+    }
+    out.set_item("solver_info", info)?;
     Ok(out)
 }
 

@@ -104,11 +104,13 @@ mod cost {
     pub const ADJOINT: f64 = 0.5e-9;
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
     pub const KERNEL_STEP: f64 = 0.3e-9;
-    /// Seconds per `lmax³` of one CG operator product and preconditioner solve per
-    /// component (two half-table GEMMs, the ring FFTs and the order-block solves).
-    pub const CG_ITERATION: f64 = 2.0e-9;
-    /// Iterations the dispatcher assumes for the order-block preconditioned CG.
-    pub const CG_ITERATIONS: f64 = 40.0;
+    /// Seconds per `(lmax + 1)³` of one CG iteration per component (the operator's two
+    /// half-table GEMMs and ring FFTs, and the preconditioner): 1.2 ms at lmax 60 and
+    /// 5.5 ms at lmax 100 on 2 threads, measured.
+    pub const CG_ITERATION: f64 = 1.0e-8;
+    /// Iterations the dispatcher assumes: 10–30 on jittered icospheres, 150–170 on the
+    /// mannequin and bunny meshes, measured (ν = 5e-5).
+    pub const CG_ITERATIONS: f64 = 150.0;
 }
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
@@ -138,10 +140,11 @@ pub fn estimated_seconds(
         Route::ConjugateGradient => {
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
             // Moments and AᵀWb, the μ rings (degree-2·lmax tables on 2·lmax rings), the
-            // order blocks (~4·lmax⁴ flops) and their factors, then the iterations.
+            // preconditioner's dense low-degree block and its factor, then the iterations.
             (n * (k2 + k * c) * cost::ADJOINT
                 + 2.0 * l * k2 * cost::BASIS
-                + 4.0 * l.powi(4) * cost::SMALL_GEMM
+                + 2.0 * l.min(24.0).powi(5) * cost::SMALL_GEMM
+                + ((l.min(24.0) + 1.0).powi(6) / 3.0) * cost::CHOLESKY
                 + cost::CG_ITERATIONS * c * (l + 1.0).powi(3) * cost::CG_ITERATION)
                 / t
         }
@@ -414,11 +417,17 @@ mod tests {
             regulariser: Regulariser::LaplaceBeltrami,
         };
         assert_eq!(choose(1000, &options, 1), Route::KernelForm);
-        assert_eq!(choose(160_000, &options, 1), Route::GramFromMoments);
+        assert_eq!(choose(160_000, &options, 1), Route::ConjugateGradient);
         let unregularised = FitOptions { nu: 0.0, ..options };
         assert_ne!(choose(1000, &unregularised, 1), Route::KernelForm);
-        assert_eq!(choose(160_000, &unregularised, 1), Route::GramFromMoments);
+        assert_eq!(choose(160_000, &unregularised, 1), Route::ConjugateGradient);
         // Nearly square and unregularised: the reference route.
         assert_eq!(choose(4000, &unregularised, 1), Route::NormalEquations);
+        // At low degree the dense moment solve is cheaper than iterating.
+        let low = FitOptions { lmax: 12, ..unregularised };
+        assert_eq!(choose(160_000, &low, 1), Route::GramFromMoments);
+        // n ≈ k with a penalty at lmax 100: CG, not the n³ kernel form.
+        let square = FitOptions { lmax: 100, ..options };
+        assert_eq!(choose(10_242, &square, 1), Route::ConjugateGradient);
     }
 }

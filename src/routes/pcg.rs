@@ -68,7 +68,7 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        Settings { max_iterations: DEFAULT_MAX_ITERATIONS, fallback: true, preconditioner: Preconditioner::OrderBlocks }
+        Settings { max_iterations: DEFAULT_MAX_ITERATIONS, fallback: true, preconditioner: Preconditioner::LowDegreeDense }
     }
 }
 
@@ -79,6 +79,8 @@ pub enum Preconditioner {
     Jacobi,
     /// The exact block of each order m (cos and sin functions of every degree).
     OrderBlocks,
+    /// The exact dense matrix of the low degrees (l ≤ 24), and the exact diagonal above.
+    LowDegreeDense,
 }
 
 impl Preconditioner {
@@ -87,6 +89,7 @@ impl Preconditioner {
         match self {
             Preconditioner::Jacobi => "jacobi",
             Preconditioner::OrderBlocks => "order-blocks",
+            Preconditioner::LowDegreeDense => "low-degree-dense",
         }
     }
 }
@@ -371,18 +374,19 @@ impl GramOperator {
     }
 
     /// `P̄_lm(x_r)` for l = m..=lmax (rows) over all rings in Gauss–Legendre order.
-    fn full_table(&self, m: usize) -> Mat<f64> {
+    fn full_table(&self, m: usize, lmin: usize) -> Mat<f64> {
         let rings = 2 * self.half;
-        Mat::from_fn(self.lmax + 1 - m, rings, |i, r| {
+        Mat::from_fn(self.lmax + 1 - lmin, rings, |i, r| {
+            let i = i + lmin - m;
             let (p, sign) = if r < self.half { (r, 1.0) } else { (rings - 1 - r, if i % 2 == 0 { 1.0 } else { -1.0 }) };
             sign * if i % 2 == 0 { self.even[m][(i / 2, p)] } else { self.odd[m][(i / 2, p)] }
         })
     }
 
     /// The exact block of `AᵀWA` for order `m`: rows and columns are the cos functions of
-    /// degrees m..=lmax, then (for m > 0) the sin functions.
-    pub fn order_block(&self, m: usize) -> Mat<f64> {
-        let table = self.full_table(m);
+    /// degrees lmin..=lmax (`lmin ≥ m`), then (for m > 0) the sin functions.
+    pub fn order_block(&self, m: usize, lmin: usize) -> Mat<f64> {
+        let table = self.full_table(m, lmin);
         let (len, rings) = (table.nrows(), table.ncols());
         // ∫ cos² (or sin², cos·sin) against μ on a ring: the φ-mean of μ and its 2m harmonic.
         let weighting = |pick: fn(f64, f64, f64) -> f64| {
@@ -417,105 +421,148 @@ impl GramOperator {
     }
 }
 
+impl GramOperator {
+    /// The diagonal of [`GramOperator::order_block`] without the rest of the block.
+    pub fn order_diagonal(&self, m: usize, lmin: usize) -> Vec<f64> {
+        let table = self.full_table(m, lmin);
+        let weight = |r: usize, sign: f64| {
+            if m == 0 {
+                2.0 * PI * self.ring_alpha[r][0]
+            } else {
+                2.0 * PI * self.ring_alpha[r][0] + sign * PI * self.ring_alpha[r][2 * m]
+            }
+        };
+        let signs: &[f64] = if m == 0 { &[1.0] } else { &[1.0, -1.0] };
+        signs
+            .iter()
+            .flat_map(|&sign| {
+                let table = &table;
+                (0..table.nrows()).map(move |i| (0..table.ncols()).map(|r| table[(i, r)] * table[(i, r)] * weight(r, sign)).sum())
+            })
+            .collect()
+    }
+}
+
 /// `out = a · b`, sequential (callers parallelise over orders or rings).
 fn product(out: faer::MatMut<'_, f64>, a: MatRef<'_, f64>, b: MatRef<'_, f64>) {
     faer::linalg::matmul::matmul(out, Accum::Replace, a, b, 1.0, Par::Seq);
 }
 
 /// The coefficient indices of order `m`'s block, in [`GramOperator::order_block`]'s order.
-fn block_indices(m: usize, lmax: usize) -> Vec<usize> {
-    let mut out: Vec<usize> = (m..=lmax).map(|l| sh::index(l, m as i64)).collect();
+fn block_indices(m: usize, lmin: usize, lmax: usize) -> Vec<usize> {
+    let mut out: Vec<usize> = (lmin..=lmax).map(|l| sh::index(l, m as i64)).collect();
     if m > 0 {
-        out.extend((m..=lmax).map(|l| sh::index(l, -(m as i64))));
+        out.extend((lmin..=lmax).map(|l| sh::index(l, -(m as i64))));
     }
     out
 }
 
-/// The preconditioner `M ≈ AᵀWA + νR` and its inverse.
-enum Inverse {
-    /// `1 / diag`.
-    Diagonal(Vec<f64>),
-    /// Per order: the coefficient indices and the Cholesky factor of the block.
-    Blocks(Vec<(Vec<usize>, Mat<f64>)>),
+/// The degree up to which [`Preconditioner::LowDegreeDense`] keeps the whole matrix.
+/// Measured on the mannequin (lmax 60) and bunny (lmax 100) at ν = 5e-5: 12 → 260, 24 →
+/// 156, 32 → 108, 40 → 76 iterations on the bunny, but the block's `k₀³/3` factorisation
+/// and `2k₀²` per-iteration solve grow faster than the iterations shrink past about 24.
+fn dense_degree(lmax: usize) -> usize {
+    lmax.min(24)
+}
+
+/// The preconditioner `M ≈ AᵀWA + νR`, block diagonal: dense blocks (their coefficient
+/// indices and Cholesky factors) and the exact diagonal everywhere else.
+struct Inverse {
+    blocks: Vec<(Vec<usize>, Mat<f64>)>,
+    /// `1 / (AᵀWA + νR)_jj` for coefficients in no block.
+    diagonal: Vec<f64>,
 }
 
 impl Inverse {
-    fn build(op: &GramOperator, options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
+    fn build(op: &GramOperator, moments: &[f64], options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
         let lmax = op.lmax;
+        let k = sh::num_coefficients(lmax);
         let penalty = |j: usize| if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 };
-        let blocks: Vec<Result<(Vec<usize>, Mat<f64>)>> = parallel::install(|| {
-            (0..=lmax)
+        let low = (kind == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
+        let not_positive = |j: usize| ShrsError::NotPositiveDefinite { pivot: j, degree: sh::degree(j), k };
+        // Task m ≤ lmax: order m's degrees above the dense block; task lmax + 1: the dense block.
+        // Each part: its indices, and a Cholesky factor (`true`) or the diagonal as one column.
+        let parts: Vec<Result<(Vec<usize>, Mat<f64>, bool)>> = parallel::install(|| {
+            (0..=lmax + 1)
                 .into_par_iter()
-                .map(|m| {
-                    let indices = block_indices(m, lmax);
-                    let mut block = if kind == Preconditioner::Jacobi {
-                        let full = op.order_block(m);
-                        Mat::from_fn(indices.len(), indices.len(), |i, j| if i == j { full[(i, i)] } else { 0.0 })
+                .filter(|&m| if m > lmax { low.is_some() } else { low.map_or(true, |low| m.max(low + 1) <= lmax) })
+                .map(|task| {
+                    let dense = kind == Preconditioner::OrderBlocks || task > lmax;
+                    let (indices, mut block) = if task > lmax {
+                        let low = low.unwrap_or(0);
+                        let gram = super::moments::gram_from_moments(&moments[..sh::num_coefficients(2 * low)], low);
+                        ((0..sh::num_coefficients(low)).collect::<Vec<_>>(), gram)
                     } else {
-                        op.order_block(m)
+                        let lmin = low.map_or(task, |low| task.max(low + 1));
+                        let indices = block_indices(task, lmin, lmax);
+                        if dense {
+                            (indices, op.order_block(task, lmin))
+                        } else {
+                            let d = op.order_diagonal(task, lmin);
+                            (indices, Mat::from_fn(d.len(), 1, |i, _| d[i]))
+                        }
                     };
                     for (i, &j) in indices.iter().enumerate() {
-                        block[(i, i)] += penalty(j);
+                        block[(i, if dense { i } else { 0 })] += penalty(j);
                     }
-                    super::cholesky_in_place(block.as_mut(), Par::Seq).map_err(|i| ShrsError::NotPositiveDefinite {
-                        pivot: indices[i],
-                        degree: sh::degree(indices[i]),
-                        k: sh::num_coefficients(lmax),
-                    })?;
-                    Ok((indices, block))
+                    if dense {
+                        super::cholesky_in_place(block.as_mut(), Par::Seq).map_err(|i| not_positive(indices[i]))?;
+                    }
+                    Ok((indices, block, dense))
                 })
                 .collect()
         });
-        let blocks = blocks.into_iter().collect::<Result<Vec<_>>>()?;
+        let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
+        let mut diagonal = vec![0.0; k];
+        let mut blocks = Vec::new();
         // Pivots of a principal block bracket the spectrum of the whole SPD matrix, so their
         // spread is a lower bound on its condition number, like the dense route's estimate.
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-        for (_, factor) in &blocks {
-            for i in 0..factor.nrows() {
-                lo = lo.min(factor[(i, i)]);
-                hi = hi.max(factor[(i, i)]);
+        for (indices, factor, is_factor) in parts {
+            if !is_factor {
+                for (i, &j) in indices.iter().enumerate() {
+                    let d = factor[(i, 0)];
+                    if !(d > 0.0) {
+                        return Err(not_positive(j));
+                    }
+                    lo = lo.min(d.sqrt());
+                    hi = hi.max(d.sqrt());
+                    diagonal[j] = 1.0 / d;
+                }
+            } else {
+                for i in 0..factor.nrows() {
+                    lo = lo.min(factor[(i, i)]);
+                    hi = hi.max(factor[(i, i)]);
+                }
+                blocks.push((indices, factor));
             }
         }
-        let condition = (hi / lo).powi(2);
-        Ok(match kind {
-            Preconditioner::Jacobi => {
-                let mut diagonal = vec![0.0; sh::num_coefficients(lmax)];
-                for (indices, factor) in &blocks {
-                    for (i, &j) in indices.iter().enumerate() {
-                        diagonal[j] = 1.0 / (factor[(i, i)] * factor[(i, i)]);
-                    }
-                }
-                (Inverse::Diagonal(diagonal), condition)
-            }
-            Preconditioner::OrderBlocks => (Inverse::Blocks(blocks), condition),
-        })
+        Ok((Inverse { blocks, diagonal }, (hi / lo).powi(2)))
     }
 
     fn apply(&self, r: &[f64], ncomp: usize) -> Vec<f64> {
-        match self {
-            Inverse::Diagonal(d) => r.iter().enumerate().map(|(i, v)| v * d[i / ncomp]).collect(),
-            Inverse::Blocks(blocks) => {
-                let solved: Vec<Mat<f64>> = parallel::install(|| {
-                    blocks
-                        .par_iter()
-                        .map(|(indices, factor)| {
-                            let mut rhs = Mat::from_fn(indices.len(), ncomp, |i, c| r[indices[i] * ncomp + c]);
-                            super::cholesky_solve_in_place(factor, rhs.as_mut(), Par::Seq);
-                            rhs
-                        })
-                        .collect()
-                });
-                let mut z = vec![0.0; r.len()];
-                for ((indices, _), block) in blocks.iter().zip(&solved) {
-                    for (i, &j) in indices.iter().enumerate() {
-                        for c in 0..ncomp {
-                            z[j * ncomp + c] = block[(i, c)];
-                        }
-                    }
+        let mut z: Vec<f64> = r.iter().enumerate().map(|(i, v)| v * self.diagonal[i / ncomp]).collect();
+        if self.blocks.is_empty() {
+            return z;
+        }
+        let solved: Vec<Mat<f64>> = parallel::install(|| {
+            self.blocks
+                .par_iter()
+                .map(|(indices, factor)| {
+                    let mut rhs = Mat::from_fn(indices.len(), ncomp, |i, c| r[indices[i] * ncomp + c]);
+                    super::cholesky_solve_in_place(factor, rhs.as_mut(), Par::Seq);
+                    rhs
+                })
+                .collect()
+        });
+        for ((indices, _), block) in self.blocks.iter().zip(&solved) {
+            for (i, &j) in indices.iter().enumerate() {
+                for c in 0..ncomp {
+                    z[j * ncomp + c] = block[(i, c)];
                 }
-                z
             }
         }
+        z
     }
 }
 
@@ -774,7 +821,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     }
     let op = GramOperator::new(&moments, lmax);
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
-    let outcome = Inverse::build(&op, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
+    let outcome = Inverse::build(&op, &moments, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
         conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
     });
     let (outcome, condition_estimate) = match outcome {
@@ -901,8 +948,8 @@ mod tests {
         let op = GramOperator::new(&moments, lmax);
         let scale = (0..gram.nrows()).map(|j| gram[(j, j)]).fold(0.0, f64::max);
         for m in 0..=lmax {
-            let block = op.order_block(m);
-            let indices = block_indices(m, lmax);
+            let block = op.order_block(m, m);
+            let indices = block_indices(m, m, lmax);
             for (i, &a) in indices.iter().enumerate() {
                 for (j, &b) in indices.iter().enumerate() {
                     assert!((block[(i, j)] - gram[(a, b)]).abs() < 1e-13 * scale, "m {m} ({a}, {b})");
@@ -959,7 +1006,7 @@ mod tests {
                     [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)]
                 {
                     let options = FitOptions { lmax, nu, regulariser };
-                    for preconditioner in [Preconditioner::Jacobi, Preconditioner::OrderBlocks] {
+                    for preconditioner in [Preconditioner::Jacobi, Preconditioner::OrderBlocks, Preconditioner::LowDegreeDense] {
                         let settings = Settings { fallback: false, preconditioner, ..Settings::default() };
                         let got = solve(&samples, &options, &settings, &fit::never).unwrap();
                         let info = got.iterative.clone().unwrap();
@@ -968,7 +1015,9 @@ mod tests {
                             diff < 1e-9,
                             "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})"
                         );
-                        assert!(info.iterations > 1 && info.relative_residual * info.condition <= ERROR_TARGET, "{info:?}");
+                        // Below degree 24 the low-degree block is the whole matrix: one step.
+                        let steps = if preconditioner == Preconditioner::LowDegreeDense { 1 } else { 2 };
+                        assert!(info.iterations >= steps && info.relative_residual * info.condition <= ERROR_TARGET, "{info:?}");
                         assert!(info.fallback.is_none());
                     }
                 }
@@ -978,7 +1027,7 @@ mod tests {
 
     #[test]
     fn cg_is_exact_when_points_barely_outnumber_coefficients_with_a_penalty() {
-        let lmax = 20;
+        let lmax = 32;
         let k = sh::num_coefficients(lmax);
         let (theta, phi) = directions(k + 20, 13);
         let radii = radii(&theta, &phi);
@@ -987,6 +1036,24 @@ mod tests {
         let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
         let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
         assert!(diff < 1e-9, "{diff} {:?}", got.iterative);
+        assert!(got.iterative.unwrap().iterations > 1);
+    }
+
+    #[test]
+    fn cg_with_the_default_preconditioner_above_its_dense_degree() {
+        let lmax = 34;
+        let (theta, phi) = directions(3000, 17);
+        let values: Vec<f64> = radii(&theta, &phi).iter().flat_map(|r| [*r, 2.0 - r, 0.5 * r * r]).collect();
+        let weights: Vec<f64> = (0..3000).map(|i| 0.5 + (i % 9) as f64 / 4.0).collect();
+        let samples = Samples { theta: &theta, phi: &phi, values: &values, ncomp: 3, weights: Some(&weights) };
+        for (regulariser, nu) in [(Regulariser::None, 0.0), (Regulariser::LaplaceBeltrami, 5e-5)] {
+            let options = FitOptions { lmax, nu, regulariser };
+            let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
+            let info = got.iterative.clone().unwrap();
+            let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+            assert!(diff < 1e-9, "{regulariser:?}: {diff} {info:?}");
+            assert!(info.iterations > 1 && info.preconditioner == "low-degree-dense", "{info:?}");
+        }
     }
 
     #[test]
@@ -996,7 +1063,7 @@ mod tests {
         let radii = radii(&theta, &phi);
         let samples = Samples::radial(&theta, &phi, &radii);
         let options = FitOptions { lmax, nu: 1e-5, regulariser: Regulariser::LaplaceBeltrami };
-        let forced = Settings { max_iterations: 2, fallback: false, ..Settings::default() };
+        let forced = Settings { max_iterations: 2, fallback: false, preconditioner: Preconditioner::Jacobi };
         match solve(&samples, &options, &forced, &fit::never) {
             Err(ShrsError::NotConverged { iterations: 2, relative_residual, .. }) => assert!(relative_residual > 0.0),
             other => panic!("expected NotConverged, got {other:?}"),
