@@ -214,12 +214,29 @@ pub fn fit_with(
         None => choose(effective, options, samples.ncomp),
     };
     let solution = match route {
-        Route::ConjugateGradient => pcg::solve(samples, options, settings, interrupt)?,
+        Route::ConjugateGradient => {
+            let mut settings = *settings;
+            if settings.fallback {
+                settings.max_iterations = settings.max_iterations.min(cg_budget(effective, options, samples.ncomp));
+            }
+            pcg::solve(samples, options, &settings, interrupt)?
+        }
         _ => solve(route, samples, options, interrupt)?,
     };
     let fell_back = solution.iterative.as_ref().is_some_and(|i| i.fallback.is_some());
     let route = if fell_back { Route::GramFromMoments } else { route };
     Ok((fit::finish(samples, options, solution, interrupt)?, route))
+}
+
+/// Iterations after which CG, if it has not certified its answer, would have cost more
+/// than the dense moment solve it falls back to (at least twice the assumed count).
+fn cg_budget(n: usize, options: &FitOptions, ncomp: usize) -> usize {
+    let threads = parallel::num_threads();
+    let direct = estimated_seconds(Route::GramFromMoments, n, options, ncomp, threads).unwrap_or(0.0);
+    let cg = estimated_seconds(Route::ConjugateGradient, n, options, ncomp, threads).unwrap_or(0.0);
+    let per_iteration = ncomp as f64 * (options.lmax as f64 + 1.0).powi(3) * cost::CG_ITERATION / threads.max(1) as f64;
+    let fixed = cg - cost::CG_ITERATIONS * per_iteration;
+    ((direct - fixed) / per_iteration).max(2.0 * cost::CG_ITERATIONS).min(usize::MAX as f64) as usize
 }
 
 /// The coefficients by `route` (which must apply).
