@@ -14,9 +14,11 @@
 //! odd `l − m`: half the flops and memory. The φ transforms pack a ring pair into one
 //! complex FFT (rustfft).
 //!
-//! The preconditioner is the exact block diagonal of `AᵀWA + νR` per order `m` (the cos
-//! and sin functions of order m together): those entries need only the φ-mean of μ and its
-//! `2m` harmonic on each ring, so the blocks come from the same quadrature in `O(lmax⁴)`.
+//! The default preconditioner keeps the exact dense `AᵀWA + νR` of the low degrees
+//! (l ≤ 24, from the leading moments) and its exact diagonal above; the diagonal needs only
+//! the φ-mean of μ and its `2m` harmonic on each ring. The exact block of each order m
+//! (cos and sin functions of every degree, same quadrature, `O(lmax⁴)`) and the plain
+//! diagonal are kept for comparison; docs/performance.md has their iteration counts.
 //!
 //! CG stops when the preconditioned residual, multiplied by a condition estimate of the
 //! preconditioned operator (the extreme Ritz values of the Lanczos matrix that CG builds
