@@ -67,7 +67,7 @@ def compare_routes(case, fit, direct, numpy_run=None, ducc_data=None, slow=False
     return times, result
 
 
-def directions_case(level, lmax, nu, direct, numpy_peer, slow, skip_slow):
+def directions_case(level, lmax, nu, direct, numpy_peer, slow, skip_slow, ducc_peer=True):
     theta, phi = C.irregular_directions(level)
     points = C.points_of(theta, phi)
 
@@ -76,10 +76,13 @@ def directions_case(level, lmax, nu, direct, numpy_peer, slow, skip_slow):
 
     probe = fit("pcg")
     th, ph, radii = probe.theta, probe.phi, probe.radii
-    plain = fit("pcg", 0.0) if nu > 0 else probe
     numpy_run = (lambda: C.numpy_fit(th, ph, radii, lmax, nu)) if numpy_peer else None
     case = f"fit ν = {nu:g}, lmax {lmax}, {len(theta):,} irregular directions"
-    return compare_routes(case, fit, direct, numpy_run, (th, ph, radii, lmax, plain), slow, skip_slow)
+    ducc_data = None
+    if ducc_peer:
+        plain = fit("pcg", 0.0) if nu > 0 else probe
+        ducc_data = (th, ph, radii, lmax, plain)
+    return compare_routes(case, fit, direct, numpy_run, ducc_data, slow, skip_slow)
 
 
 def mesh_case(name, lmax, nu, direct, slow, skip_slow, mesh=None):
@@ -104,7 +107,8 @@ def main():
     s = args.skip_slow
     big, _ = directions_case(7, 60, 0.0, "gram-moments", False, False, s)
     mid, _ = directions_case(6, 100, 5e-5, "gram-moments", False, True, s)
-    square, _ = directions_case(5, 100, 5e-5, "kernel-form", True, True, s)
+    # ν = 0 is ill-posed at n ≈ k (ducc0 does not converge there; see fast-fits.md).
+    square, _ = directions_case(5, 100, 5e-5, "kernel-form", True, True, s, ducc_peer=False)
     man, _ = mesh_case("vhacd__mannequin.off", 60, 5e-5, "gram-moments", False, s)
     bunny, _ = mesh_case("igltut__bunny.off", 100, 5e-5, "kernel-form", False, s)
     igea, _ = mesh_case("derived__igea.ply", 60, 5e-5, "gram-moments", True, s)
