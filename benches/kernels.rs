@@ -11,6 +11,8 @@
 //! * `gram_from_moments`: the exact-quadrature assembly of AᵀWA at lmax 30 and 60.
 //! * `fit_routes`: whole solves by each route on one problem.
 //! * `synthesis`: evaluating a series at scattered directions.
+//! * `pcg_operator`: one matrix-free product `AᵀWA x` of the CG route against the dense
+//!   product with the moment-assembled `AᵀWA`, at lmax 60 and 100.
 
 use std::hint::black_box;
 use std::time::Duration;
@@ -168,12 +170,31 @@ fn synthesis(c: &mut Criterion) {
     group.finish();
 }
 
+fn pcg_operator(c: &mut Criterion) {
+    let mut group = c.benchmark_group("pcg_operator");
+    group.sample_size(10);
+    let (theta, phi) = directions(20_000);
+    let weights = vec![1.0; theta.len()];
+    for lmax in [60usize, 100] {
+        let moments = routes::adjoint(&theta, &phi, &weights, 1, 2 * lmax, &fit::never).unwrap();
+        let op = routes::pcg::GramOperator::new(&moments, lmax);
+        let gram = moments::gram_from_moments(&moments, lmax);
+        let k = (lmax + 1) * (lmax + 1);
+        let x: Vec<f64> = (0..k).map(|j| 1.0 / (1.0 + j as f64)).collect();
+        let column = Mat::from_fn(k, 1, |j, _| x[j]);
+        group.bench_function(BenchmarkId::new("matrix_free", lmax), |b| b.iter(|| black_box(op.apply(&x, 1))));
+        group.bench_function(BenchmarkId::new("dense_gram", lmax), |b| b.iter(|| black_box(&gram * &column)));
+    }
+    group.finish();
+}
+
 criterion_group!(
     benches,
     cholesky,
     basis_and_adjoint,
     gram_from_moments,
     fit_routes,
-    synthesis
+    synthesis,
+    pcg_operator
 );
 criterion_main!(benches);

@@ -271,10 +271,19 @@ pub fn assemble_normal_equations(
         nu: 0.0,
         regulariser: Regulariser::None,
     };
-    match choose(effective, &probe, samples.ncomp) {
-        Route::GramFromMoments => moments::assemble(samples, lmax, interrupt),
-        _ => NormalEquations::assemble(samples, lmax, interrupt),
+    if assembles_by_moments(effective, &probe, samples.ncomp) {
+        moments::assemble(samples, lmax, interrupt)
+    } else {
+        NormalEquations::assemble(samples, lmax, interrupt)
     }
+}
+
+/// Whether the moment assembly of `AᵀWA` is cheaper than the row assembly: only the two
+/// routes that form the matrix compete (CG never forms it), with [`choose`]'s `2k` rule.
+fn assembles_by_moments(n: usize, probe: &FitOptions, ncomp: usize) -> bool {
+    let threads = parallel::num_threads();
+    let cost = |r| estimated_seconds(r, n, probe, ncomp, threads).unwrap_or(f64::INFINITY);
+    n >= 2 * sh::num_coefficients(probe.lmax) && cost(Route::GramFromMoments) < cost(Route::NormalEquations)
 }
 
 /// Factor the SPD matrix whose lower triangle `matrix` holds, in place (its lower
@@ -446,5 +455,15 @@ mod tests {
         // n ≈ k with a penalty at lmax 100: CG, not the n³ kernel form.
         let square = FitOptions { lmax: 100, ..options };
         assert_eq!(choose(10_242, &square, 1), Route::ConjugateGradient);
+    }
+
+    #[test]
+    fn a_sweep_assembles_by_moments_where_the_dispatcher_would_iterate() {
+        // CG forms no matrix, so a sweep (which needs one) must still pick the moment assembly.
+        let options = FitOptions { lmax: 40, nu: 0.0, regulariser: Regulariser::None };
+        assert_eq!(choose(8000, &options, 1), Route::ConjugateGradient);
+        assert!(assembles_by_moments(8000, &options, 1));
+        assert!(assembles_by_moments(160_000, &FitOptions { lmax: 60, ..options }, 1));
+        assert!(!assembles_by_moments(3000, &options, 1)); // n < 2k
     }
 }
