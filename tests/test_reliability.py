@@ -723,7 +723,8 @@ def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
 
 
 def test_sigint_stops_a_long_fit_promptly_with_no_output(tmp_path):
-    # ~60k points at lmax 80: minutes of assembly, so the interrupt lands inside Rust.
+    # ~60k points at lmax 80 by the row assembly: minutes of work, so the interrupt lands
+    # inside Rust (the dispatcher's CG route would finish this fit in seconds).
     script = textwrap.dedent(
         f"""
         import sys, numpy as np, shrs, shrs.cli, trimesh
@@ -732,7 +733,7 @@ def test_sigint_stops_a_long_fit_promptly_with_no_output(tmp_path):
         shrs.save_mesh(mesh, {str(tmp_path / 'big.ply')!r}, force=True)
         print("READY", flush=True)
         sys.exit(shrs.cli.main(["fit", {str(tmp_path / 'big.ply')!r}, "--lmax", "80", "--nu", "1e-6",
-                               "-o", {str(tmp_path / 'big-fit.npz')!r}]))
+                               "--solver", "normal-equations", "-o", {str(tmp_path / 'big-fit.npz')!r}]))
         """
     )
     process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,

@@ -90,6 +90,8 @@ def _parser() -> argparse.ArgumentParser:
     fit_opts.add_argument("--method", choices=["radial", "spherical-map", "auto"], default="radial",
                           help="radial (default: radius along rays from the centre), spherical-map (x, y, z over a "
                                "bijective map onto the sphere; for genus-0 meshes that are not star-shaped), or auto")
+    fit_opts.add_argument("--solver", choices=["auto", "normal-equations", "gram-moments", "kernel-form", "pcg"],
+                          default="auto", help="the route that solves the system (default auto: the fastest by a cost model)")
     fit_opts.add_argument("--merge-vertices", action="store_true", help="merge duplicate vertices when loading")
     out_opts = argparse.ArgumentParser(add_help=False)
     out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
@@ -161,6 +163,7 @@ def _fit_kwargs(args) -> dict:
         "weights": None if args.weights == "none" else args.weights,
         "star_check": args.star_check,
         "method": args.method,
+        "solver": args.solver,
     }
 
 
