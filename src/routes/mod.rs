@@ -10,6 +10,9 @@
 //!   by exact quadrature ([`moments`]), `O(n lmax² + lmax⁵)`: for `n ≫ k`.
 //! * [`Route::KernelForm`]: the `n × n` dual system ([`kernel`]), `O(n² lmax + n³)`:
 //!   for `n < k` with a penalty on every non-constant coefficient (ν > 0).
+//! * [`Route::ConjugateGradient`]: preconditioned CG with `AᵀWA` applied matrix-free from
+//!   the same moments ([`pcg`]), `O(n lmax² + iterations · lmax³)`; certified to 1e-9,
+//!   and falling back to the moment route's dense solve when it cannot certify.
 //!
 //! [`choose`] estimates each route's time with a flop model and takes the cheapest one
 //! that applies; [`fit()`] runs it and reports which it took.
@@ -17,6 +20,7 @@
 pub mod batch;
 pub mod kernel;
 pub mod moments;
+pub mod pcg;
 pub mod quadrature;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
@@ -42,14 +46,17 @@ pub enum Route {
     GramFromMoments,
     /// The dual `n × n` system `K + W⁻¹` (a truncated spherical smoothing spline).
     KernelForm,
+    /// Preconditioned conjugate gradients, `AᵀWA` applied from sample moments.
+    ConjugateGradient,
 }
 
 impl Route {
     /// Every route, in the order the dispatcher prefers on a tie.
-    pub const ALL: [Route; 3] = [
+    pub const ALL: [Route; 4] = [
         Route::NormalEquations,
         Route::GramFromMoments,
         Route::KernelForm,
+        Route::ConjugateGradient,
     ];
 
     /// The name recorded in a fit (`SHFit.solver`) and accepted by [`Route::from_name`].
@@ -58,6 +65,7 @@ impl Route {
             Route::NormalEquations => "normal-equations",
             Route::GramFromMoments => "gram-moments",
             Route::KernelForm => "kernel-form",
+            Route::ConjugateGradient => "pcg",
         }
     }
 
@@ -69,7 +77,7 @@ impl Route {
         Route::ALL.into_iter().find(|r| r.name() == name).map(Some).ok_or_else(|| {
             ShrsError::param(
                 "solver",
-                format!("{name:?} is unknown; use \"auto\", \"normal-equations\", \"gram-moments\" or \"kernel-form\""),
+                format!("{name:?} is unknown; use \"auto\", \"normal-equations\", \"gram-moments\", \"kernel-form\" or \"pcg\""),
             )
         })
     }
@@ -77,7 +85,7 @@ impl Route {
     /// Whether the route can solve this problem at all (not whether it is fast).
     pub fn applies(self, options: &FitOptions) -> bool {
         match self {
-            Route::NormalEquations | Route::GramFromMoments => true,
+            Route::NormalEquations | Route::GramFromMoments | Route::ConjugateGradient => true,
             Route::KernelForm => kernel::applies(options),
         }
     }
@@ -97,6 +105,13 @@ mod cost {
     pub const BASIS: f64 = 1.5e-9;
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
     pub const KERNEL_STEP: f64 = 0.3e-9;
+    /// Seconds per `(lmax + 1)³` of one CG iteration per component (the operator's two
+    /// half-table GEMMs and ring FFTs, and the preconditioner): 1.2 ms at lmax 60 and
+    /// 5.5 ms at lmax 100 on 2 threads, measured.
+    pub const CG_ITERATION: f64 = 1.0e-8;
+    /// Iterations the dispatcher assumes: 10–30 on jittered icospheres, 150–170 on the
+    /// mannequin and bunny meshes, measured (ν = 5e-5).
+    pub const CG_ITERATIONS: f64 = 150.0;
 }
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
@@ -125,6 +140,17 @@ pub fn estimated_seconds(
             let moments = fast_sh::auto_seconds(n as usize, 2 * options.lmax) + c * fast_sh::auto_seconds(n as usize, options.lmax);
             (moments + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
         }
+        Route::ConjugateGradient => {
+            let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
+            // Moments and AᵀWb, the μ rings (degree-2·lmax tables on 2·lmax rings), the
+            // preconditioner's dense low-degree block and its factor, then the iterations.
+            (n * (k2 + k * c) * cost::ADJOINT
+                + 2.0 * l * k2 * cost::BASIS
+                + 2.0 * l.min(24.0).powi(5) * cost::SMALL_GEMM
+                + ((l.min(24.0) + 1.0).powi(6) / 3.0) * cost::CHOLESKY
+                + cost::CG_ITERATIONS * c * (l + 1.0).powi(3) * cost::CG_ITERATION)
+                / t
+        }
         Route::KernelForm => {
             0.5 * n * n * l * cost::KERNEL_STEP / t
                 + n * n * n / 3.0 * cost::CHOLESKY / t
@@ -146,7 +172,7 @@ pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
     let regularised = options.nu > 0.0 && options.regulariser != Regulariser::None;
     Route::ALL
         .into_iter()
-        .filter(|&r| r != Route::GramFromMoments || regularised || n >= 2 * k)
+        .filter(|&r| !matches!(r, Route::GramFromMoments | Route::ConjugateGradient) || regularised || n >= 2 * k)
         .filter_map(|r| estimated_seconds(r, n, options, ncomp, threads).map(|s| (r, s)))
         .min_by(|a, b| a.1.total_cmp(&b.1))
         .map_or(Route::NormalEquations, |(r, _)| r)
@@ -158,6 +184,21 @@ pub fn fit(
     samples: &Samples<'_>,
     options: &FitOptions,
     route: Option<Route>,
+    interrupt: Interrupt<'_>,
+) -> Result<(fit::Fit, Route)> {
+    // CG may fall back to a dense solve only when the caller left the choice to us.
+    let settings = pcg::Settings { fallback: route.is_none(), ..Default::default() };
+    fit_with(samples, options, route, &settings, interrupt)
+}
+
+/// [`fit()`] with explicit conjugate-gradient settings (iteration cap, fallback,
+/// preconditioner). The route returned is the one whose answer was used: a CG run that
+/// fell back reports [`Route::GramFromMoments`], and says why in `Fit::iterative`.
+pub fn fit_with(
+    samples: &Samples<'_>,
+    options: &FitOptions,
+    route: Option<Route>,
+    settings: &pcg::Settings,
     interrupt: Interrupt<'_>,
 ) -> Result<(fit::Fit, Route)> {
     options.validate()?;
@@ -175,8 +216,30 @@ pub fn fit(
         Some(r) => r,
         None => choose(effective, options, samples.ncomp),
     };
-    let solution = solve(route, samples, options, interrupt)?;
+    let solution = match route {
+        Route::ConjugateGradient => {
+            let mut settings = *settings;
+            if settings.fallback {
+                settings.max_iterations = settings.max_iterations.min(cg_budget(effective, options, samples.ncomp));
+            }
+            pcg::solve(samples, options, &settings, interrupt)?
+        }
+        _ => solve(route, samples, options, interrupt)?,
+    };
+    let fell_back = solution.iterative.as_ref().is_some_and(|i| i.fallback.is_some());
+    let route = if fell_back { Route::GramFromMoments } else { route };
     Ok((fit::finish(samples, options, solution, interrupt)?, route))
+}
+
+/// Iterations after which CG, if it has not certified its answer, would have cost more
+/// than the dense moment solve it falls back to (at least twice the assumed count).
+fn cg_budget(n: usize, options: &FitOptions, ncomp: usize) -> usize {
+    let threads = parallel::num_threads();
+    let direct = estimated_seconds(Route::GramFromMoments, n, options, ncomp, threads).unwrap_or(0.0);
+    let cg = estimated_seconds(Route::ConjugateGradient, n, options, ncomp, threads).unwrap_or(0.0);
+    let per_iteration = ncomp as f64 * (options.lmax as f64 + 1.0).powi(3) * cost::CG_ITERATION / threads.max(1) as f64;
+    let fixed = cg - cost::CG_ITERATIONS * per_iteration;
+    ((direct - fixed) / per_iteration).max(2.0 * cost::CG_ITERATIONS).min(usize::MAX as f64) as usize
 }
 
 /// The coefficients by `route` (which must apply).
@@ -194,6 +257,7 @@ pub fn solve(
             moments::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
         }
         Route::KernelForm => kernel::solve(samples, options, interrupt),
+        Route::ConjugateGradient => pcg::solve(samples, options, &pcg::Settings::default(), interrupt),
     }
 }
 
@@ -210,10 +274,19 @@ pub fn assemble_normal_equations(
         nu: 0.0,
         regulariser: Regulariser::None,
     };
-    match choose(effective, &probe, samples.ncomp) {
-        Route::GramFromMoments => moments::assemble(samples, lmax, interrupt),
-        _ => NormalEquations::assemble(samples, lmax, interrupt),
+    if assembles_by_moments(effective, &probe, samples.ncomp) {
+        moments::assemble(samples, lmax, interrupt)
+    } else {
+        NormalEquations::assemble(samples, lmax, interrupt)
     }
+}
+
+/// Whether the moment assembly of `AᵀWA` is cheaper than the row assembly: only the two
+/// routes that form the matrix compete (CG never forms it), with [`choose`]'s `2k` rule.
+fn assembles_by_moments(n: usize, probe: &FitOptions, ncomp: usize) -> bool {
+    let threads = parallel::num_threads();
+    let cost = |r| estimated_seconds(r, n, probe, ncomp, threads).unwrap_or(f64::INFINITY);
+    n >= 2 * sh::num_coefficients(probe.lmax) && cost(Route::GramFromMoments) < cost(Route::NormalEquations)
 }
 
 /// Factor the SPD matrix whose lower triangle `matrix` holds, in place (its lower
@@ -373,11 +446,27 @@ mod tests {
             regulariser: Regulariser::LaplaceBeltrami,
         };
         assert_eq!(choose(1000, &options, 1), Route::KernelForm);
-        assert_eq!(choose(160_000, &options, 1), Route::GramFromMoments);
+        assert_eq!(choose(160_000, &options, 1), Route::ConjugateGradient);
         let unregularised = FitOptions { nu: 0.0, ..options };
         assert_ne!(choose(1000, &unregularised, 1), Route::KernelForm);
-        assert_eq!(choose(160_000, &unregularised, 1), Route::GramFromMoments);
+        assert_eq!(choose(160_000, &unregularised, 1), Route::ConjugateGradient);
         // Nearly square and unregularised: the reference route.
         assert_eq!(choose(4000, &unregularised, 1), Route::NormalEquations);
+        // At low degree the dense moment solve is cheaper than iterating.
+        let low = FitOptions { lmax: 12, ..unregularised };
+        assert_eq!(choose(160_000, &low, 1), Route::GramFromMoments);
+        // n ≈ k with a penalty at lmax 100: CG, not the n³ kernel form.
+        let square = FitOptions { lmax: 100, ..options };
+        assert_eq!(choose(10_242, &square, 1), Route::ConjugateGradient);
+    }
+
+    #[test]
+    fn a_sweep_assembles_by_moments_where_the_dispatcher_would_iterate() {
+        // CG forms no matrix, so a sweep (which needs one) must still pick the moment assembly.
+        let options = FitOptions { lmax: 40, nu: 0.0, regulariser: Regulariser::None };
+        assert_eq!(choose(8000, &options, 1), Route::ConjugateGradient);
+        assert!(assembles_by_moments(8000, &options, 1));
+        assert!(assembles_by_moments(160_000, &FitOptions { lmax: 60, ..options }, 1));
+        assert!(!assembles_by_moments(3000, &options, 1)); // n < 2k
     }
 }
