@@ -130,21 +130,19 @@ pub fn estimated_seconds(
     let k = (l + 1.0) * (l + 1.0);
     let t = threads.max(1) as f64;
     let cholesky = k * k * k / 3.0 * cost::CHOLESKY / t;
+    // Moments at degree 2·lmax and the right-hand sides, by whichever route
+    // routes::adjoint takes for the size (one thread's seconds).
+    let moments = || fast_sh::auto_seconds(n as usize, 2 * options.lmax) + c * fast_sh::auto_seconds(n as usize, options.lmax);
     let seconds = match route {
         Route::NormalEquations => {
             n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GRAM_PRODUCT / t + cholesky
         }
-        Route::GramFromMoments => {
-            // Moments at degree 2·lmax and the right-hand sides, by whichever route
-            // routes::adjoint takes for the size.
-            let moments = fast_sh::auto_seconds(n as usize, 2 * options.lmax) + c * fast_sh::auto_seconds(n as usize, options.lmax);
-            (moments + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky
-        }
+        Route::GramFromMoments => (moments() + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky,
         Route::ConjugateGradient => {
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
             // Moments and AᵀWb, the μ rings (degree-2·lmax tables on 2·lmax rings), the
             // preconditioner's dense low-degree block and its factor, then the iterations.
-            (n * (k2 + k * c) * cost::ADJOINT
+            (moments()
                 + 2.0 * l * k2 * cost::BASIS
                 + 2.0 * l.min(24.0).powi(5) * cost::SMALL_GEMM
                 + ((l.min(24.0) + 1.0).powi(6) / 3.0) * cost::CHOLESKY
