@@ -10,7 +10,8 @@ import pytest
 import shrs
 from shrs import _core
 from conftest import fibonacci_directions
-from test_performance_routes import penalty, scipy_real_basis
+from conftest import scipy_real_sh as scipy_real_basis
+from test_performance_routes import penalty
 
 
 def clustered_directions(n, seed=0):
