@@ -660,7 +660,7 @@ pub fn sweep(
     if nus.is_empty() {
         return Err(ShrsError::param("nu", "the sweep needs at least one nu"));
     }
-    let system = crate::routes::assemble_normal_equations(samples, top, interrupt)?;
+    let (system, _) = crate::routes::assemble_normal_equations(samples, top, interrupt)?;
     let mut msd = Vec::with_capacity(lmaxes.len() * nus.len());
     let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
     for &lmax in lmaxes {

@@ -713,6 +713,8 @@ fn curvatures_on(spectrum: &Spectrum, nus: &[f64]) -> Vec<f64> {
 }
 
 /// Fit with ν chosen by `criterion`: one assembly, one eigendecomposition, one solve.
+/// Also returns the route that assembled (or, with fewer points than coefficients,
+/// solved) the system.
 pub fn fit_auto(
     samples: &Samples<'_>,
     lmax: usize,
@@ -720,7 +722,7 @@ pub fn fit_auto(
     criterion: Criterion,
     grid_points: usize,
     interrupt: fit::Interrupt<'_>,
-) -> Result<(fit::Fit, NuSearch)> {
+) -> Result<(fit::Fit, NuSearch, crate::routes::Route)> {
     if lmax > fit::MAX_LMAX {
         return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {}", fit::MAX_LMAX)));
     }
@@ -729,17 +731,19 @@ pub fn fit_auto(
         // the final fit (the route dispatcher's kernel form), so AᵀWA is never assembled.
         let search = choose_nu(None, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
         let options = FitOptions { lmax, nu: search.nu, regulariser };
-        let (fit, _) = crate::routes::fit(samples, &options, None, interrupt)?;
-        return Ok((fit, search));
+        let (fit, route) = crate::routes::fit(samples, &options, None, interrupt)?;
+        return Ok((fit, search, route));
     }
-    let system = NormalEquations::assemble(samples, lmax, interrupt)?;
+    // The eigendecomposition, not the assembly, dominates, and it is normwise accurate
+    // anyway, so the cheaper of the two assemblies serves.
+    let (system, route) = crate::routes::assemble_normal_equations(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
     let search = choose_nu(Some(&system), samples, lmax, regulariser, criterion, grid_points, interrupt)?;
     let options = FitOptions { lmax, nu: search.nu, regulariser };
     let solution = system.solve_interruptible(&options, interrupt)?;
-    Ok((fit::finish(samples, &options, solution, interrupt)?, search))
+    Ok((fit::finish(samples, &options, solution, interrupt)?, search, route))
 }
 
 #[cfg(test)]
@@ -833,7 +837,7 @@ mod tests {
             })
             .collect();
         let samples = Samples::radial(&theta, &phi, &noisy);
-        let (fit_gcv, search) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Gcv, 30, &fit::never).unwrap();
+        let (fit_gcv, search, _) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Gcv, 30, &fit::never).unwrap();
         let error = |x: &[f64]| {
             let f = fit::synthesize(&theta, &phi, x, 1, lmax).unwrap();
             f.iter().zip(&clean).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
@@ -843,10 +847,10 @@ mod tests {
         assert!(search.dof > 1.0 && search.dof < k as f64);
         assert_eq!(search.nus.len(), 30);
         // With i.i.d. noise on near-uniform directions, leave-one-out and GCV agree.
-        let (fit_loo, loo) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Loo, 30, &fit::never).unwrap();
+        let (fit_loo, loo, _) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::Loo, 30, &fit::never).unwrap();
         assert!(error(&fit_loo.coefficients) < 0.5 * error(&ls.coefficients));
         assert!(loo.nu > search.nu / 4.0 && loo.nu < search.nu * 4.0, "loo {} gcv {}", loo.nu, search.nu);
-        let (_, lcurve) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::LCurve, 30, &fit::never).unwrap();
+        let (_, lcurve, _) = fit_auto(&samples, lmax, Regulariser::LaplaceBeltrami, Criterion::LCurve, 30, &fit::never).unwrap();
         assert!(lcurve.nu > search.nus[0] && lcurve.nu < search.nus[29]);
     }
 

@@ -327,7 +327,7 @@ def test_lmax_too_large_for_memory_states_both_numbers(monkeypatch):
     monkeypatch.setenv("SHRS_MAX_MEMORY", "64M")
     lmax = 100
     with pytest.raises(MemoryLimitError, match="SHRS_MAX_MEMORY") as info:
-        shrs.fit(ellipsoid(), lmax, nu=1e-3)
+        shrs.fit(ellipsoid(), lmax, nu=1e-3, solver="normal-equations")
     requested, available = _bytes_in(str(info.value))
     k = (lmax + 1) ** 2
     assert requested >= 2 * 8 * k * k  # at least the Gram matrix and its factor
@@ -338,7 +338,20 @@ def test_lmax_too_large_for_memory_states_both_numbers(monkeypatch):
 def test_memory_is_checked_before_allocating():
     # A request this large would abort the process if anything tried to allocate it.
     with pytest.raises(MemoryLimitError, match="needs about .*TiB but only"):
-        shrs.fit(ellipsoid(), 2000, nu=1e-3)
+        shrs.fit(ellipsoid(), 2000, nu=1e-3, solver="normal-equations")
+
+
+def test_the_memory_check_prices_the_route_the_fit_takes(monkeypatch):
+    # 162 points, lmax 100, nu > 0: the kernel form needs an n x n matrix, not k x k, so a
+    # budget far below the normal equations' 1.6 GB is enough, and the fit matches them.
+    k = 101**2
+    assert shrs._core.fit_bytes(162, 100, 1, 1e-3, "laplace-beltrami", "normal-equations") >= 2 * 8 * k * k
+    monkeypatch.setenv("SHRS_MAX_MEMORY", "64M")
+    small = shrs.fit(ellipsoid(), 100, nu=1e-3)
+    assert small.solver == "kernel-form"
+    monkeypatch.delenv("SHRS_MAX_MEMORY")
+    dense = shrs.fit(ellipsoid(), 100, nu=1e-3, solver="normal-equations")
+    np.testing.assert_allclose(small.coefficients, dense.coefficients, rtol=1e-7, atol=1e-9 * abs(dense.coefficients[0]))
 
 
 @pytest.mark.parametrize("nu", [-1e-9, float("nan"), float("inf"), "0.1", None])
@@ -550,7 +563,7 @@ def test_cli_solve_error_exits_5(cli_mesh):
 
 
 def test_cli_memory_error_exits_6(cli_mesh):
-    line = assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 200, "--nu", "1e-3",
+    line = assert_one_line_error(shrs_cli("fit", cli_mesh, "--lmax", 200, "--nu", "1e-3", "--solver", "normal-equations",
                                           env={"SHRS_MAX_MEMORY": "100M"}), 6)
     assert "100.0 MiB" in line and "SHRS_MAX_MEMORY" in line
 

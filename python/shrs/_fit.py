@@ -701,7 +701,7 @@ def fit(
                                       regulariser, centre, point_weights, weights_kind, reason, solver)
     else:
         reason = "requested"
-    _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 1))
+    _check_fit_memory(len(vertices), lmax, 1, nu if nu_rule is None else nu_rule, regulariser, solver)
     centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
@@ -745,7 +745,7 @@ def fit(
         radial_fold_fraction=float(fold_fraction),
         radial_fold_area_fraction=float(fold_area),
         ray_multi_crossing_fraction=float(multi_crossing),
-        solver=result.get("solver", "normal-equations"),
+        solver=result["solver"],
         solver_info=dict(result.get("solver_info", {})),
         method="radial",
         method_reason=reason,
@@ -755,13 +755,20 @@ def fit(
     )
 
 
+def _check_fit_memory(n: int, lmax: int, ncomp: int, nu: Any, regulariser: str, solver: str) -> None:
+    if isinstance(nu, str):
+        # A search for nu eigendecomposes the dense normal matrix, whatever the route.
+        nu, solver = 0.0, "normal-equations"
+    _core.check_memory("this fit", _core.fit_bytes(n, lmax, ncomp, float(nu), regulariser, solver))
+
+
 def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre, point_weights, weights_kind,
                        reason, solver="auto") -> SHFit:
     from ._spherical_map import fit_cartesian
 
     if faces is None:
         raise MeshError('method="spherical-map" needs a mesh with faces; a point set can only be fitted radially')
-    _core.check_memory("the normal equations of this fit", _core.fit_bytes(len(vertices), lmax, 3))
+    _check_fit_memory(len(vertices), lmax, 3, nu, regulariser, solver)
     centre_point = np.asarray(_centre(centre, vertices, faces), dtype=np.float64)
     start = time.perf_counter()
     mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights,

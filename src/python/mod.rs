@@ -173,7 +173,20 @@ fn fit_directions<'py>(
         ..Default::default()
     };
     let (result, route) = run(py, |interrupt| crate::routes::fit_with(&samples, &options, route, &settings, interrupt))?;
-    let n = t.len();
+    fit_result(py, result, t.len(), lmax, ncomp, route)
+}
+
+/// The dict every fit binding returns: coefficients (k, ncomp), residuals (n, ncomp),
+/// residual_norms (n,), msd, xsd, condition_estimate, solver (the route) and solver_info
+/// (the iterative route's record; empty for direct routes).
+pub(crate) fn fit_result<'py>(
+    py: Python<'py>,
+    result: fit::Fit,
+    n: usize,
+    lmax: usize,
+    ncomp: usize,
+    route: crate::routes::Route,
+) -> PyResult<Bound<'py, PyDict>> {
     let k = sh::num_coefficients(lmax);
     let out = PyDict::new(py);
     out.set_item("coefficients", array2(py, result.coefficients, [k, ncomp])?)?;
@@ -325,10 +338,18 @@ fn memory_budget() -> (u64, &'static str) {
     memory::budget()
 }
 
-/// Bytes a fit by the normal equations needs.
+/// Bytes a fit needs by `solver`, or by the route the dispatcher would take for
+/// `solver="auto"`.
 #[pyfunction]
-fn fit_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
-    fit::normal_equations_bytes(n, lmax, ncomp)
+#[pyo3(signature = (n, lmax, ncomp, nu=0.0, regulariser="none", solver="normal-equations"))]
+fn fit_bytes(n: usize, lmax: usize, ncomp: usize, nu: f64, regulariser: &str, solver: &str) -> PyResult<u64> {
+    let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
+    let options = FitOptions { lmax, nu, regulariser };
+    let route = match crate::routes::Route::from_name(solver).map_err(to_pyerr)? {
+        Some(route) => route,
+        None => crate::routes::choose(n, &options, ncomp),
+    };
+    Ok(route.bytes(n, lmax, ncomp))
 }
 
 /// Use this many worker threads (0 = one per core).

@@ -4,11 +4,10 @@ use numpy::{PyArray1, PyReadonlyArray1, PyReadonlyArrayDyn, PyUntypedArrayMethod
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::{array2, run, slice, to_pyerr};
+use super::{fit_result, run, slice, to_pyerr};
 use crate::error::ShrsError;
 use crate::fit::{Regulariser, Samples};
 use crate::nu_select::{self, Criterion};
-use crate::sh;
 
 /// Fit with ν chosen by "loo", "gcv" or "lcurve"; the dict of `fit_directions` plus the
 /// chosen nu, the recorded curve (nus, scores, residual_norms, penalty_norms, dofs), the
@@ -42,17 +41,9 @@ fn fit_auto_nu<'py>(
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let criterion = Criterion::from_name(criterion).map_err(to_pyerr)?;
     let samples = Samples { theta: t, phi: p, values: r, ncomp, weights: w };
-    let (result, search) =
+    let (result, search, route) =
         run(py, |interrupt| nu_select::fit_auto(&samples, lmax, regulariser, criterion, grid_points, interrupt))?;
-    let n = t.len();
-    let k = sh::num_coefficients(lmax);
-    let out = PyDict::new(py);
-    out.set_item("coefficients", array2(py, result.coefficients, [k, ncomp])?)?;
-    out.set_item("residuals", array2(py, result.residuals, [n, ncomp])?)?;
-    out.set_item("residual_norms", PyArray1::from_vec(py, result.residual_norms))?;
-    out.set_item("msd", result.msd)?;
-    out.set_item("xsd", result.xsd)?;
-    out.set_item("condition_estimate", result.condition_estimate)?;
+    let out = fit_result(py, result, t.len(), lmax, ncomp, route)?;
     out.set_item("nu", search.nu)?;
     out.set_item("criterion", search.criterion.name())?;
     out.set_item("nus", PyArray1::from_vec(py, search.nus))?;

@@ -82,6 +82,17 @@ impl Route {
         })
     }
 
+    /// Bytes the route needs for `n` points at degree `lmax` with `ncomp` components.
+    pub fn bytes(self, n: usize, lmax: usize, ncomp: usize) -> u64 {
+        match self {
+            Route::NormalEquations => fit::normal_equations_bytes(n, lmax, ncomp),
+            Route::GramFromMoments => moments::bytes(lmax, ncomp),
+            Route::KernelForm => kernel::bytes(n, lmax, ncomp),
+            // A fallback to the dense solve checks its own memory when it happens.
+            Route::ConjugateGradient => pcg::bytes(lmax, ncomp),
+        }
+    }
+
     /// Whether the route can solve this problem at all (not whether it is fast).
     pub fn applies(self, options: &FitOptions) -> bool {
         match self {
@@ -265,7 +276,7 @@ pub fn assemble_normal_equations(
     samples: &Samples<'_>,
     lmax: usize,
     interrupt: Interrupt<'_>,
-) -> Result<NormalEquations> {
+) -> Result<(NormalEquations, Route)> {
     let effective = samples.validate()?;
     let probe = FitOptions {
         lmax,
@@ -273,9 +284,9 @@ pub fn assemble_normal_equations(
         regulariser: Regulariser::None,
     };
     if assembles_by_moments(effective, &probe, samples.ncomp) {
-        moments::assemble(samples, lmax, interrupt)
+        Ok((moments::assemble(samples, lmax, interrupt)?, Route::GramFromMoments))
     } else {
-        NormalEquations::assemble(samples, lmax, interrupt)
+        Ok((NormalEquations::assemble(samples, lmax, interrupt)?, Route::NormalEquations))
     }
 }
 
