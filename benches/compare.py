@@ -315,7 +315,15 @@ def mesh_case(case, name, lmax, nu, pyshtools_peer=False, numpy_peer=True):
         out["numpy"] = checked(case, name, "numpy normal equations", lambda: numpy_fit(th, ph, radii, lmax, nu), result, th, ph, radii, lmax, 1e-9)
     if pyshtools_peer and pyshtools is not None:
         plain = shrs.fit(mesh, lmax, nu=0.0, regulariser="none", star_check="ignore")
-        out["pyshtools"] = checked(case, name, "pyshtools SHExpandLSQ (ν = 0)", lambda: pyshtools_fit(th, ph, radii, lmax), plain, th, ph, radii, lmax, 1e-8)
+        # Unregularised, this problem is ill-conditioned: pyshtools solves it by QR on A,
+        # shrs through AᵀA, whose answer is only good to about κ(AᵀA)·ε. Agreement is
+        # checked to that accuracy, with κ measured here, not to a fixed 1e-8.
+        basis = shrs.real_sh(th, ph, lmax)
+        eigenvalues = np.linalg.eigvalsh(basis.T @ basis)
+        kappa = eigenvalues[-1] / eigenvalues[0]
+        tolerance = max(1e-8, 10 * kappa * np.finfo(float).eps)
+        out["pyshtools"] = checked(case, name, "pyshtools SHExpandLSQ (ν = 0)", lambda: pyshtools_fit(th, ph, radii, lmax), plain, th, ph, radii, lmax,
+                                   tolerance, note=f"κ(AᵀA) = {kappa:.1e}, so checked to {tolerance:.0e};")
     return out, result
 
 

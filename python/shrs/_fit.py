@@ -217,7 +217,9 @@ class SHFit:
     weights : str
         ``"none"``, ``"area"`` or ``"custom"``.
     condition_estimate : float
-        A cheap lower bound on the condition number of the regularised normal matrix.
+        A cheap lower bound on the condition number of the regularised normal matrix,
+        ``(max L_jj / min L_jj)²`` of its Cholesky factor. It can be far below the true
+        value: 66 against 1e11 for the closed mannequin at lmax 60 with ν = 0.
     radial_fold_fraction, radial_fold_area_fraction : float
         Share of input faces (by count, by area) that turn their back on the centre; 0 for
         a star-shaped mesh, NaN for a point set.
