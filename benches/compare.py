@@ -237,6 +237,9 @@ def shrs_fit(points, lmax, nu, **kw):
     return shrs.fit(points, lmax, nu=nu, regulariser=regulariser, centre=(0, 0, 0), star_check="ignore", **kw)
 
 
+STRETCH = {}
+
+
 def target(case, data, text, measured, met):
     TARGETS.append((case, data, text, measured, "met" if met else "**missed**"))
 
@@ -261,11 +264,13 @@ def case_evaluate(quick):
     err = np.abs(loose - exact).max() / np.abs(exact).max()
     record("evaluate lmax 100", "icosphere 7 (163,842)", "shrs fast, tolerance 1e-10 (ducc0's ε)", t_loose, f"max difference {err:.1e}")
     ratio_ducc = float("nan")
+    STRETCH["evaluate_seconds"] = t_shrs
     if ducc0 is not None:
         t_ducc, v = median_time(lambda: ducc_evaluate(theta, phi, x, lmax))
         err = np.abs(v - values).max() / np.abs(values).max()
         record("evaluate lmax 100", "icosphere 7 (163,842)", "ducc0 synthesis_general (eps 1e-10)", t_ducc, f"max difference {err:.1e}")
         ratio_ducc = t_shrs / t_ducc
+        STRETCH["ducc0_evaluate_seconds"] = t_ducc
     subset = slice(None) if not quick else slice(0, 16384)
     t_np, v = median_time(lambda: numpy_evaluate(theta[subset], phi[subset], x, lmax), repeat=1)
     scale = len(theta) / len(theta[subset])
@@ -467,6 +472,11 @@ def main():
         record("fit lmax 60, ν 5e-5", "derived__igea.ply", "shrs peak memory", float("nan"), f"peak RSS {peak:.0f} MB (loading the mesh alone: {base:.0f} MB)")
         target("fit lmax 60, ν 5e-5", "igea (134,345)", "≥ 50× numpy", f"{ratio(igea.get('numpy'), igea['shrs']):.1f}×", ratio(igea.get("numpy"), igea["shrs"]) >= 50)
         target("fit lmax 60, ν 5e-5", "igea (134,345)", "peak memory ≤ 600 MB", f"{peak:.0f} MB", peak <= 600)
+        t_200, fit_200 = median_time(lambda: shrs.fit(shrs.load(MESHES / "derived__igea.ply"), 200, nu=5e-5, star_check="ignore"), repeat=1)
+        record("fit lmax 200, ν 5e-5", "derived__igea.ply", "shrs", t_200, f"solver {fit_200.solver} {fit_200.solver_info}")
+        evaluate_ratio = STRETCH.get("evaluate_seconds", float("nan")) / STRETCH.get("ducc0_evaluate_seconds", float("nan"))
+        target("stretch", "igea at lmax 200; evaluation", "fit < 10 s; evaluation faster than ducc0",
+               f"fit {t_200:.2f} s; evaluation {evaluate_ratio:.2f}× ducc0", t_200 < 10 and evaluate_ratio < 1)
         import trimesh
 
         mesh = shrs.load(MESHES / "derived__igea.ply")
@@ -519,7 +529,6 @@ def write_report(path, where, vers, lines, seconds, quick):
     ]
     out += [f"| {c} | {d} | {t} | {m} | {ok} |" for c, d, t, m, ok in TARGETS]
     out += [
-        "| stretch | igea at lmax 200; evaluation | fit < 10 s; evaluation faster than ducc0 | not attempted: the exact dense solve at k = 40,401 alone is ~2·10¹³ flops | **missed** |",
         "",
         "## All timings",
         "",
