@@ -10,37 +10,42 @@ pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
     if points.is_empty() {
         return Err(ShrsError::EmptyInput { what });
     }
-    if let Some(index) = points.iter().position(|p| !p.iter().all(|c| c.is_finite())) {
+    if let Some(index) = points.par_iter().with_min_len(PER_TASK).position_first(|p| !p.iter().all(|c| c.is_finite())) {
         return Err(ShrsError::NonFiniteInput { what: "vertex coordinates", index });
     }
     Ok(())
 }
 
 /// Convert faces given as signed indices, checking each refers to an existing vertex.
+/// The error names the first bad face, whatever the thread count.
 pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32; 3]>> {
-    faces
-        .iter()
-        .enumerate()
-        .map(|(face, f)| {
-            let mut out = [0u32; 3];
-            for (slot, &vertex) in out.iter_mut().zip(f) {
-                if vertex < 0 || vertex as u64 >= n_vertices as u64 {
-                    return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
-                }
-                *slot = vertex as u32;
-            }
-            Ok(out)
-        })
-        .collect()
+    let bad = |vertex: i64| vertex < 0 || vertex as u64 >= n_vertices as u64;
+    if let Some(face) = faces.par_iter().with_min_len(PER_TASK).position_first(|f| f.iter().any(|&v| bad(v))) {
+        let vertex = *faces[face].iter().find(|&&v| bad(v)).expect("the face has a bad index");
+        return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
+    }
+    Ok(faces.par_iter().with_min_len(PER_TASK).map(|f| f.map(|v| v as u32)).collect())
 }
+
+/// Items per parallel task in the per-vertex and per-face passes: large enough that
+/// splitting costs nothing measurable, small enough that both cores get work on a
+/// mesh of a few thousand vertices.
+const PER_TASK: usize = 4096;
 
 fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
     face.map(|i| DVec3::from_array(points[i as usize]))
 }
 
 /// The mean of the vertices (the paper's centre).
+///
+/// Summed in fixed chunks, then the chunks' sums in order: the result does not depend
+/// on the thread count.
 pub fn vertex_centroid(points: &[[f64; 3]]) -> [f64; 3] {
-    let sum = points.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p));
+    let partial: Vec<DVec3> = points
+        .par_chunks(PER_TASK)
+        .map(|chunk| chunk.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p)))
+        .collect();
+    let sum = partial.iter().fold(DVec3::ZERO, |acc, p| acc + *p);
     (sum / points.len().max(1) as f64).to_array()
 }
 
@@ -95,19 +100,33 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
         return Err(ShrsError::param("centre", format!("{centre:?} is not finite")));
     }
     let c = DVec3::from_array(centre);
-    let rel: Vec<DVec3> = points.par_iter().map(|p| DVec3::from_array(*p) - c).collect();
-    let extent = rel.iter().fold(0.0f64, |m, v| m.max(v.abs().max_element()));
+    let extent = points
+        .par_iter()
+        .with_min_len(PER_TASK)
+        .map(|p| (DVec3::from_array(*p) - c).abs().max_element())
+        .reduce(|| 0.0, f64::max);
     let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
-    let r: Vec<f64> = rel.par_iter().map(|v| v.length()).collect();
+    let n = points.len();
+    let (mut r, mut theta, mut phi) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+    points
+        .par_iter()
+        .zip(r.par_iter_mut())
+        .zip(theta.par_iter_mut())
+        .zip(phi.par_iter_mut())
+        .with_min_len(PER_TASK)
+        .for_each(|(((p, r), theta), phi)| {
+            let v = DVec3::from_array(*p) - c;
+            *r = v.length();
+            *theta = v.x.hypot(v.y).atan2(v.z);
+            *phi = v.y.atan2(v.x);
+        });
     // Finite coordinates near f64::MAX can still overflow their distance from the centre.
-    if let Some(index) = r.iter().position(|ri| !ri.is_finite()) {
+    if let Some(index) = r.par_iter().with_min_len(PER_TASK).position_first(|ri| !ri.is_finite()) {
         return Err(ShrsError::NonFiniteInput { what: "vertex distances from the centre (coordinates too large)", index });
     }
-    if let Some(index) = r.iter().position(|&ri| ri <= tolerance) {
+    if let Some(index) = r.par_iter().with_min_len(PER_TASK).position_first(|&ri| ri <= tolerance) {
         return Err(ShrsError::VertexAtCentre { index, radius: r[index] });
     }
-    let theta = rel.par_iter().map(|v| v.x.hypot(v.y).atan2(v.z)).collect();
-    let phi = rel.par_iter().map(|v| v.y.atan2(v.x)).collect();
     Ok(Spherical { r, theta, phi })
 }
 

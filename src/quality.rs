@@ -6,7 +6,10 @@
 //! once per copy by an unweighted fit, and a vertex on no face gets zero area weight.
 //! [`mesh_defects`] counts all three so callers can warn about them.
 
+use std::sync::atomic::{AtomicBool, Ordering};
+
 use glam::DVec3;
+use rayon::prelude::*;
 
 /// Counts of the defects [`mesh_defects`] looks for.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -26,35 +29,65 @@ pub struct MeshDefects {
 /// skipped rather than trusted. With no faces, nothing counts as unreferenced.
 pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
     let n = points.len();
-    let mut referenced = vec![false; n];
-    let mut degenerate_faces = 0;
-    for f in faces {
-        if f.iter().any(|&i| i as usize >= n) {
-            continue;
-        }
-        f.iter().for_each(|&i| referenced[i as usize] = true);
-        let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
-        let longest = (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
-        // Twice the area against the squared longest edge: scale-free, and zero for
-        // repeated corners as well as collinear ones.
-        let doubled_area = (b - a).cross(c - a).length();
-        if f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || doubled_area <= 1e-12 * longest {
-            degenerate_faces += 1;
-        }
-    }
-    let unreferenced_vertices = if faces.is_empty() { 0 } else { referenced.iter().filter(|&&r| !r).count() };
-    MeshDefects { degenerate_faces, duplicate_vertices: duplicate_count(points), unreferenced_vertices }
+    let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = rayon::join(
+        || {
+            let referenced: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
+            let degenerate = faces
+                .par_iter()
+                .with_min_len(4096)
+                .filter(|f| {
+                    if f.iter().any(|&i| i as usize >= n) {
+                        return false;
+                    }
+                    f.iter().for_each(|&i| referenced[i as usize].store(true, Ordering::Relaxed));
+                    let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
+                    let longest = (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
+                    // Twice the area against the squared longest edge: scale-free, and zero
+                    // for repeated corners as well as collinear ones.
+                    let doubled_area = (b - a).cross(c - a).length();
+                    f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || doubled_area <= 1e-12 * longest
+                })
+                .count();
+            let unreferenced =
+                if faces.is_empty() { 0 } else { referenced.par_iter().filter(|r| !r.load(Ordering::Relaxed)).count() };
+            (degenerate, unreferenced)
+        },
+        || duplicate_count(points),
+    );
+    MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }
 }
 
 /// Vertices whose exact position occurs earlier in `points` (−0.0 and 0.0 count as equal).
+///
+/// An open-addressing set of the positions' bit patterns: one pass, `O(n)`, where a sort
+/// of the points was the largest per-vertex cost of a fit on half a million vertices.
 fn duplicate_count(points: &[[f64; 3]]) -> usize {
-    let key = |p: &[f64; 3]| p.map(|c| c + 0.0);
-    let mut order: Vec<usize> = (0..points.len()).collect();
-    order.sort_unstable_by(|&i, &j| {
-        let (a, b) = (key(&points[i]), key(&points[j]));
-        a[0].total_cmp(&b[0]).then(a[1].total_cmp(&b[1])).then(a[2].total_cmp(&b[2]))
-    });
-    order.windows(2).filter(|w| key(&points[w[0]]) == key(&points[w[1]])).count()
+    let key = |p: &[f64; 3]| p.map(|c| (c + 0.0).to_bits());
+    let capacity = (2 * points.len()).next_power_of_two().max(16);
+    let mask = capacity - 1;
+    // Slot holds 1 + the index of the first point with that position; 0 is empty.
+    let mut slots = vec![0u32; capacity];
+    let mut repeated = 0;
+    for (i, p) in points.iter().enumerate() {
+        let bits = key(p);
+        let mixed = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ bits[1].rotate_left(21).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+            ^ bits[2].rotate_left(42).wrapping_mul(0x1656_67B1_9E37_79F9);
+        let mut slot = ((mixed ^ (mixed >> 29)) as usize) & mask;
+        loop {
+            match slots[slot] {
+                0 => {
+                    slots[slot] = i as u32 + 1;
+                    break;
+                }
+                s if key(&points[s as usize - 1]) == bits => {
+                    repeated += 1;
+                    break;
+                }
+                _ => slot = (slot + 1) & mask,
+            }
+        }
+    }
+    repeated
 }
 
 #[cfg(test)]
@@ -70,5 +103,21 @@ mod tests {
         assert_eq!(d, MeshDefects { degenerate_faces: 2, duplicate_vertices: 2, unreferenced_vertices: 1 });
         assert_eq!(mesh_defects(&p, &[]).unreferenced_vertices, 0);
         assert_eq!(mesh_defects(&p, &[[0, 1, 99]]).degenerate_faces, 0);
+    }
+
+    #[test]
+    fn duplicates_match_a_count_of_distinct_positions() {
+        // Coordinates from a 7-value alphabet, signed zeros included: many collisions,
+        // long probe chains, and the count checked against an ordered set.
+        let alphabet = [0.0, -0.0, 1.0, -1.0, 0.5, 1e-300, 3.0];
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            alphabet[(state >> 33) as usize % alphabet.len()]
+        };
+        let points: Vec<[f64; 3]> = (0..5000).map(|_| [next(), next(), next()]).collect();
+        let distinct: std::collections::BTreeSet<[u64; 3]> = points.iter().map(|p| p.map(|c| (c + 0.0).to_bits())).collect();
+        assert_eq!(duplicate_count(&points), points.len() - distinct.len());
+        assert!(distinct.len() < 6 * 6 * 6 + 1);
     }
 }

@@ -18,7 +18,7 @@ _Point = Union[Sequence[float], Tuple[float, float, float], npt.NDArray[np.float
 # pyo3 lists every function and constant it adds, in the order they are registered.
 __all__ = [
     "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "adjoint", "fit_directions", "sweep",
-    "spherical_coordinates", "validate_mesh", "vertex_areas", "area_centroid", "radial_folds", "icosphere",
+    "spherical_coordinates", "validate_mesh", "vertex_areas", "vertex_centroid", "area_centroid", "radial_folds", "icosphere",
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
     "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
     "spherical_map", "area_distortion", "flipped_faces", "locate_on_sphere",
@@ -71,6 +71,7 @@ def validate_mesh(vertices: _F2, faces: _I2) -> None: ...
 
 # (n,) barycentric vertex areas.
 def vertex_areas(vertices: _F2, faces: _I2) -> _F1: ...
+def vertex_centroid(vertices: _F2) -> List[float]: ...
 def area_centroid(vertices: _F2, faces: _I2) -> List[float]: ...
 
 # (face fraction, area fraction) turned away from the centre.

@@ -133,7 +133,7 @@ def _mesh_arrays(mesh: Any):
 def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray]) -> np.ndarray:
     if isinstance(centre, str):
         if centre == "centroid":
-            return vertices.mean(axis=0)
+            return np.asarray(_core.vertex_centroid(vertices))
         if centre == "area":
             if faces is None:
                 raise ParameterError('centre="area" needs a mesh with faces; use "centroid" for a point set')

@@ -85,7 +85,11 @@ impl Kernel {
     /// Monomials are safe: every tap is analytic well beyond the unit interval except at
     /// those ends, where the kernel is itself about `e^-β`.
     fn fit_polynomials(&self) -> Vec<[f64; MAX_WIDTH]> {
-        let floor = 2.0 * (-self.beta).exp() + 1e-16;
+        // Past width 13 the error reaches the rounding of the monomial evaluation itself
+        // (5e-15 to 1e-14, measured) before e^-β; chasing that noise with higher degrees
+        // only made every point's weights dearer (width 15 went to degree 19 for 5.7e-15
+        // instead of degree 16 for 8.4e-15).
+        let floor = 2.0 * (-self.beta).exp() + 1e-14;
         let mut best: Option<(f64, Vec<[f64; MAX_WIDTH]>)> = None;
         for degree in (self.width + 1)..=(self.width + 10) {
             let coefficients = self.fit_degree(degree);

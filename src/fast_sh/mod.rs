@@ -28,6 +28,7 @@ pub mod torus;
 
 use std::sync::{Arc, Mutex, OnceLock};
 
+use rayon::prelude::*;
 use rustfft::FftPlanner;
 
 use crate::error::{Result, ShrsError};
@@ -182,6 +183,70 @@ pub fn adjoint(
         let modes: Vec<_> = grids.iter().map(|g| plan.nufft.modes(g)).collect();
         plan.torus.adjoint(&modes)
     }))
+}
+
+/// `Aᵀ V` for several blocks of values, each at its own degree, from one spreading pass
+/// at the highest of them: `blocks[b] = (values, ncomp, lmax)`, returns one row-major
+/// `k_b × ncomp_b` result per block, each within the same bound as [`adjoint`].
+///
+/// A fit needs the weights' moments at degree `2·lmax` and `AᵀWb` at `lmax` at the same
+/// points. Spreading both at once computes each point's kernel weights and the sort once;
+/// a lower-degree block then keeps only its own torus modes, which are the same exact
+/// sums the degree-`lmax_b` plan would approximate, to the same tolerance.
+pub fn adjoint_blocks(
+    theta: &[f64],
+    phi: &[f64],
+    blocks: &[(&[f64], usize, usize)],
+    tolerance: f64,
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<Vec<f64>>> {
+    let n = theta.len();
+    for &(values, ncomp, _) in blocks {
+        check_shapes("adjoint", theta, phi, values.len(), n, ncomp)?;
+    }
+    let (Some(top), true) = (blocks.iter().map(|b| b.2).max(), tolerance > 0.0) else {
+        return blocks.iter().map(|&(values, ncomp, lmax)| adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt)).collect();
+    };
+    let width = width_for(tolerance)?;
+    let plan = Plan::get(top, width);
+    let total: usize = blocks.iter().map(|b| b.1).sum();
+    check_memory(&plan, n, total, true)?;
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let grids = parallel::install(|| {
+        let mut combined = vec![0.0; n * total];
+        combined.par_chunks_mut(total).enumerate().for_each(|(i, row)| {
+            let mut at = 0;
+            for &(values, ncomp, _) in blocks {
+                row[at..at + ncomp].copy_from_slice(&values[i * ncomp..(i + 1) * ncomp]);
+                at += ncomp;
+            }
+        });
+        let points = plan.nufft.points(theta, phi);
+        plan.nufft.spread(&combined, total, &points)
+    });
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    Ok(parallel::install(|| {
+        let modes: Vec<_> = grids.par_iter().map(|g| plan.nufft.modes(g)).collect();
+        let mut at = 0;
+        blocks
+            .iter()
+            .map(|&(_, ncomp, lmax)| {
+                let own: Vec<_> = modes[at..at + ncomp].iter().map(|m| crop_modes(m, top, lmax)).collect();
+                at += ncomp;
+                Plan::get(lmax, width).torus.adjoint(&own)
+            })
+            .collect()
+    }))
+}
+
+/// The torus modes `|p|, |q| ≤ lmax` out of the array for `|p|, |q| ≤ top` (row `q`).
+fn crop_modes(modes: &[rustfft::num_complex::Complex64], top: usize, lmax: usize) -> Vec<rustfft::num_complex::Complex64> {
+    let (big, side, offset) = (2 * top + 1, 2 * lmax + 1, top - lmax);
+    (0..side).flat_map(|row| modes[(row + offset) * big + offset..(row + offset) * big + offset + side].iter().copied()).collect()
 }
 
 /// Estimated single-thread seconds of one synthesis or adjoint at `n` directions and

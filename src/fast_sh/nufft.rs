@@ -47,6 +47,9 @@ pub struct Nufft {
 pub struct Points {
     /// Original index of each sorted point.
     order: Vec<usize>,
+    /// Sorted position of each original point (the inverse of `order`), so the gather
+    /// can put its results back in parallel.
+    rank: Vec<usize>,
     x: Vec<f64>,
     y: Vec<f64>,
 }
@@ -138,45 +141,53 @@ impl Nufft {
     pub fn points(&self, theta: &[f64], phi: &[f64]) -> Points {
         let n = theta.len();
         let (s1, s2) = (self.n1 as f64 / (2.0 * PI), self.n2 as f64 / (2.0 * PI));
-        let mut x = Vec::with_capacity(n);
-        let mut y = Vec::with_capacity(n);
         let tau = 2.0 * PI;
-        for (&t, &p) in theta.iter().zip(phi) {
-            // fmod is slow; directions are almost always in range already.
-            let mut t = if (0.0..=PI).contains(&t) { t } else { t.rem_euclid(tau) };
-            if t > PI {
-                t = tau - t;
-            }
-            let p = if (0.0..tau).contains(&p) {
-                p
-            } else if (-PI..0.0).contains(&p) {
-                p + tau
-            } else {
-                p.rem_euclid(tau)
-            };
-            x.push(t * s1);
-            // p + 2π can round up to 2π itself; the padded grid has room for it.
-            y.push(p * s2);
-        }
-        // Counting sort by tiles of 8 rows × 32 columns.
         let tiles_per_row = self.n2 / 32 + 2;
-        let tile = |i: usize| (x[i] as usize / 8) * tiles_per_row + (y[i] as usize / 32);
         let tiles = (self.n1 / 2 / 8 + 2) * tiles_per_row;
+        // (x, y, tile) per point: the per-point work is parallel; only the counting sort's
+        // two passes below are serial, and they touch one integer per point.
+        let mapped: Vec<(f64, f64, u32)> = theta
+            .par_iter()
+            .zip(phi)
+            .with_min_len(CHUNK)
+            .map(|(&t, &p)| {
+                // fmod is slow; directions are almost always in range already.
+                let mut t = if (0.0..=PI).contains(&t) { t } else { t.rem_euclid(tau) };
+                if t > PI {
+                    t = tau - t;
+                }
+                let p = if (0.0..tau).contains(&p) {
+                    p
+                } else if (-PI..0.0).contains(&p) {
+                    p + tau
+                } else {
+                    p.rem_euclid(tau)
+                };
+                // p + 2π can round up to 2π itself; the padded grid has room for it.
+                let (x, y) = (t * s1, p * s2);
+                (x, y, ((x as usize / 8) * tiles_per_row + (y as usize / 32)) as u32)
+            })
+            .collect();
+        // Counting sort by tiles of 8 rows × 32 columns, so neighbouring points share
+        // cache lines of the grid.
         let mut counts = vec![0usize; tiles + 1];
-        for i in 0..n {
-            counts[tile(i) + 1] += 1;
+        for &(_, _, tile) in &mapped {
+            counts[tile as usize + 1] += 1;
         }
         for t in 0..tiles {
             counts[t + 1] += counts[t];
         }
         let mut order = vec![0; n];
-        for i in 0..n {
-            let t = tile(i);
-            order[counts[t]] = i;
-            counts[t] += 1;
+        let mut rank = vec![0; n];
+        for (i, &(_, _, tile)) in mapped.iter().enumerate() {
+            let slot = &mut counts[tile as usize];
+            order[*slot] = i;
+            rank[i] = *slot;
+            *slot += 1;
         }
-        let (x, y) = (order.iter().map(|&i| x[i]).collect(), order.iter().map(|&i| y[i]).collect());
-        Points { order, x, y }
+        let x = order.par_iter().with_min_len(CHUNK).map(|&i| mapped[i].0).collect();
+        let y = order.par_iter().with_min_len(CHUNK).map(|&i| mapped[i].1).collect();
+        Points { order, rank, x, y }
     }
 
     /// The padded real grid of one component's modes (`side × side`, row `q`).
@@ -279,9 +290,9 @@ impl Nufft {
             gather_dispatch(self, grids, &points.x[start..end], &points.y[start..end], out);
         });
         let mut values = vec![0.0; points.len() * ncomp];
-        for (s, &i) in points.order.iter().enumerate() {
-            values[i * ncomp..(i + 1) * ncomp].copy_from_slice(&sorted[s * ncomp..(s + 1) * ncomp]);
-        }
+        values.par_chunks_mut(ncomp).zip(&points.rank).with_min_len(CHUNK).for_each(|(out, &s)| {
+            out.copy_from_slice(&sorted[s * ncomp..(s + 1) * ncomp]);
+        });
         values
     }
 

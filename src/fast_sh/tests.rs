@@ -113,3 +113,39 @@ fn no_points_give_zero_coefficients() {
     assert_eq!(got, vec![0.0; 36]);
     assert!(synthesize(&[], &[], &random(36, 1), 1, 5, 1e-10).unwrap().is_empty());
 }
+
+#[test]
+fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence() {
+    // The pairing a fit uses (moments at 2·lmax, right-hand sides at lmax) and a
+    // three-block mix, including a block at degree 0.
+    let (theta, phi) = directions(1200, 77);
+    let n = theta.len();
+    let cases: [&[(usize, usize)]; 2] = [&[(1, 80), (2, 40)], &[(3, 7), (1, 0), (2, 31)]];
+    for case in cases {
+        let values: Vec<Vec<f64>> = case.iter().enumerate().map(|(b, &(ncomp, _))| random(n * ncomp, 40 + b as u64)).collect();
+        let blocks: Vec<(&[f64], usize, usize)> =
+            case.iter().zip(&values).map(|(&(ncomp, lmax), v)| (&v[..], ncomp, lmax)).collect();
+        for tolerance in [1e-10, DEFAULT_TOLERANCE] {
+            let got = adjoint_blocks(&theta, &phi, &blocks, tolerance, &fit::never).unwrap();
+            assert_eq!(got.len(), blocks.len());
+            for (&(v, ncomp, lmax), got) in blocks.iter().zip(&got) {
+                let k = sh::num_coefficients(lmax);
+                assert_eq!(got.len(), k * ncomp);
+                let exact = batch::adjoint(&theta, &phi, v, ncomp, lmax, &fit::never).unwrap();
+                for c in 0..ncomp {
+                    let l1: f64 = (0..n).map(|i| v[i * ncomp + c].abs()).sum();
+                    let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
+                    let worst = (0..k).map(|j| (got[j * ncomp + c] - exact[j * ncomp + c]).abs()).fold(0.0, f64::max);
+                    assert!(worst <= tolerance * scale, "lmax {lmax} tol {tolerance}: {worst} > {}", tolerance * scale);
+                }
+            }
+        }
+    }
+    // Zero tolerance is the exact route, block by block.
+    let v = random(n, 3);
+    let got = adjoint_blocks(&theta, &phi, &[(&v, 1, 9)], 0.0, &fit::never).unwrap();
+    let exact = batch::adjoint(&theta, &phi, &v, 1, 9, &fit::never).unwrap();
+    // Equal up to the order of the recurrence's parallel sums.
+    let size: f64 = v.iter().map(|x| x.abs()).sum();
+    assert!(got[0].iter().zip(&exact).all(|(a, b)| (a - b).abs() <= 1e-13 * size));
+}

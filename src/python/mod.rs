@@ -272,6 +272,16 @@ fn vertex_areas<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, face
     Ok(PyArray1::from_vec(py, areas))
 }
 
+/// Mean of the vertices (the paper's centre), independent of the thread count.
+#[pyfunction]
+fn vertex_centroid<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>) -> PyResult<[f64; 3]> {
+    let v = rows::<3, f64>(&vertices, "vertices")?;
+    run(py, |_| {
+        geometry::validate_points(v, "mesh")?;
+        Ok(geometry::vertex_centroid(v))
+    })
+}
+
 /// Area-weighted surface centroid.
 #[pyfunction]
 fn area_centroid<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<[f64; 3]> {
@@ -383,6 +393,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_mesh, m)?)?;
     m.add_function(wrap_pyfunction!(vertex_areas, m)?)?;
     m.add_function(wrap_pyfunction!(area_centroid, m)?)?;
+    m.add_function(wrap_pyfunction!(vertex_centroid, m)?)?;
     m.add_function(wrap_pyfunction!(radial_folds, m)?)?;
     m.add_function(wrap_pyfunction!(icosphere, m)?)?;
     m.add_function(wrap_pyfunction!(uv_sphere, m)?)?;

@@ -64,26 +64,7 @@ pub fn assemble(
         "the moment assembly of the normal equations",
         bytes(lmax, ncomp),
     )?;
-    let n = samples.len();
-    let weights: Vec<f64> = match samples.weights {
-        Some(w) => w.to_vec(),
-        None => vec![1.0; n],
-    };
-    let moments = super::adjoint(samples.theta, samples.phi, &weights, 1, 2 * lmax, interrupt)?;
-    let weighted_values: Vec<f64> = samples
-        .values
-        .chunks(ncomp)
-        .zip(&weights)
-        .flat_map(|(v, &w)| v.iter().map(move |x| w * x))
-        .collect();
-    let rhs = super::adjoint(
-        samples.theta,
-        samples.phi,
-        &weighted_values,
-        ncomp,
-        lmax,
-        interrupt,
-    )?;
+    let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }

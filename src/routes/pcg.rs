@@ -812,12 +812,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     }
     let ncomp = samples.ncomp;
     memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
-    let n = samples.len();
-    let weights: Vec<f64> = samples.weights.map_or_else(|| vec![1.0; n], |w| w.to_vec());
-    let moments = super::adjoint(samples.theta, samples.phi, &weights, 1, 2 * lmax, interrupt)?;
-    let weighted: Vec<f64> =
-        samples.values.chunks(ncomp).zip(&weights).flat_map(|(v, &w)| v.iter().map(move |x| w * x)).collect();
-    let rhs = super::adjoint(samples.theta, samples.phi, &weighted, ncomp, lmax, interrupt)?;
+    let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
