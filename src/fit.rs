@@ -110,7 +110,7 @@ impl<'a> Samples<'a> {
             return Err(ShrsError::LengthMismatch { what: "values", got: self.values.len() / self.ncomp, expected: n });
         }
         for (what, data) in [("theta", self.theta), ("phi", self.phi), ("values", self.values)] {
-            if let Some(index) = data.iter().position(|v| !v.is_finite()) {
+            if let Some(index) = data.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteInput { what, index: index / if what == "values" { self.ncomp } else { 1 } });
             }
         }
@@ -120,10 +120,10 @@ impl<'a> Samples<'a> {
                 if w.len() != n {
                     return Err(ShrsError::LengthMismatch { what: "weights", got: w.len(), expected: n });
                 }
-                if let Some(index) = w.iter().position(|v| !v.is_finite()) {
+                if let Some(index) = w.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
                     return Err(ShrsError::NonFiniteInput { what: "weights", index });
                 }
-                if let Some(index) = w.iter().position(|&v| v < 0.0) {
+                if let Some(index) = w.par_iter().with_min_len(4096).position_first(|&v| v < 0.0) {
                     return Err(ShrsError::NegativeWeight { index, value: w[index] });
                 }
                 Ok(w.iter().filter(|&&v| v > 0.0).count())
@@ -521,11 +521,16 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
         return Err(ShrsError::Interrupted);
     }
     let ncomp = samples.ncomp;
+    let t0 = std::time::Instant::now();
     let fitted = synthesize(samples.theta, samples.phi, &solution.coefficients, ncomp, options.lmax)?;
-    let residuals: Vec<f64> = samples.values.iter().zip(&fitted).map(|(b, f)| b - f).collect();
-    let residual_norms: Vec<f64> =
-        residuals.chunks(ncomp).map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt()).collect();
-    if let Some(index) = residual_norms.iter().position(|v| !v.is_finite()) {
+    if std::env::var_os("SHRS_PROF").is_some() { eprintln!("finish: synth {:.4}", t0.elapsed().as_secs_f64()); }
+    let residuals: Vec<f64> = samples.values.par_iter().zip(&fitted).with_min_len(4096).map(|(b, f)| b - f).collect();
+    let residual_norms: Vec<f64> = residuals
+        .par_chunks(ncomp)
+        .with_min_len(4096)
+        .map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt())
+        .collect();
+    if let Some(index) = residual_norms.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "residual vector", index });
     }
     let (msd, xsd) = summary(&residual_norms);

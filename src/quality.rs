@@ -6,7 +6,7 @@
 //! once per copy by an unweighted fit, and a vertex on no face gets zero area weight.
 //! [`mesh_defects`] counts all three so callers can warn about them.
 
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -59,35 +59,38 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
 
 /// Vertices whose exact position occurs earlier in `points` (−0.0 and 0.0 count as equal).
 ///
-/// An open-addressing set of the positions' bit patterns: one pass, `O(n)`, where a sort
-/// of the points was the largest per-vertex cost of a fit on half a million vertices.
+/// `n` minus the number of distinct positions, from a lock-free open-addressing set of the
+/// positions' bit patterns filled by all threads: `O(n)`, where a sort of the points was
+/// the largest per-vertex cost of a fit on half a million vertices. Two equal positions
+/// racing for one slot are still counted once: the loser finds the winner's key there.
 fn duplicate_count(points: &[[f64; 3]]) -> usize {
     let key = |p: &[f64; 3]| p.map(|c| (c + 0.0).to_bits());
     let capacity = (2 * points.len()).next_power_of_two().max(16);
     let mask = capacity - 1;
-    // Slot holds 1 + the index of the first point with that position; 0 is empty.
-    let mut slots = vec![0u32; capacity];
-    let mut repeated = 0;
-    for (i, p) in points.iter().enumerate() {
-        let bits = key(p);
-        let mixed = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15) ^ bits[1].rotate_left(21).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-            ^ bits[2].rotate_left(42).wrapping_mul(0x1656_67B1_9E37_79F9);
-        let mut slot = ((mixed ^ (mixed >> 29)) as usize) & mask;
-        loop {
-            match slots[slot] {
-                0 => {
-                    slots[slot] = i as u32 + 1;
-                    break;
+    // Slot holds 1 + the index of a point with that position; 0 is empty.
+    let slots: Vec<AtomicU32> = (0..capacity).map(|_| AtomicU32::new(0)).collect();
+    points
+        .par_iter()
+        .enumerate()
+        .with_min_len(4096)
+        .filter(|&(i, p)| {
+            let bits = key(p);
+            let mixed = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                ^ bits[1].rotate_left(21).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
+                ^ bits[2].rotate_left(42).wrapping_mul(0x1656_67B1_9E37_79F9);
+            let mut slot = ((mixed ^ (mixed >> 29)) as usize) & mask;
+            loop {
+                let held = match slots[slot].compare_exchange(0, i as u32 + 1, Ordering::AcqRel, Ordering::Acquire) {
+                    Ok(_) => return false,
+                    Err(held) => held,
+                };
+                if key(&points[held as usize - 1]) == bits {
+                    return true;
                 }
-                s if key(&points[s as usize - 1]) == bits => {
-                    repeated += 1;
-                    break;
-                }
-                _ => slot = (slot + 1) & mask,
+                slot = (slot + 1) & mask;
             }
-        }
-    }
-    repeated
+        })
+        .count()
 }
 
 #[cfg(test)]
@@ -108,14 +111,15 @@ mod tests {
     #[test]
     fn duplicates_match_a_count_of_distinct_positions() {
         // Coordinates from a 7-value alphabet, signed zeros included: many collisions,
-        // long probe chains, and the count checked against an ordered set.
+        // long probe chains, threads racing for the same slots, and the count checked
+        // against an ordered set.
         let alphabet = [0.0, -0.0, 1.0, -1.0, 0.5, 1e-300, 3.0];
         let mut state = 12345u64;
         let mut next = || {
             state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             alphabet[(state >> 33) as usize % alphabet.len()]
         };
-        let points: Vec<[f64; 3]> = (0..5000).map(|_| [next(), next(), next()]).collect();
+        let points: Vec<[f64; 3]> = (0..40_000).map(|_| [next(), next(), next()]).collect();
         let distinct: std::collections::BTreeSet<[u64; 3]> = points.iter().map(|p| p.map(|c| (c + 0.0).to_bits())).collect();
         assert_eq!(duplicate_count(&points), points.len() - distinct.len());
         assert!(distinct.len() < 6 * 6 * 6 + 1);

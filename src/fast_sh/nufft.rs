@@ -185,8 +185,9 @@ impl Nufft {
             rank[i] = *slot;
             *slot += 1;
         }
-        let x = order.par_iter().with_min_len(CHUNK).map(|&i| mapped[i].0).collect();
-        let y = order.par_iter().with_min_len(CHUNK).map(|&i| mapped[i].1).collect();
+        // One pass for both coordinates: on half a million points the records no longer
+        // fit in cache, and each pass over them in sorted order is a random read.
+        let (x, y) = order.par_iter().with_min_len(CHUNK).map(|&i| (mapped[i].0, mapped[i].1)).unzip();
         Points { order, rank, x, y }
     }
 

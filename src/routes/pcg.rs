@@ -625,6 +625,37 @@ fn lanczos_condition(alpha: &[f64], beta: &[f64]) -> f64 {
     }
 }
 
+/// Why a column cannot be certified within the cap, judged by how fast its residual fell
+/// over the latter half of its iterations: `None` while it may still make it.
+/// `checks` are its `(iteration, relative residual)` at earlier periodic checks.
+///
+/// Not the average rate since the start: CG falls fastest at first, and an
+/// ill-conditioned system then crawls (the unregularised mannequin at lmax 60 sat near
+/// 1e-4 for hundreds of iterations before reaching its cap). Nor the last few
+/// iterations: the residual is not monotone, and well-posed systems that take a few
+/// hundred iterations have stretches where it rises. The projection must also overshoot
+/// twice the cap before it counts, because CG often speeds up as it resolves the
+/// extreme eigenvalues.
+fn hopeless(checks: &[(usize, f64)], iterations: usize, relative: f64, condition: f64, cap: usize) -> Option<String> {
+    let &(then, before) = checks.iter().rev().find(|&&(at, _)| 2 * at <= iterations)?;
+    if iterations < 40 || iterations <= then || !(before > 0.0) {
+        return None;
+    }
+    let goal = ERROR_TARGET / condition.max(1.0);
+    if relative <= goal {
+        return None;
+    }
+    let rate = (relative / before).powf(1.0 / (iterations - then) as f64);
+    let needed = if rate < 1.0 { (goal / relative).ln() / rate.ln() } else { f64::INFINITY };
+    (iterations as f64 + needed > 2.0 * cap as f64).then(|| {
+        format!(
+            "at its rate since iteration {then} (residual ×{rate:.4} per iteration, now {relative:.1e}) CG would need \
+             about {} more iterations to certify 1e-9, past the cap {cap}",
+            if needed.is_finite() { format!("{needed:.0}") } else { "unboundedly many".into() }
+        )
+    })
+}
+
 /// What a CG run ended with.
 struct Outcome {
     x: Vec<f64>,
@@ -677,6 +708,9 @@ fn conjugate_gradients(
     let mut relative = vec![0.0f64; ncomp];
     let mut iterations = 0;
     let relative_of = |rz: f64, c: usize| (rz.max(0.0) / reference[c]).sqrt();
+    // (iteration, relative residual) of each column at the periodic checks since its
+    // last restart, to see how fast it is falling.
+    let mut checks: Vec<Vec<(usize, f64)>> = vec![Vec::new(); ncomp];
     let mut failure = None;
     while active.iter().any(|&a| a) {
         if interrupt() {
@@ -731,6 +765,17 @@ fn conjugate_gradients(
                 ));
                 break;
             }
+            if iterations % 20 == 0 {
+                if let Some(reason) =
+                    (0..ncomp).filter(|&c| active[c]).find_map(|c| hopeless(&checks[c], iterations, relative[c], condition[c], settings.max_iterations))
+                {
+                    failure = Some(reason);
+                    break;
+                }
+                for c in 0..ncomp {
+                    checks[c].push((iterations, relative[c]));
+                }
+            }
         }
         let claimed: Vec<usize> =
             (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
@@ -758,6 +803,7 @@ fn conjugate_gradients(
                     }
                     rz[c] = true_rz[c];
                     history[c] = (Vec::new(), Vec::new());
+                    checks[c].clear();
                     continue;
                 }
             }
@@ -812,11 +858,14 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     }
     let ncomp = samples.ncomp;
     memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
+    let t0 = std::time::Instant::now();
     let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
+    let t1 = t0.elapsed().as_secs_f64();
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
     let op = GramOperator::new(&moments, lmax);
+    let t2 = t0.elapsed().as_secs_f64();
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
     let outcome = Inverse::build(&op, &moments, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
         conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
@@ -835,6 +884,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         }
         Err(e) => return Err(e),
     };
+    if std::env::var_os("SHRS_PROF").is_some() { eprintln!("pcg: moments {t1:.4} op {:.4} total {:.4}", t2 - t1, t0.elapsed().as_secs_f64()); }
     let info = IterativeInfo {
         iterations: outcome.iterations,
         relative_residual: outcome.relative_residual,
@@ -1071,6 +1121,41 @@ mod tests {
         assert_eq!(info.iterations, 2);
         assert!(info.fallback.unwrap().contains("cap"));
         assert!(relative_difference(&got.coefficients, &reference(&samples, &options)) < 1e-9);
+    }
+
+    #[test]
+    fn a_crawling_system_is_abandoned_long_before_the_cap() {
+        // Directions packed towards one pole: unregularised, the high degrees are barely
+        // determined, and CG crawls the way it did on the unregularised mannequin.
+        let (theta, phi) = directions(6000, 8);
+        let theta: Vec<f64> = theta.iter().map(|t| t * t / PI * 0.98).collect();
+        let radii = radii(&theta, &phi);
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let options = FitOptions { lmax: 40, nu: 0.0, regulariser: Regulariser::None };
+        let got = solve(&samples, &options, &Settings::default(), &fit::never).unwrap();
+        let info = got.iterative.clone().unwrap();
+        let reason = info.fallback.clone().expect("CG cannot certify this system");
+        assert!(info.iterations < DEFAULT_MAX_ITERATIONS / 4, "{info:?}");
+        assert!(reason.contains("rate since iteration") || reason.contains("condition estimate"), "{reason}");
+        let direct = reference(&samples, &options);
+        assert!(relative_difference(&got.coefficients, &direct) < 1e-6, "{}", relative_difference(&got.coefficients, &direct));
+    }
+
+    #[test]
+    fn the_projection_uses_the_latter_half_and_spares_a_fast_column() {
+        // Falling ×0.5 per iteration since iteration 30: certified in a few more.
+        assert_eq!(hopeless(&[(20, 1.0), (30, 1e-3)], 60, 1e-12, 10.0, 100), None);
+        // Without a check in the first half, or before 40 iterations, no judgement.
+        assert_eq!(hopeless(&[], 60, 1e-3, 10.0, 100), None);
+        assert_eq!(hopeless(&[(40, 1.0)], 60, 1e-3, 10.0, 100), None);
+        assert_eq!(hopeless(&[(10, 1.0)], 20, 0.99, 10.0, 100), None);
+        // ×0.99 per iteration from 1e-3 to 1e-11 takes about 1,833 more: past twice 300.
+        // The rate is read from the check at or before half the iterations (40 of 80).
+        let checks = [(20, 1.0), (40, 1.0e-3 / 0.99f64.powi(40)), (60, 0.5)];
+        let reason = hopeless(&checks, 80, 1e-3, 10.0, 300).unwrap();
+        assert!(reason.contains("1833") && reason.contains("since iteration 40"), "{reason}");
+        // A stalled residual can never get there.
+        assert!(hopeless(&[(30, 1e-3)], 60, 1e-3, 10.0, 300).unwrap().contains("unboundedly"));
     }
 
     #[test]
