@@ -521,9 +521,7 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
         return Err(ShrsError::Interrupted);
     }
     let ncomp = samples.ncomp;
-    let t0 = std::time::Instant::now();
     let fitted = synthesize(samples.theta, samples.phi, &solution.coefficients, ncomp, options.lmax)?;
-    if std::env::var_os("SHRS_PROF").is_some() { eprintln!("finish: synth {:.4}", t0.elapsed().as_secs_f64()); }
     let residuals: Vec<f64> = samples.values.par_iter().zip(&fitted).with_min_len(4096).map(|(b, f)| b - f).collect();
     let residual_norms: Vec<f64> = residuals
         .par_chunks(ncomp)

@@ -66,6 +66,31 @@ impl Points {
     }
 }
 
+/// A pointer to a slice that several threads write at provably disjoint indices.
+struct SharedSlice<T>(*mut T);
+
+// SAFETY: only used where each index is written by one thread (see the callers).
+unsafe impl<T: Send> Sync for SharedSlice<T> {}
+
+impl<T> SharedSlice<T> {
+    /// # Safety
+    /// `index` is in bounds and no other thread reads or writes it concurrently.
+    unsafe fn write(&self, index: usize, value: T) {
+        unsafe { self.0.add(index).write(value) }
+    }
+}
+
+/// `data` cut into the consecutive pieces `bounds[i]..bounds[i + 1]`.
+fn split_at_bounds<'a, T>(mut data: &'a mut [T], bounds: &[usize]) -> Vec<&'a mut [T]> {
+    let mut pieces = Vec::with_capacity(bounds.len().saturating_sub(1));
+    for pair in bounds.windows(2) {
+        let (piece, rest) = std::mem::take(&mut data).split_at_mut(pair[1] - pair[0]);
+        pieces.push(piece);
+        data = rest;
+    }
+    pieces
+}
+
 /// The smallest even `n ≥ at_least` whose only prime factors are 2, 3, 5 and 7 (fast
 /// FFT lengths).
 fn smooth_length(at_least: usize) -> usize {
@@ -144,8 +169,7 @@ impl Nufft {
         let tau = 2.0 * PI;
         let tiles_per_row = self.n2 / 32 + 2;
         let tiles = (self.n1 / 2 / 8 + 2) * tiles_per_row;
-        // (x, y, tile) per point: the per-point work is parallel; only the counting sort's
-        // two passes below are serial, and they touch one integer per point.
+        // (x, y, tile) per point.
         let mapped: Vec<(f64, f64, u32)> = theta
             .par_iter()
             .zip(phi)
@@ -169,22 +193,43 @@ impl Nufft {
             })
             .collect();
         // Counting sort by tiles of 8 rows × 32 columns, so neighbouring points share
-        // cache lines of the grid.
-        let mut counts = vec![0usize; tiles + 1];
-        for &(_, _, tile) in &mapped {
-            counts[tile as usize + 1] += 1;
+        // cache lines of the grid. Parallel and stable: each contiguous part of the input
+        // counts its own tiles, and writes its points after those of earlier parts.
+        let parts = (4 * rayon::current_num_threads()).min(n.div_ceil(CHUNK)).max(1);
+        let bounds: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
+        let histograms: Vec<Vec<usize>> = (0..parts)
+            .into_par_iter()
+            .map(|part| {
+                let mut counts = vec![0usize; tiles];
+                for &(_, _, tile) in &mapped[bounds[part]..bounds[part + 1]] {
+                    counts[tile as usize] += 1;
+                }
+                counts
+            })
+            .collect();
+        let mut starts = vec![vec![0usize; tiles]; parts];
+        let mut next = 0;
+        for tile in 0..tiles {
+            for part in 0..parts {
+                starts[part][tile] = next;
+                next += histograms[part][tile];
+            }
         }
-        for t in 0..tiles {
-            counts[t + 1] += counts[t];
-        }
-        let mut order = vec![0; n];
-        let mut rank = vec![0; n];
-        for (i, &(_, _, tile)) in mapped.iter().enumerate() {
-            let slot = &mut counts[tile as usize];
-            order[*slot] = i;
-            rank[i] = *slot;
-            *slot += 1;
-        }
+        let mut order = vec![0usize; n];
+        let mut rank = vec![0usize; n];
+        let order_out = SharedSlice(order.as_mut_ptr());
+        let rank_parts: Vec<&mut [usize]> = split_at_bounds(&mut rank, &bounds);
+        rank_parts.into_par_iter().zip(starts.into_par_iter()).enumerate().for_each(|(part, (ranks, mut slots))| {
+            let order_out = &order_out;
+            for (offset, &(_, _, tile)) in mapped[bounds[part]..bounds[part + 1]].iter().enumerate() {
+                let slot = &mut slots[tile as usize];
+                // SAFETY: the slots of all parts and tiles are disjoint ranges of 0..n
+                // (prefix sums of the counts), so every index is written exactly once.
+                unsafe { order_out.write(*slot, bounds[part] + offset) };
+                ranks[offset] = *slot;
+                *slot += 1;
+            }
+        });
         // One pass for both coordinates: on half a million points the records no longer
         // fit in cache, and each pass over them in sorted order is a random read.
         let (x, y) = order.par_iter().with_min_len(CHUNK).map(|&i| (mapped[i].0, mapped[i].1)).unzip();
@@ -453,6 +498,30 @@ mod tests {
         assert_eq!(smooth_length(402), 420);
         assert_eq!(smooth_length(3), 4);
         assert_eq!(smooth_length(22), 24);
+    }
+
+    #[test]
+    fn the_point_sort_is_a_stable_tile_order_with_its_inverse() {
+        let mut planner = FftPlanner::new();
+        let plan = Nufft::new(40, 12, &mut planner);
+        // Enough points for many parallel parts, with out-of-range angles folded in.
+        let n = 50_000;
+        let theta: Vec<f64> = (0..n).map(|i| ((i * 7919) % 10007) as f64 / 10007.0 * 7.0 - 0.3).collect();
+        let phi: Vec<f64> = (0..n).map(|i| ((i * 104729) % 9973) as f64 / 9973.0 * 20.0 - 10.0).collect();
+        let points = plan.points(&theta, &phi);
+        let tiles_per_row = plan.n2 / 32 + 2;
+        let tile = |s: usize| (points.x[s] as usize / 8) * tiles_per_row + points.y[s] as usize / 32;
+        let mut seen = vec![false; n];
+        for s in 0..n {
+            let i = points.order[s];
+            assert!(!seen[i]);
+            seen[i] = true;
+            assert_eq!(points.rank[i], s);
+            if s > 0 {
+                let (a, b) = (tile(s - 1), tile(s));
+                assert!(a < b || (a == b && points.order[s - 1] < i), "position {s}");
+            }
+        }
     }
 
     /// Type 2 against the direct sum for a random Hermitian set of modes.

@@ -508,7 +508,10 @@ impl Inverse {
                         block[(i, if dense { i } else { 0 })] += penalty(j);
                     }
                     if dense {
-                        super::cholesky_in_place(block.as_mut(), Par::Seq).map_err(|i| not_positive(indices[i]))?;
+                        // The low-degree block is one task and by far the largest: give it
+                        // every thread, where the per-order blocks each take one.
+                        let par = if task > lmax { parallel::faer_par() } else { Par::Seq };
+                        super::cholesky_in_place(block.as_mut(), par).map_err(|i| not_positive(indices[i]))?;
                     }
                     Ok((indices, block, dense))
                 })
@@ -858,14 +861,11 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     }
     let ncomp = samples.ncomp;
     memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
-    let t0 = std::time::Instant::now();
     let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
-    let t1 = t0.elapsed().as_secs_f64();
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
     let op = GramOperator::new(&moments, lmax);
-    let t2 = t0.elapsed().as_secs_f64();
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
     let outcome = Inverse::build(&op, &moments, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
         conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
@@ -884,7 +884,6 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         }
         Err(e) => return Err(e),
     };
-    if std::env::var_os("SHRS_PROF").is_some() { eprintln!("pcg: moments {t1:.4} op {:.4} total {:.4}", t2 - t1, t0.elapsed().as_secs_f64()); }
     let info = IterativeInfo {
         iterations: outcome.iterations,
         relative_residual: outcome.relative_residual,
