@@ -100,10 +100,11 @@ def _panic_for_test() -> None: ...
 
 # Bijective area-balanced spherical map of a genus-0 mesh: a dict with points (n, 3),
 # welded_points, vertex_map, faces, original_faces, holes, flipped, distortion,
-# conformal_distortion, iterations, best_iteration, passes, mobius_shift.
+# conformal_distortion, iterations, best_iteration, passes, mobius_shift, coarse_vertices.
 def spherical_map(
     vertices: _F2, faces: _I2, max_iterations: int = 150, stiffness_exponent: float = 0.3,
     boundary_scale: float = 0.25, passes: int = 10, mobius: bool = True,
+    coarse_to_fine_above: int = 20000,
 ) -> Dict[str, Any]: ...
 
 # (p5, p95, mean |log|) of per-face sphere-area share over mesh-area share.

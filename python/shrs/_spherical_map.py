@@ -53,6 +53,9 @@ class SphericalMap:
     mobius_shift : float
         Distance of the area-weighted centre of mass of the mapped vertices from the
         origin before the Möbius normalisation moved it there; 0 if it was not applied.
+    coarse_vertices : int
+        Vertices of the coarse level a coarse-to-fine map started from; 0 if the mesh was
+        mapped at full size only.
     seconds : float
         Wall time.
     """
@@ -70,6 +73,7 @@ class SphericalMap:
     best_iteration: int
     passes: int = 1
     mobius_shift: float = 0.0
+    coarse_vertices: int = 0
     seconds: float = 0.0
     extra: dict = field(default_factory=dict)
 
@@ -80,14 +84,15 @@ class SphericalMap:
         -------
         dict
             ``flipped``, ``holes``, ``distortion``, ``conformal_distortion``,
-            ``iterations``, ``best_iteration``, ``passes``, ``mobius_shift`` and
-            ``seconds``; JSON-serialisable.
+            ``iterations``, ``best_iteration``, ``passes``, ``mobius_shift``,
+            ``coarse_vertices`` and ``seconds``; JSON-serialisable.
         """
         return {
             "flipped": int(self.flipped), "holes": int(self.holes), "distortion": dict(self.distortion),
             "conformal_distortion": dict(self.conformal_distortion), "iterations": int(self.iterations),
             "best_iteration": int(self.best_iteration), "passes": int(self.passes),
-            "mobius_shift": float(self.mobius_shift), "seconds": float(self.seconds),
+            "mobius_shift": float(self.mobius_shift), "coarse_vertices": int(self.coarse_vertices),
+            "seconds": float(self.seconds),
         }
 
     def filled(self, directions: np.ndarray) -> np.ndarray:
@@ -109,7 +114,7 @@ class SphericalMap:
 
 
 def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 150,
-                  mobius: bool = True) -> SphericalMap:
+                  mobius: bool = True, coarse_to_fine_above: Optional[int] = 20000) -> SphericalMap:
     """Map a genus-0 mesh (holes allowed) bijectively onto the unit sphere with balanced area.
 
     Parameters
@@ -123,6 +128,10 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
     mobius : bool, default True
         Finish with a Möbius normalisation that puts the area-weighted centre of mass of
         the mapped vertices at the origin (skipped if it would fold a triangle).
+    coarse_to_fine_above : int or None, default 20000
+        Meshes with more (welded) vertices are mapped coarse to fine: the area correction
+        runs on the mesh collapsed to 8,000 vertices, then a few steps at full size start
+        from that map. Much faster on large meshes; ``None`` maps at full size only.
 
     Returns
     -------
@@ -139,15 +148,27 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
     start = time.perf_counter()
     out = _core.spherical_map(np.ascontiguousarray(vertices, dtype=np.float64),
                               np.ascontiguousarray(faces, dtype=np.int64), max_iterations=int(max_iterations),
-                              mobius=bool(mobius))
+                              mobius=bool(mobius),
+                              coarse_to_fine_above=_coarse_threshold(coarse_to_fine_above))
     seconds = time.perf_counter() - start
     return SphericalMap(
         points=out["points"], flipped=int(out["flipped"]), distortion=dict(out["distortion"]),
         conformal_distortion=dict(out["conformal_distortion"]), holes=int(out["holes"]),
         welded_points=out["welded_points"], faces=out["faces"], original_faces=int(out["original_faces"]),
         vertex_map=out["vertex_map"], iterations=int(out["iterations"]), best_iteration=int(out["best_iteration"]),
-        passes=int(out["passes"]), mobius_shift=float(out["mobius_shift"]), seconds=seconds,
+        passes=int(out["passes"]), mobius_shift=float(out["mobius_shift"]),
+        coarse_vertices=int(out["coarse_vertices"]), seconds=seconds,
     )
+
+
+def _coarse_threshold(value: Optional[int]) -> int:
+    if value is None:
+        return 2**63 - 1
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 0:
+        from .errors import ParameterError
+
+        raise ParameterError(f"coarse_to_fine_above={value!r} must be a vertex count >= 0, or None to map at full size only")
+    return int(value)
 
 
 def directions_to_angles(directions: np.ndarray):

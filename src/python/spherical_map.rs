@@ -26,9 +26,12 @@ fn faces_out<'py>(py: Python<'py>, faces: &[[u32; 3]]) -> PyResult<Bound<'py, Py
     Ok(PyArray1::from_vec(py, flat).reshape([faces.len(), 3])?.into_any())
 }
 
+// The signature below needs a literal default for its text signature (stubtest reads it).
+const _: () = assert!(map::COARSE_TO_FINE_ABOVE == 20_000);
+
 /// Bijective area-balanced map of a genus-0 mesh onto the unit sphere; returns a dict.
 #[pyfunction]
-#[pyo3(signature = (vertices, faces, max_iterations=150, stiffness_exponent=0.3, boundary_scale=0.25, passes=10, mobius=true))]
+#[pyo3(signature = (vertices, faces, max_iterations=150, stiffness_exponent=0.3, boundary_scale=0.25, passes=10, mobius=true, coarse_to_fine_above=20_000))]
 fn spherical_map<'py>(
     py: Python<'py>,
     vertices: PyReadonlyArray2<'py, f64>,
@@ -38,9 +41,10 @@ fn spherical_map<'py>(
     boundary_scale: f64,
     passes: usize,
     mobius: bool,
+    coarse_to_fine_above: usize,
 ) -> PyResult<Bound<'py, PyDict>> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let options = MapOptions { max_iterations, stiffness_exponent, boundary_scale, passes, mobius };
+    let options = MapOptions { max_iterations, stiffness_exponent, boundary_scale, passes, mobius, coarse_to_fine_above };
     let result = run(py, |interrupt| map::spherical_map(v, &faces_u32(v, f)?, &options, interrupt))?;
     let out = PyDict::new(py);
     let n = result.points.len();
@@ -59,6 +63,7 @@ fn spherical_map<'py>(
     out.set_item("best_iteration", result.best_iteration)?;
     out.set_item("passes", result.passes)?;
     out.set_item("mobius_shift", result.mobius_shift)?;
+    out.set_item("coarse_vertices", result.coarse_vertices)?;
     Ok(out)
 }
 

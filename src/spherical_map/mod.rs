@@ -33,6 +33,7 @@
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
 mod cholesky;
+mod coarsen;
 pub mod locate;
 pub mod topology;
 
@@ -62,13 +63,29 @@ pub struct MapOptions {
     /// Finish with a Möbius normalisation: the area-weighted centre of mass of the mapped
     /// vertices is moved to the origin (kept only if it folds no triangle).
     pub mobius: bool,
+    /// Meshes with more (welded) vertices than this are mapped coarse to fine: the passes
+    /// run on the mesh collapsed to [`COARSE_VERTICES`], and that map is prolonged to the
+    /// full mesh (see [`coarse_start`]). `usize::MAX` maps every mesh at full size.
+    pub coarse_to_fine_above: usize,
 }
 
 impl Default for MapOptions {
     fn default() -> Self {
-        MapOptions { max_iterations: 150, stiffness_exponent: 0.3, boundary_scale: 0.25, passes: 10, mobius: true }
+        MapOptions {
+            max_iterations: 150,
+            stiffness_exponent: 0.3,
+            boundary_scale: 0.25,
+            passes: 10,
+            mobius: true,
+            coarse_to_fine_above: COARSE_TO_FINE_ABOVE,
+        }
     }
 }
+
+/// Default of [`MapOptions::coarse_to_fine_above`].
+pub const COARSE_TO_FINE_ABOVE: usize = 20_000;
+/// Vertices of the coarse level of a coarse-to-fine map.
+pub const COARSE_VERTICES: usize = 5_000;
 
 impl MapOptions {
     fn validate(&self) -> Result<()> {
@@ -129,6 +146,8 @@ pub struct SphericalMap {
     /// Distance of the area-weighted centre of mass from the origin before the Möbius
     /// normalisation (0 when it was not applied).
     pub mobius_shift: f64,
+    /// Vertices of the coarse level the map was prolonged from (0: mapped at full size).
+    pub coarse_vertices: usize,
 }
 
 /// A sum carried as an unevaluated pair `hi + lo` (Neumaier/TwoSum), about 106 bits.
@@ -289,16 +308,7 @@ fn untangle(sphere: &mut [[f64; 3]], faces: &[[u32; 3]], skip: usize, vertex_fac
 /// is the intersection of one half-plane per link edge: a convex polygon, clipped here
 /// edge by edge from a box around the link.
 fn kernel_point(sphere: &[[f64; 3]], faces: &[[u32; 3]], v: usize, ring: &[u32], skip: usize) -> Option<DVec3> {
-    let normal = DVec3::from_array(sphere[v]);
-    let (e1, e2) = normal.any_orthonormal_pair();
-    let project = |i: u32| {
-        let x = DVec3::from_array(sphere[i as usize]);
-        let height = x.dot(normal);
-        // Only a link inside the open hemisphere around `v` projects faithfully.
-        (height > 1e-3).then(|| [x.dot(e1) / height, x.dot(e2) / height])
-    };
     let mut edges = Vec::with_capacity(ring.len());
-    let mut extent: f64 = 0.0;
     for &g in ring {
         let g = g as usize;
         if g == skip {
@@ -306,7 +316,25 @@ fn kernel_point(sphere: &[[f64; 3]], faces: &[[u32; 3]], v: usize, ring: &[u32],
         }
         let face = faces[g];
         let k = face.iter().position(|&w| w as usize == v)?;
-        let (b, c) = (project(face[(k + 1) % 3])?, project(face[(k + 2) % 3])?);
+        edges.push((DVec3::from_array(sphere[face[(k + 1) % 3] as usize]), DVec3::from_array(sphere[face[(k + 2) % 3] as usize])));
+    }
+    link_kernel(DVec3::from_array(sphere[v]), &edges)
+}
+
+/// The centroid of the kernel of a link polygon on the sphere, given as its directed edges
+/// `(b, c)` (each face `(v, b, c)` around the vertex), seen from the unit vector `normal`
+/// near it; `None` if the kernel is empty or the link leaves the hemisphere around `normal`.
+fn link_kernel(normal: DVec3, link: &[(DVec3, DVec3)]) -> Option<DVec3> {
+    let (e1, e2) = normal.any_orthonormal_pair();
+    let project = |x: DVec3| {
+        let height = x.dot(normal);
+        // Only a link inside the open hemisphere around `v` projects faithfully.
+        (height > 1e-3).then(|| [x.dot(e1) / height, x.dot(e2) / height])
+    };
+    let mut edges = Vec::with_capacity(link.len());
+    let mut extent: f64 = 0.0;
+    for &(b, c) in link {
+        let (b, c) = (project(b)?, project(c)?);
         extent = extent.max(b[0].abs()).max(b[1].abs()).max(c[0].abs()).max(c[1].abs());
         edges.push((b, c));
     }
@@ -424,7 +452,22 @@ fn map_closed(
     let mut iterations = 0;
     let mut passes = 0;
     let mut misses = 0;
+    let mut coarse_vertices = 0;
+    // Large meshes: the reweighting runs on a coarse level and its map is prolonged; the
+    // full-size passes below run only if the prolonged map cannot be untangled.
+    if n > options.coarse_to_fine_above {
+        if let Some(coarse) = coarse_start(welded, faces, options, interrupt, &vertex_faces)? {
+            conformal_distortion = coarse.conformal_distortion;
+            iterations = coarse.iterations + 1;
+            passes = coarse.passes;
+            coarse_vertices = coarse.vertices;
+            best = Some(Best { flips: 0, mean_abs_log: 0.0, step: coarse.best_iteration, sphere: coarse.sphere });
+        }
+    }
     for pass in 0..options.passes.max(1) {
+        if coarse_vertices > 0 {
+            break;
+        }
         let geometry: &[[f64; 3]] = match &best {
             Some(b) if pass > 0 => &b.sphere,
             _ => welded,
@@ -499,7 +542,69 @@ fn map_closed(
         best_iteration,
         passes,
         mobius_shift,
+        coarse_vertices,
     })
+}
+
+/// The coarse level's map, prolonged to the full mesh.
+struct CoarseStart {
+    sphere: Vec<[f64; 3]>,
+    conformal_distortion: AreaDistortion,
+    /// Steps and passes run on the coarse level, and the step its map comes from.
+    iterations: usize,
+    passes: usize,
+    best_iteration: usize,
+    vertices: usize,
+}
+
+/// Map the mesh collapsed to [`COARSE_VERTICES`] with the full schedule, prolong that map
+/// to every vertex, and untangle it on the sphere.
+///
+/// A fresh full-size pass cannot start from the prolonged map: the cotangent-weight map of
+/// a sphere mesh with a small pinned cut drifts by a large Möbius dilation (the strength of
+/// the cut's pole is where the discretisation is worst) and loses most of the area
+/// balance, which is why each restarted pass first loses ground. The prolonged map itself
+/// is already balanced, so it is kept as it is, once no face is flipped. `None` (map at
+/// full size) if the collapses cannot get near the coarse size or the untangling leaves a
+/// flipped face.
+fn coarse_start(
+    welded: &[[f64; 3]],
+    faces: &[[u32; 3]],
+    options: &MapOptions,
+    interrupt: Interrupt<'_>,
+    vertex_faces: &(Vec<u32>, Vec<u32>),
+) -> Result<Option<CoarseStart>> {
+    let hierarchy = coarsen::coarsen(welded, faces, COARSE_VERTICES);
+    if hierarchy.points.len() * 2 > welded.len() {
+        return Ok(None);
+    }
+    // Link-condition collapses keep a closed genus-0 manifold; `close` re-checks it, and a
+    // failure only costs the speed-up.
+    let Ok(closed) = topology::close(&hierarchy.faces, hierarchy.points.len()) else { return Ok(None) };
+    let identity: Vec<u32> = (0..hierarchy.points.len() as u32).collect();
+    let coarse_options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, ..*options };
+    let map = map_closed(&hierarchy.points, closed, identity, &coarse_options, interrupt)?;
+    if map.flipped > 0 {
+        return Ok(None);
+    }
+    let mut sphere = hierarchy.prolong_on_sphere(&map.welded_points);
+    if sphere.iter().any(|p| !(DVec3::from_array(*p).length_squared() > 0.5)) {
+        return Ok(None);
+    }
+    // Kernel placement leaves no flip unless a ring's kernel was empty; the untangling
+    // handles those, and anything left sends the mesh to the full-size passes.
+    let flips = untangle(&mut sphere, faces, usize::MAX, vertex_faces);
+    if flips > 0 {
+        return Ok(None);
+    }
+    Ok(Some(CoarseStart {
+        sphere,
+        conformal_distortion: map.conformal_distortion,
+        iterations: map.iterations,
+        passes: map.passes,
+        best_iteration: map.best_iteration,
+        vertices: hierarchy.points.len(),
+    }))
 }
 
 /// The sphere automorphism `x ↦ ((1−|c|²)(x−c) − |x−c|² c) / (1 − 2c·x + |c|²)` that takes

@@ -1,0 +1,414 @@
+//! A coarse level for the coarse-to-fine map: half-edge collapses of the closed mesh down
+//! to a target vertex count, and the prolongation of a sphere map of the coarse mesh back
+//! to every fine vertex.
+//!
+//! A half-edge collapse removes one endpoint and keeps the other where it is, so the coarse
+//! vertices are a subset of the fine ones at their own positions and no geometry is
+//! invented. The link condition (the endpoints share exactly the two opposite vertices)
+//! keeps the mesh a closed manifold of the same genus (Dey et al. 1999, "Topology
+//! preserving edge contraction"). Undoing the collapses in reverse order puts each removed
+//! vertex back at the mean-value combination (Floater 2003) of the ring it had when it was
+//! removed, whose vertices are by then all placed.
+
+use std::cmp::Reverse;
+use std::collections::BinaryHeap;
+
+use glam::DVec3;
+
+/// The coarse mesh and what is needed to prolong a map of it.
+pub(super) struct Hierarchy {
+    /// Positions of the coarse vertices (fine positions, a subset).
+    pub points: Vec<[f64; 3]>,
+    /// Coarse faces, over coarse indices, oriented as the fine faces.
+    pub faces: Vec<[u32; 3]>,
+    /// Per coarse vertex, its fine index.
+    fine_index: Vec<u32>,
+    /// Removed fine vertices in collapse order, each with its ring `ring[start[i]..start[i + 1]]`.
+    removed: Vec<u32>,
+    start: Vec<usize>,
+    ring: Vec<(u32, f64)>,
+    fine_vertices: usize,
+}
+
+/// Smallest |cos| between a face's normal before and after a collapse that is allowed;
+/// a collapse that turns a face further would make the coarse surface fold over itself.
+const MIN_NORMAL_COS: f64 = 0.2;
+/// Smallest allowed `4√3·area / Σ edge²` (1 for an equilateral triangle) of a new face, so
+/// the coarse level's cotangent weights stay tame.
+const MIN_QUALITY: f64 = 0.05;
+
+struct Mesh<'a> {
+    points: &'a [[f64; 3]],
+    faces: Vec<[u32; 3]>,
+    alive: Vec<bool>,
+    around: Vec<Vec<u32>>,
+    /// Per vertex, the last `stamp` that marked it: set membership without allocation.
+    mark: Vec<u32>,
+    stamp: u32,
+}
+
+impl Mesh<'_> {
+    fn p(&self, v: u32) -> DVec3 {
+        DVec3::from_array(self.points[v as usize])
+    }
+
+    /// Call `visit` once for each neighbour of `v`.
+    fn for_each_neighbour(&mut self, v: u32, mut visit: impl FnMut(u32)) {
+        self.stamp += 1;
+        for &f in &self.around[v as usize] {
+            for w in self.faces[f as usize] {
+                if w != v && self.mark[w as usize] != self.stamp {
+                    self.mark[w as usize] = self.stamp;
+                    visit(w);
+                }
+            }
+        }
+    }
+
+    /// The ring of `v` in cyclic order (counter-clockwise seen from outside), if it is one cycle.
+    fn ordered_ring(&self, v: u32) -> Option<Vec<u32>> {
+        let around = &self.around[v as usize];
+        let next = |a: u32| {
+            around.iter().find_map(|&f| {
+                let face = self.faces[f as usize];
+                let k = face.iter().position(|&w| w == v)?;
+                (face[(k + 1) % 3] == a).then_some(face[(k + 2) % 3])
+            })
+        };
+        let first = self.faces[*around.first()? as usize].into_iter().find(|&w| w != v)?;
+        let mut ring = vec![first];
+        let mut at = first;
+        loop {
+            at = next(at)?;
+            if at == first {
+                break;
+            }
+            if ring.len() > around.len() {
+                return None;
+            }
+            ring.push(at);
+        }
+        (ring.len() == around.len()).then_some(ring)
+    }
+
+    /// Whether removing `v` into `u` keeps a closed manifold and an unfolded surface.
+    fn can_collapse(&mut self, v: u32, u: u32) -> bool {
+        let (mut shared, mut opposite, mut count) = ([0u32; 2], [u32::MAX; 2], 0);
+        for &f in &self.around[v as usize] {
+            let face = self.faces[f as usize];
+            if face.contains(&u) {
+                if count == 2 {
+                    return false;
+                }
+                shared[count] = f;
+                opposite[count] = face.into_iter().find(|&w| w != u && w != v).unwrap_or(u);
+                count += 1;
+            }
+        }
+        if count != 2 || opposite[0] == opposite[1] {
+            return false;
+        }
+        // Each opposite vertex loses a neighbour; below three it would be a fold.
+        let degree = |w: u32| self.around[w as usize].len();
+        if degree(opposite[0]) <= 3 || degree(opposite[1]) <= 3 || degree(u) + degree(v) < 7 {
+            return false;
+        }
+        // Link condition: the only common neighbours are the two opposite vertices.
+        self.for_each_neighbour(u, |_| {});
+        let of_u = self.stamp;
+        let mut common = 0;
+        self.stamp += 1;
+        for &f in &self.around[v as usize] {
+            for w in self.faces[f as usize] {
+                if w != v && w != u && self.mark[w as usize] == of_u {
+                    self.mark[w as usize] = self.stamp;
+                    common += 1;
+                }
+            }
+        }
+        if common != 2 {
+            return false;
+        }
+        let pu = self.p(u);
+        self.around[v as usize].iter().filter(|f| !shared.contains(f)).all(|&f| {
+            let face = self.faces[f as usize];
+            let [a, b, c] = face.map(|w| self.p(w));
+            let before = (b - a).cross(c - a);
+            let [a2, b2, c2] = face.map(|w| if w == v { pu } else { self.p(w) });
+            let after = (b2 - a2).cross(c2 - a2);
+            let edges = (b2 - a2).length_squared() + (c2 - b2).length_squared() + (a2 - c2).length_squared();
+            let quality = 2.0 * 3f64.sqrt() * after.length() / edges.max(f64::MIN_POSITIVE);
+            after.dot(before) > MIN_NORMAL_COS * after.length() * before.length() && quality > MIN_QUALITY
+        })
+    }
+
+    fn collapse(&mut self, v: u32, u: u32) {
+        let faces_v = std::mem::take(&mut self.around[v as usize]);
+        for f in faces_v {
+            let face = &mut self.faces[f as usize];
+            if face.contains(&u) {
+                self.alive[f as usize] = false;
+                for w in *face {
+                    if w != v {
+                        self.around[w as usize].retain(|&g| g != f);
+                    }
+                }
+            } else {
+                face.iter_mut().filter(|w| **w == v).for_each(|w| *w = u);
+                self.around[u as usize].push(f);
+            }
+        }
+    }
+}
+
+/// Mean-value weights of `centre` over its cyclic `ring` (Floater 2003), from 3-D angles;
+/// positive whenever every angle between consecutive ring vertices is below π.
+fn mean_value_weights(points: &[[f64; 3]], centre: u32, ring: &[u32]) -> Vec<f64> {
+    let c = DVec3::from_array(points[centre as usize]);
+    let d: Vec<DVec3> = ring.iter().map(|&w| DVec3::from_array(points[w as usize]) - c).collect();
+    let m = d.len();
+    let half_tan = |a: DVec3, b: DVec3| {
+        // tan(α/2) = |a×b| / (|a||b| + a·b)
+        let denominator = a.length() * b.length() + a.dot(b);
+        a.cross(b).length() / denominator.max(f64::MIN_POSITIVE)
+    };
+    let weights: Vec<f64> = (0..m)
+        .map(|i| {
+            let (prev, next) = (d[(i + m - 1) % m], d[(i + 1) % m]);
+            (half_tan(prev, d[i]) + half_tan(d[i], next)) / d[i].length().max(f64::MIN_POSITIVE)
+        })
+        .collect();
+    if weights.iter().all(|w| w.is_finite() && *w > 0.0) {
+        weights
+    } else {
+        vec![1.0; m]
+    }
+}
+
+/// Collapse the closed, consistently oriented manifold `faces` over `points` to about
+/// `target` vertices (fewer collapses if no more pass the checks), shortest edges first.
+pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) -> Hierarchy {
+    let n = points.len();
+    let mut around = vec![Vec::new(); n];
+    for (f, face) in faces.iter().enumerate() {
+        face.iter().for_each(|&v| around[v as usize].push(f as u32));
+    }
+    let mut mesh = Mesh { points, faces: faces.to_vec(), alive: vec![true; faces.len()], around, mark: vec![0; n], stamp: 0 };
+    let length = |a: u32, b: u32| (DVec3::from_array(points[a as usize]) - DVec3::from_array(points[b as usize])).length();
+    // Non-negative lengths order like their bit patterns.
+    let mut heap: BinaryHeap<Reverse<(u64, u32, u32)>> = BinaryHeap::with_capacity(3 * faces.len() / 2);
+    for face in faces {
+        for k in 0..3 {
+            let (a, b) = (face[k], face[(k + 1) % 3]);
+            if a < b {
+                heap.push(Reverse((length(a, b).to_bits(), a, b)));
+            }
+        }
+    }
+    let mut vertex_alive = vec![true; n];
+    let mut remaining = n;
+    let (mut removed, mut start, mut ring) = (Vec::new(), vec![0usize], Vec::new());
+    while remaining > target.max(4) {
+        let Some(Reverse((_, a, b))) = heap.pop() else { break };
+        if !(vertex_alive[a as usize] && vertex_alive[b as usize]) {
+            continue;
+        }
+        // Remove the endpoint with the smaller ring: its neighbours' new edges stay short.
+        let (v, u) = if mesh.around[a as usize].len() <= mesh.around[b as usize].len() { (a, b) } else { (b, a) };
+        let (v, u) = if mesh.can_collapse(v, u) {
+            (v, u)
+        } else if mesh.can_collapse(u, v) {
+            (u, v)
+        } else {
+            continue;
+        };
+        let Some(cycle) = mesh.ordered_ring(v) else { continue };
+        let weights = mean_value_weights(points, v, &cycle);
+        mesh.collapse(v, u);
+        vertex_alive[v as usize] = false;
+        remaining -= 1;
+        removed.push(v);
+        ring.extend(cycle.iter().copied().zip(weights));
+        start.push(ring.len());
+        mesh.for_each_neighbour(u, |w| heap.push(Reverse((length(u, w).to_bits(), u.min(w), u.max(w)))));
+    }
+    let mut coarse_index = vec![u32::MAX; n];
+    let mut fine_index = Vec::with_capacity(remaining);
+    for v in 0..n {
+        if vertex_alive[v] {
+            coarse_index[v] = fine_index.len() as u32;
+            fine_index.push(v as u32);
+        }
+    }
+    let coarse_faces = mesh.faces.iter().zip(&mesh.alive).filter(|(_, &a)| a).map(|(f, _)| f.map(|v| coarse_index[v as usize])).collect();
+    Hierarchy {
+        points: fine_index.iter().map(|&v| points[v as usize]).collect(),
+        faces: coarse_faces,
+        fine_index,
+        removed,
+        start,
+        ring,
+        fine_vertices: n,
+    }
+}
+
+impl Hierarchy {
+    /// Fine vertices removed by the collapses.
+    #[cfg(test)]
+    pub(super) fn removed(&self) -> usize {
+        self.removed.len()
+    }
+
+    /// The mean-value combination of split `i`'s ring over the values `fine`.
+    fn combine(&self, i: usize, fine: &[[f64; 3]]) -> DVec3 {
+        let entries = &self.ring[self.start[i]..self.start[i + 1]];
+        let total: f64 = entries.iter().map(|e| e.1).sum();
+        entries.iter().fold(DVec3::ZERO, |acc, &(w, weight)| acc + weight * DVec3::from_array(fine[w as usize])) / total
+    }
+
+    /// Prolong per-coarse-vertex values linearly: coarse vertices keep theirs, each removed
+    /// vertex gets the mean-value combination of its ring at removal (undone last-removed
+    /// first). Tests the weights; the map uses [`Hierarchy::prolong_on_sphere`].
+    #[cfg(test)]
+    fn prolong(&self, coarse: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let mut fine = vec![[0.0; 3]; self.fine_vertices];
+        for (c, &f) in self.fine_index.iter().enumerate() {
+            fine[f as usize] = coarse[c];
+        }
+        for i in (0..self.removed.len()).rev() {
+            fine[self.removed[i] as usize] = self.combine(i, &fine).to_array();
+        }
+        fine
+    }
+
+    /// Prolong a flip-free sphere map of the coarse mesh to every fine vertex without
+    /// folding a face: each split puts the vertex at the normalised mean-value combination
+    /// of its ring, or, if that folds a face of its fan, at the centroid of the ring's
+    /// kernel. The faces a split replaces tile the ring polygon from a ring vertex, so a
+    /// vertex inside its kernel tiles the same polygon and no face folds; only an empty
+    /// kernel (a ring too distorted by the coarse map) can leave flips, which the caller
+    /// counts.
+    pub(super) fn prolong_on_sphere(&self, coarse: &[[f64; 3]]) -> Vec<[f64; 3]> {
+        let mut fine = vec![[0.0; 3]; self.fine_vertices];
+        for (c, &f) in self.fine_index.iter().enumerate() {
+            fine[f as usize] = coarse[c];
+        }
+        let mut link = Vec::new();
+        for i in (0..self.removed.len()).rev() {
+            let entries = &self.ring[self.start[i]..self.start[i + 1]];
+            let point = |w: u32| DVec3::from_array(fine[w as usize]);
+            let mean = self.combine(i, &fine).normalize_or_zero();
+            let m = entries.len();
+            link.clear();
+            link.extend((0..m).map(|k| (point(entries[k].0), point(entries[(k + 1) % m].0))));
+            let positive = mean != DVec3::ZERO && link.iter().all(|&(b, c)| mean.dot(b.cross(c)) > 0.0);
+            let chosen = if positive {
+                mean
+            } else {
+                let guess = if mean == DVec3::ZERO { link.iter().fold(DVec3::ZERO, |acc, e| acc + e.0).normalize_or_zero() } else { mean };
+                super::link_kernel(guess, &link).unwrap_or(guess)
+            };
+            fine[self.removed[i] as usize] = chosen.to_array();
+        }
+        fine
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sphere::icosphere;
+    use crate::spherical_map::topology;
+
+    fn ellipsoid(level: u32) -> (Vec<[f64; 3]>, Vec<[u32; 3]>) {
+        let sphere = icosphere(level).unwrap();
+        let points = sphere.vertices.iter().map(|v| [2.0 * v[0], v[1], 0.7 * v[2]]).collect();
+        (points, sphere.faces)
+    }
+
+    #[test]
+    fn the_coarse_mesh_is_a_closed_genus_zero_manifold_of_the_target_size() {
+        let (points, faces) = ellipsoid(4);
+        let h = coarsen(&points, &faces, 300);
+        assert_eq!(h.points.len(), 300);
+        assert_eq!(h.removed(), points.len() - 300);
+        // `close` refuses anything but one closed, consistently oriented genus-0 surface.
+        let closed = topology::close(&h.faces, h.points.len()).unwrap();
+        assert_eq!(closed.holes, 0);
+        let edges = 3 * h.faces.len() / 2;
+        assert_eq!(h.points.len() as i64 - edges as i64 + h.faces.len() as i64, 2);
+        // Orientation kept: every coarse face still faces outwards on the convex ellipsoid.
+        for f in &h.faces {
+            let [a, b, c] = f.map(|v| DVec3::from_array(h.points[v as usize]));
+            assert!((b - a).cross(c - a).dot(a + b + c) > 0.0);
+        }
+    }
+
+    #[test]
+    fn prolonging_the_identity_of_a_sphere_mesh_gives_its_vertices_back_unfolded() {
+        let sphere = icosphere(4).unwrap();
+        let h = coarsen(&sphere.vertices, &sphere.faces, 200);
+        assert!(h.removed() > 2000);
+        let fine = h.prolong_on_sphere(&h.points);
+        let edge = (DVec3::from_array(sphere.vertices[sphere.faces[0][0] as usize]) - DVec3::from_array(sphere.vertices[sphere.faces[0][1] as usize])).length();
+        let worst = fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).fold(0.0, f64::max);
+        let mean = fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).sum::<f64>() / fine.len() as f64;
+        // Mean-value weights are exact on planar rings; on the sphere's curved rings the
+        // normalised combination is off by a fraction of an edge, compounded over levels.
+        assert!(worst < 0.25 * edge && mean < 0.05 * edge, "worst {worst}, mean {mean}, edge {edge}");
+        assert_eq!(crate::spherical_map::flipped_faces(&fine, &sphere.faces), 0);
+    }
+
+    #[test]
+    fn prolongation_reproduces_a_linear_map_of_a_planar_patch_and_the_coarse_values() {
+        // On a planar mesh mean-value coordinates have linear precision, so prolonging the
+        // coarse vertices' images under an affine map gives every fine vertex's image.
+        let (points, faces) = ellipsoid(3);
+        let h = coarsen(&points, &faces, 100);
+        let affine = |p: [f64; 3]| [1.5 * p[0] - 0.3 * p[1] + 2.0, 0.2 * p[0] + 0.9 * p[1] - 1.0, 0.0];
+        let coarse: Vec<[f64; 3]> = h.points.iter().map(|&p| affine(p)).collect();
+        let fine = h.prolong(&coarse);
+        for (c, &f) in h.fine_index.iter().enumerate() {
+            assert_eq!(fine[f as usize], coarse[c]);
+        }
+        // The ellipsoid is not planar: test linear precision on a flat disc instead.
+        let grid = 12;
+        let id = |i: usize, j: usize| (i * (grid + 1) + j) as u32;
+        let mut flat: Vec<[f64; 3]> = (0..=grid).flat_map(|i| (0..=grid).map(move |j| [i as f64 + 0.3 * ((i * j) as f64).sin(), j as f64, 0.0])).collect();
+        let mut tris = Vec::new();
+        for i in 0..grid {
+            for j in 0..grid {
+                tris.push([id(i, j), id(i + 1, j), id(i + 1, j + 1)]);
+                tris.push([id(i, j), id(i + 1, j + 1), id(i, j + 1)]);
+            }
+        }
+        // Close the square into a sphere with an apex below, so the collapses see a closed
+        // manifold; only interior grid vertices away from the rim are checked.
+        let apex = flat.len() as u32;
+        flat.push([grid as f64 / 2.0, grid as f64 / 2.0, -30.0]);
+        let rim: Vec<u32> = (0..grid).map(|j| id(0, j)).chain((0..grid).map(|i| id(i, grid))).chain((1..=grid).rev().map(|j| id(grid, j))).chain((1..=grid).rev().map(|i| id(i, 0))).collect();
+        for k in 0..rim.len() {
+            tris.push([rim[k], rim[(k + 1) % rim.len()], apex]);
+        }
+        topology::close(&tris, flat.len()).unwrap();
+        let h = coarsen(&flat, &tris, 60);
+        assert!(h.removed() > 60);
+        // The apex's edges are the longest, so it stays; its NaN marks rings that touch it.
+        assert!(h.fine_index.contains(&apex));
+        let coarse: Vec<[f64; 3]> = h.points.iter().map(|&p| if p[2] == 0.0 { affine(p) } else { [f64::NAN; 3] }).collect();
+        let fine = h.prolong(&coarse);
+        let mut checked = 0;
+        for i in 0..h.removed() {
+            let v = h.removed[i] as usize;
+            let entries = &h.ring[h.start[i]..h.start[i + 1]];
+            // Only rings that lie in the plane (no apex, no NaN from it) are linear-precise.
+            if entries.iter().any(|&(w, _)| flat[w as usize][2] != 0.0) || fine[v][0].is_nan() {
+                continue;
+            }
+            let expected = affine(flat[v]);
+            assert!((fine[v][0] - expected[0]).abs() < 1e-9 && (fine[v][1] - expected[1]).abs() < 1e-9, "{:?} vs {:?}", fine[v], expected);
+            checked += 1;
+        }
+        assert!(checked > 20, "{checked}");
+    }
+}
