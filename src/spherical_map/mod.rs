@@ -713,22 +713,36 @@ impl Springs {
     /// `Σ w (x_other − x_v)` per unknown, summed in double-double: nearby coordinates
     /// subtract exactly and the product's rounding error is exact by FMA.
     fn residual(&self, weights: &[f64], plane: &[[f64; 2]]) -> Vec<[Compensated; 2]> {
-        (0..self.vertex.len())
-            .into_par_iter()
-            .map(|u| {
-                let v = self.vertex[u] as usize;
-                let mut sum = [Compensated::default(); 2];
-                for &(other, slot) in &self.entries[self.start[u]..self.start[u + 1]] {
-                    let w = weights[slot as usize];
-                    for c in 0..2 {
-                        let d = plane[other as usize][c] - plane[v][c];
-                        let product = w * d;
-                        sum[c].add(product, w.mul_add(d, -product));
-                    }
-                }
-                sum
-            })
-            .collect()
+        // Without the `fma` target feature `mul_add` is a library call per spring, which
+        // made this about as costly as the factorisation; the hardware instruction gives
+        // the same, exactly rounded, result.
+        #[cfg(target_arch = "x86_64")]
+        if std::is_x86_feature_detected!("fma") {
+            // SAFETY: the CPU has FMA, checked just above.
+            return (0..self.vertex.len()).into_par_iter().map(|u| unsafe { self.residual_at_fma(u, weights, plane) }).collect();
+        }
+        (0..self.vertex.len()).into_par_iter().map(|u| self.residual_at(u, weights, plane)).collect()
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "fma")]
+    unsafe fn residual_at_fma(&self, u: usize, weights: &[f64], plane: &[[f64; 2]]) -> [Compensated; 2] {
+        self.residual_at(u, weights, plane)
+    }
+
+    #[inline(always)]
+    fn residual_at(&self, u: usize, weights: &[f64], plane: &[[f64; 2]]) -> [Compensated; 2] {
+        let v = self.vertex[u] as usize;
+        let mut sum = [Compensated::default(); 2];
+        for &(other, slot) in &self.entries[self.start[u]..self.start[u + 1]] {
+            let w = weights[slot as usize];
+            for c in 0..2 {
+                let d = plane[other as usize][c] - plane[v][c];
+                let product = w * d;
+                sum[c].add(product, w.mul_add(d, -product));
+            }
+        }
+        sum
     }
 }
 
