@@ -65,7 +65,7 @@ pub struct MapOptions {
     pub mobius: bool,
     /// Meshes with more (welded) vertices than this are mapped coarse to fine: the passes
     /// run on the mesh collapsed to [`COARSE_VERTICES`], and that map is prolonged to the
-    /// full mesh (see [`coarse_start`]). `usize::MAX` maps every mesh at full size.
+    /// full mesh (`docs/nonstar.md`, step 7). `usize::MAX` maps every mesh at full size.
     pub coarse_to_fine_above: usize,
 }
 
@@ -1008,6 +1008,22 @@ mod tests {
         assert!(map.points.iter().all(|p| (DVec3::from_array(*p).length() - 1.0).abs() < 1e-12));
         assert!(map.distortion.mean_abs_log < map.conformal_distortion.mean_abs_log);
         assert!(map.distortion.mean_abs_log < 0.2, "{:?}", map.distortion);
+    }
+
+    #[test]
+    fn a_large_ellipsoid_is_mapped_coarse_to_fine_without_flips() {
+        let sphere = icosphere(5).unwrap();
+        let points: Vec<[f64; 3]> = sphere.vertices.iter().map(|v| [3.0 * v[0], v[1], 0.5 * v[2]]).collect();
+        let options = MapOptions { coarse_to_fine_above: 0, ..MapOptions::default() };
+        let map = spherical_map(&points, &sphere.faces, &options, &never).unwrap();
+        assert_eq!(map.coarse_vertices, COARSE_VERTICES);
+        assert_eq!(map.flipped, 0);
+        assert_eq!(flipped_faces(&map.welded_points, &map.faces), 0);
+        assert!(map.points.iter().all(|p| (DVec3::from_array(*p).length() - 1.0).abs() < 1e-12));
+        assert!(map.distortion.mean_abs_log < 0.2, "{:?}", map.distortion);
+        // Below the threshold (the default) the same mesh is mapped at full size.
+        let full = spherical_map(&points, &sphere.faces, &MapOptions::default(), &never).unwrap();
+        assert_eq!(full.coarse_vertices, 0);
     }
 
     #[test]
