@@ -54,8 +54,9 @@ class SphericalMap:
         Distance of the area-weighted centre of mass of the mapped vertices from the
         origin before the Möbius normalisation moved it there; 0 if it was not applied.
     coarse_vertices : int
-        Vertices of the coarse level a coarse-to-fine map started from; 0 if the mesh was
-        mapped at full size only.
+        Vertices of the coarse level a coarse-to-fine map was prolonged from; 0 if the mesh
+        was mapped at full size. For a coarse-to-fine map, ``conformal_distortion``,
+        ``iterations``, ``best_iteration`` and ``passes`` describe the coarse level.
     seconds : float
         Wall time.
     """
