@@ -110,7 +110,7 @@ impl<'a> Samples<'a> {
             return Err(ShrsError::LengthMismatch { what: "values", got: self.values.len() / self.ncomp, expected: n });
         }
         for (what, data) in [("theta", self.theta), ("phi", self.phi), ("values", self.values)] {
-            if let Some(index) = data.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
+            if let Some(index) = crate::parallel::first_index(data, |v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteInput { what, index: index / if what == "values" { self.ncomp } else { 1 } });
             }
         }
@@ -120,10 +120,10 @@ impl<'a> Samples<'a> {
                 if w.len() != n {
                     return Err(ShrsError::LengthMismatch { what: "weights", got: w.len(), expected: n });
                 }
-                if let Some(index) = w.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
+                if let Some(index) = crate::parallel::first_index(w, |v| !v.is_finite()) {
                     return Err(ShrsError::NonFiniteInput { what: "weights", index });
                 }
-                if let Some(index) = w.par_iter().with_min_len(4096).position_first(|&v| v < 0.0) {
+                if let Some(index) = crate::parallel::first_index(w, |&v| v < 0.0) {
                     return Err(ShrsError::NegativeWeight { index, value: w[index] });
                 }
                 Ok(w.iter().filter(|&&v| v > 0.0).count())
@@ -522,13 +522,13 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
     }
     let ncomp = samples.ncomp;
     let fitted = synthesize(samples.theta, samples.phi, &solution.coefficients, ncomp, options.lmax)?;
-    let residuals: Vec<f64> = samples.values.par_iter().zip(&fitted).with_min_len(4096).map(|(b, f)| b - f).collect();
+    let residuals: Vec<f64> = samples.values.par_iter().zip(&fitted).with_min_len(crate::parallel::PER_TASK).map(|(b, f)| b - f).collect();
     let residual_norms: Vec<f64> = residuals
         .par_chunks(ncomp)
-        .with_min_len(4096)
+        .with_min_len(crate::parallel::PER_TASK)
         .map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt())
         .collect();
-    if let Some(index) = residual_norms.par_iter().with_min_len(4096).position_first(|v| !v.is_finite()) {
+    if let Some(index) = crate::parallel::first_index(&residual_norms, |v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "residual vector", index });
     }
     let (msd, xsd) = summary(&residual_norms);

@@ -4,13 +4,14 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
+use crate::parallel::{first_index, PER_TASK};
 
 /// Check that there is at least one point and every coordinate is finite.
 pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
     if points.is_empty() {
         return Err(ShrsError::EmptyInput { what });
     }
-    if let Some(index) = points.par_iter().with_min_len(PER_TASK).position_first(|p| !p.iter().all(|c| c.is_finite())) {
+    if let Some(index) = first_index(points, |p| !p.iter().all(|c| c.is_finite())) {
         return Err(ShrsError::NonFiniteInput { what: "vertex coordinates", index });
     }
     Ok(())
@@ -20,17 +21,12 @@ pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
 /// The error names the first bad face, whatever the thread count.
 pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32; 3]>> {
     let bad = |vertex: i64| vertex < 0 || vertex as u64 >= n_vertices as u64;
-    if let Some(face) = faces.par_iter().with_min_len(PER_TASK).position_first(|f| f.iter().any(|&v| bad(v))) {
+    if let Some(face) = first_index(faces, |f| f.iter().any(|&v| bad(v))) {
         let vertex = *faces[face].iter().find(|&&v| bad(v)).expect("the face has a bad index");
         return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
     }
     Ok(faces.par_iter().with_min_len(PER_TASK).map(|f| f.map(|v| v as u32)).collect())
 }
-
-/// Items per parallel task in the per-vertex and per-face passes: large enough that
-/// splitting costs nothing measurable, small enough that both cores get work on a
-/// mesh of a few thousand vertices.
-const PER_TASK: usize = 4096;
 
 fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
     face.map(|i| DVec3::from_array(points[i as usize]))
@@ -109,22 +105,23 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
     let n = points.len();
     let (mut r, mut theta, mut phi) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
     points
-        .par_iter()
-        .zip(r.par_iter_mut())
-        .zip(theta.par_iter_mut())
-        .zip(phi.par_iter_mut())
-        .with_min_len(PER_TASK)
-        .for_each(|(((p, r), theta), phi)| {
-            let v = DVec3::from_array(*p) - c;
-            *r = v.length();
-            *theta = v.x.hypot(v.y).atan2(v.z);
-            *phi = v.y.atan2(v.x);
+        .par_chunks(PER_TASK)
+        .zip(r.par_chunks_mut(PER_TASK))
+        .zip(theta.par_chunks_mut(PER_TASK))
+        .zip(phi.par_chunks_mut(PER_TASK))
+        .for_each(|(((part, r), theta), phi)| {
+            for (i, p) in part.iter().enumerate() {
+                let v = DVec3::from_array(*p) - c;
+                r[i] = v.length();
+                theta[i] = v.x.hypot(v.y).atan2(v.z);
+                phi[i] = v.y.atan2(v.x);
+            }
         });
     // Finite coordinates near f64::MAX can still overflow their distance from the centre.
-    if let Some(index) = r.par_iter().with_min_len(PER_TASK).position_first(|ri| !ri.is_finite()) {
+    if let Some(index) = first_index(&r, |ri| !ri.is_finite()) {
         return Err(ShrsError::NonFiniteInput { what: "vertex distances from the centre (coordinates too large)", index });
     }
-    if let Some(index) = r.par_iter().with_min_len(PER_TASK).position_first(|&ri| ri <= tolerance) {
+    if let Some(index) = first_index(&r, |&ri| ri <= tolerance) {
         return Err(ShrsError::VertexAtCentre { index, radius: r[index] });
     }
     Ok(Spherical { r, theta, phi })
@@ -160,24 +157,38 @@ pub fn radial_folds(points: &[[f64; 3]], faces: &[[u32; 3]], centre: [f64; 3]) -
         return RadialFolds::default();
     }
     let o = DVec3::from_array(centre);
-    let per_face: Vec<(f64, f64)> = faces
-        .par_iter()
-        .map(|f| {
-            let [a, b, c] = corners(points, f);
-            let (a, b, c) = (a - o, b - o, c - o);
-            (a.dot(b.cross(c)), 0.5 * (b - a).cross(c - a).length())
+    // Per chunk: signed volume, and (area, flipped count, flipped area) for each winding;
+    // the chunks' sums are added in order, so the result does not depend on the threads.
+    let partial: Vec<(f64, [f64; 3], [f64; 3])> = faces
+        .par_chunks(PER_TASK)
+        .map(|part| {
+            let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
+            for f in part {
+                let [a, b, c] = corners(points, f);
+                let (a, b, c) = (a - o, b - o, c - o);
+                let det = a.dot(b.cross(c));
+                let area = 0.5 * (b - a).cross(c - a).length();
+                volume += det;
+                outward[0] += area;
+                if det < 0.0 {
+                    outward[1] += 1.0;
+                    outward[2] += area;
+                }
+                if det > 0.0 {
+                    inward[1] += 1.0;
+                    inward[2] += area;
+                }
+            }
+            inward[0] = outward[0];
+            (volume, outward, inward)
         })
         .collect();
-    let volume: f64 = per_face.iter().map(|p| p.0).sum();
-    let sign = if volume < 0.0 { -1.0 } else { 1.0 };
-    let (mut flipped, mut flipped_area, mut area) = (0usize, 0.0, 0.0);
-    for &(det, a) in &per_face {
-        area += a;
-        if sign * det < 0.0 {
-            flipped += 1;
-            flipped_area += a;
-        }
-    }
+    let volume: f64 = partial.iter().map(|p| p.0).sum();
+    // An inward-wound mesh is measured with its faces reversed.
+    let pick = |p: &(f64, [f64; 3], [f64; 3])| if volume < 0.0 { p.2 } else { p.1 };
+    let (area, flipped, flipped_area) =
+        partial.iter().map(pick).fold((0.0, 0.0, 0.0), |(a, n, fa), q| (a + q[0], n + q[1], fa + q[2]));
+    let flipped = flipped as usize;
     RadialFolds {
         face_fraction: flipped as f64 / faces.len() as f64,
         area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 },

@@ -57,3 +57,21 @@ pub(crate) fn faer_par() -> faer::Par {
         faer::Par::rayon(threads)
     }
 }
+
+/// Items per task in the per-vertex and per-face passes: large enough that splitting
+/// costs nothing measurable, small enough that both cores get work on a mesh of a few
+/// thousand vertices.
+pub(crate) const PER_TASK: usize = 4096;
+
+/// The index of the first item of `items` that satisfies `bad`, searched in parallel.
+///
+/// Parallel over whole chunks, each scanned by a plain loop: rayon's item-by-item
+/// `position_first` costs several times a serial scan on these one-comparison tests.
+pub(crate) fn first_index<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
+    use rayon::prelude::*;
+    let (chunk, within) = items
+        .par_chunks(PER_TASK)
+        .enumerate()
+        .find_map_first(|(chunk, part)| part.iter().position(&bad).map(|within| (chunk, within)))?;
+    Some(chunk * PER_TASK + within)
+}

@@ -32,24 +32,28 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
     let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = rayon::join(
         || {
             let referenced: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
-            let degenerate = faces
-                .par_iter()
-                .with_min_len(4096)
-                .filter(|f| {
-                    if f.iter().any(|&i| i as usize >= n) {
-                        return false;
-                    }
-                    f.iter().for_each(|&i| referenced[i as usize].store(true, Ordering::Relaxed));
-                    let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
-                    let longest = (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
-                    // Twice the area against the squared longest edge: scale-free, and zero
-                    // for repeated corners as well as collinear ones.
-                    let doubled_area = (b - a).cross(c - a).length();
-                    f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || doubled_area <= 1e-12 * longest
+            let degenerate: usize = faces
+                .par_chunks(crate::parallel::PER_TASK)
+                .map(|part| {
+                    part.iter()
+                        .filter(|f| {
+                            if f.iter().any(|&i| i as usize >= n) {
+                                return false;
+                            }
+                            f.iter().for_each(|&i| referenced[i as usize].store(true, Ordering::Relaxed));
+                            let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
+                            let longest =
+                                (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
+                            // Twice the area against the squared longest edge: scale-free, and
+                            // zero for repeated corners as well as collinear ones.
+                            let doubled_area = (b - a).cross(c - a).length();
+                            f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || doubled_area <= 1e-12 * longest
+                        })
+                        .count()
                 })
-                .count();
+                .sum();
             let unreferenced =
-                if faces.is_empty() { 0 } else { referenced.par_iter().filter(|r| !r.load(Ordering::Relaxed)).count() };
+                if faces.is_empty() { 0 } else { referenced.iter().filter(|r| !r.load(Ordering::Relaxed)).count() };
             (degenerate, unreferenced)
         },
         || duplicate_count(points),
@@ -72,7 +76,7 @@ fn duplicate_count(points: &[[f64; 3]]) -> usize {
     points
         .par_iter()
         .enumerate()
-        .with_min_len(4096)
+        .with_min_len(crate::parallel::PER_TASK)
         .filter(|&(i, p)| {
             let bits = key(p);
             let mixed = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15)
