@@ -6,7 +6,7 @@
 //! once per copy by an unweighted fit, and a vertex on no face gets zero area weight.
 //! [`mesh_defects`] counts all three so callers can warn about them.
 
-use std::sync::atomic::{AtomicBool, AtomicU32, Ordering};
+use std::sync::atomic::{AtomicU32, Ordering};
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -31,7 +31,8 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
     let n = points.len();
     let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = rayon::join(
         || {
-            let referenced: Vec<AtomicBool> = (0..n).map(|_| AtomicBool::new(false)).collect();
+            let mut marks = vec![0u32; n];
+            let referenced = atomic_view(&mut marks);
             let degenerate: usize = faces
                 .par_chunks(crate::parallel::PER_TASK)
                 .map(|part| {
@@ -40,7 +41,7 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
                             if f.iter().any(|&i| i as usize >= n) {
                                 return false;
                             }
-                            f.iter().for_each(|&i| referenced[i as usize].store(true, Ordering::Relaxed));
+                            f.iter().for_each(|&i| referenced[i as usize].store(1, Ordering::Relaxed));
                             let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
                             let longest =
                                 (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
@@ -53,12 +54,25 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
                 })
                 .sum();
             let unreferenced =
-                if faces.is_empty() { 0 } else { referenced.iter().filter(|r| !r.load(Ordering::Relaxed)).count() };
+                if faces.is_empty() { 0 } else { marks_unset(referenced) };
             (degenerate, unreferenced)
         },
         || duplicate_count(points),
     );
     MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }
+}
+
+/// `data` as atomics, for threads that mark or claim entries in parallel. A zeroed
+/// `vec![0u32; n]` comes from the allocator's zeroed pages, where building a vector of
+/// atomics one by one was a serial pass as long as the parallel work itself.
+fn atomic_view(data: &mut [u32]) -> &[AtomicU32] {
+    // SAFETY: AtomicU32 has the size and alignment of u32, and the exclusive borrow
+    // guarantees no other access for the view's lifetime.
+    unsafe { &*(data as *mut [u32] as *const [AtomicU32]) }
+}
+
+fn marks_unset(marks: &[AtomicU32]) -> usize {
+    marks.par_chunks(crate::parallel::PER_TASK).map(|part| part.iter().filter(|m| m.load(Ordering::Relaxed) == 0).count()).sum()
 }
 
 /// Vertices whose exact position occurs earlier in `points` (−0.0 and 0.0 count as equal).
@@ -69,10 +83,13 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
 /// racing for one slot are still counted once: the loser finds the winner's key there.
 fn duplicate_count(points: &[[f64; 3]]) -> usize {
     let key = |p: &[f64; 3]| p.map(|c| (c + 0.0).to_bits());
-    let capacity = (2 * points.len()).next_power_of_two().max(16);
+    // Load factor 1/3 to 2/3: short probes, and a table half the size of one at 1/4 to
+    // 1/2, which matters once it no longer fits in cache (half a million points).
+    let capacity = (points.len() + points.len() / 2).next_power_of_two().max(16);
     let mask = capacity - 1;
     // Slot holds 1 + the index of a point with that position; 0 is empty.
-    let slots: Vec<AtomicU32> = (0..capacity).map(|_| AtomicU32::new(0)).collect();
+    let mut zeroed = vec![0u32; capacity];
+    let slots = atomic_view(&mut zeroed);
     points
         .par_iter()
         .enumerate()

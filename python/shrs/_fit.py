@@ -142,7 +142,9 @@ def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray]) -> n
     point = _float_array(centre, "centre", 1)
     if point.shape != (3,) or not np.all(np.isfinite(point)):
         raise ParameterError(f"centre must be a finite (3,) point, got {centre!r}")
-    lo, hi = vertices.min(axis=0), vertices.max(axis=0)
+    # Column by column: numpy's axis-0 min/max over (n, 3) rows is about 20x slower.
+    lo = np.array([vertices[:, i].min() for i in range(3)])
+    hi = np.array([vertices[:, i].max() for i in range(3)])
     if np.any(point < lo) or np.any(point > hi):
         warnings.warn(
             f"the centre {point.tolist()} lies outside the mesh's bounding box; "

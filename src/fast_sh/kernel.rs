@@ -37,6 +37,7 @@ impl Kernel {
         let beta = 2.30 * width as f64;
         let mut kernel = Kernel { width, beta, coefficients: Vec::new(), even: Vec::new(), odd: Vec::new() };
         kernel.coefficients = kernel.fit_polynomials();
+        kernel.mirror_taps();
         // coefficients[i] multiplies y^(top − i).
         let top = kernel.coefficients.len() - 1;
         let (mut even, mut odd) = (Vec::new(), Vec::new());
@@ -104,6 +105,24 @@ impl Kernel {
         best.expect("at least one degree is tried").1
     }
 
+    /// Make the taps exactly mirror images: tap `w − 1 − j` at `y` is tap `j` at `−y`,
+    /// as it is for the exact kernel (φ is even). [`Kernel::padded_weights`] evaluates only
+    /// the first half of the taps and reads the rest off the same sums, so the tables must
+    /// agree with that to the last bit; the fit alone leaves them a rounding apart.
+    fn mirror_taps(&mut self) {
+        let (w, top) = (self.width, self.coefficients.len() - 1);
+        for (i, row) in self.coefficients.iter_mut().enumerate() {
+            let sign = if (top - i) % 2 == 0 { 1.0 } else { -1.0 };
+            for j in 0..w / 2 {
+                row[w - 1 - j] = sign * row[j];
+            }
+            if w % 2 == 1 && sign < 0.0 {
+                // The middle tap is its own mirror image: an even polynomial.
+                row[w / 2] = 0.0;
+            }
+        }
+    }
+
     /// The largest difference between the polynomials and the exact taps, sampled.
     fn fit_error(&self, coefficients: &[[f64; MAX_WIDTH]]) -> f64 {
         (0..=400)
@@ -166,25 +185,34 @@ impl Kernel {
         let delta = (first - start).clamp(0.0, 1.0);
         let y = 2.0 * delta - 1.0;
         let z = y * y;
+        // Only the first ⌈W/2⌉ taps are evaluated (rounded up to half the padded lanes,
+        // whole vectors when P is): tap W − 1 − j is tap j at −y (see `mirror_taps`),
+        // which is E(y²) − y·O(y²) from the same two sums. That halves the multiply-adds,
+        // the largest per-point cost of the spreading.
         // mul_add becomes one FMA instruction in the callers compiled for FMA.
+        let half = (P / 2).max(W.div_ceil(2)).min(P);
         let mut e = [0.0; P];
         let mut o = [0.0; P];
-        e.copy_from_slice(&self.even[0][..P]);
-        o.copy_from_slice(&self.odd[0][..P]);
+        e[..half].copy_from_slice(&self.even[0][..half]);
+        o[..half].copy_from_slice(&self.odd[0][..half]);
         for row in &self.even[1..] {
-            for j in 0..P {
+            for j in 0..half {
                 e[j] = e[j].mul_add(z, row[j]);
             }
         }
         for row in &self.odd[1..] {
-            for j in 0..P {
+            for j in 0..half {
                 o[j] = o[j].mul_add(z, row[j]);
             }
         }
-        for j in 0..P {
-            e[j] = o[j].mul_add(y, e[j]);
+        let mut taps = [0.0; P];
+        for j in 0..half.min(W) {
+            taps[j] = o[j].mul_add(y, e[j]);
         }
-        (first as i64, e)
+        for j in half..W {
+            taps[j] = (-o[W - 1 - j]).mul_add(y, e[W - 1 - j]);
+        }
+        (first as i64, taps)
     }
 
     /// `ψ̂(ξ) = ∫ ψ(d) cos(ξ d) dd` of the kernel as evaluated, the piecewise polynomial

@@ -45,7 +45,9 @@ pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
 pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
     let outcome = py.detach(|| {
         let interrupt = || Python::attach(|py| py.check_signals().is_err());
-        std::panic::catch_unwind(AssertUnwindSafe(|| work(&interrupt)))
+        // Inside the shrs pool, so `set_num_threads` bounds every call, not only the
+        // kernels that install it themselves.
+        std::panic::catch_unwind(AssertUnwindSafe(|| crate::parallel::install(|| work(&interrupt))))
     });
     match outcome {
         Ok(result) => result.map_err(to_pyerr),
