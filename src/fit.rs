@@ -522,12 +522,16 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
     }
     let ncomp = samples.ncomp;
     let fitted = synthesize(samples.theta, samples.phi, &solution.coefficients, ncomp, options.lmax)?;
-    let residuals: Vec<f64> = samples.values.par_iter().zip(&fitted).with_min_len(crate::parallel::PER_TASK).map(|(b, f)| b - f).collect();
-    let residual_norms: Vec<f64> = residuals
-        .par_chunks(ncomp)
-        .with_min_len(crate::parallel::PER_TASK)
-        .map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt())
-        .collect();
+    let (residuals, residual_norms): (Vec<f64>, Vec<f64>) = crate::parallel::install(|| {
+        let residuals: Vec<f64> =
+            samples.values.par_iter().zip(&fitted).with_min_len(crate::parallel::PER_TASK).map(|(b, f)| b - f).collect();
+        let norms = residuals
+            .par_chunks(ncomp)
+            .with_min_len(crate::parallel::PER_TASK)
+            .map(|r| r.iter().map(|v| v * v).sum::<f64>().sqrt())
+            .collect();
+        (residuals, norms)
+    });
     if let Some(index) = crate::parallel::first_index(&residual_norms, |v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "residual vector", index });
     }

@@ -4,7 +4,7 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
-use crate::parallel::{first_index, PER_TASK};
+use crate::parallel::{first_index, install, PER_TASK};
 
 /// Check that there is at least one point and every coordinate is finite.
 pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
@@ -25,7 +25,7 @@ pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32;
         let vertex = *faces[face].iter().find(|&&v| bad(v)).expect("the face has a bad index");
         return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
     }
-    Ok(faces.par_iter().with_min_len(PER_TASK).map(|f| f.map(|v| v as u32)).collect())
+    Ok(install(|| faces.par_iter().with_min_len(PER_TASK).map(|f| f.map(|v| v as u32)).collect()))
 }
 
 fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
@@ -37,10 +37,12 @@ fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
 /// Summed in fixed chunks, then the chunks' sums in order: the result does not depend
 /// on the thread count.
 pub fn vertex_centroid(points: &[[f64; 3]]) -> [f64; 3] {
-    let partial: Vec<DVec3> = points
-        .par_chunks(PER_TASK)
-        .map(|chunk| chunk.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p)))
-        .collect();
+    let partial: Vec<DVec3> = install(|| {
+        points
+            .par_chunks(PER_TASK)
+            .map(|chunk| chunk.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p)))
+            .collect()
+    });
     let sum = partial.iter().fold(DVec3::ZERO, |acc, p| acc + *p);
     (sum / points.len().max(1) as f64).to_array()
 }
@@ -96,27 +98,30 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
         return Err(ShrsError::param("centre", format!("{centre:?} is not finite")));
     }
     let c = DVec3::from_array(centre);
-    let extent = points
-        .par_iter()
-        .with_min_len(PER_TASK)
-        .map(|p| (DVec3::from_array(*p) - c).abs().max_element())
-        .reduce(|| 0.0, f64::max);
-    let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
-    let n = points.len();
-    let (mut r, mut theta, mut phi) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
-    points
-        .par_chunks(PER_TASK)
-        .zip(r.par_chunks_mut(PER_TASK))
-        .zip(theta.par_chunks_mut(PER_TASK))
-        .zip(phi.par_chunks_mut(PER_TASK))
-        .for_each(|(((part, r), theta), phi)| {
-            for (i, p) in part.iter().enumerate() {
-                let v = DVec3::from_array(*p) - c;
-                r[i] = v.length();
-                theta[i] = v.x.hypot(v.y).atan2(v.z);
-                phi[i] = v.y.atan2(v.x);
-            }
-        });
+    let (r, theta, phi, tolerance) = install(|| {
+        let extent = points
+            .par_iter()
+            .with_min_len(PER_TASK)
+            .map(|p| (DVec3::from_array(*p) - c).abs().max_element())
+            .reduce(|| 0.0, f64::max);
+        let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
+        let n = points.len();
+        let (mut r, mut theta, mut phi) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
+        points
+            .par_chunks(PER_TASK)
+            .zip(r.par_chunks_mut(PER_TASK))
+            .zip(theta.par_chunks_mut(PER_TASK))
+            .zip(phi.par_chunks_mut(PER_TASK))
+            .for_each(|(((part, r), theta), phi)| {
+                for (i, p) in part.iter().enumerate() {
+                    let v = DVec3::from_array(*p) - c;
+                    r[i] = v.length();
+                    theta[i] = v.x.hypot(v.y).atan2(v.z);
+                    phi[i] = v.y.atan2(v.x);
+                }
+            });
+        (r, theta, phi, tolerance)
+    });
     // Finite coordinates near f64::MAX can still overflow their distance from the centre.
     if let Some(index) = first_index(&r, |ri| !ri.is_finite()) {
         return Err(ShrsError::NonFiniteInput { what: "vertex distances from the centre (coordinates too large)", index });
@@ -159,7 +164,7 @@ pub fn radial_folds(points: &[[f64; 3]], faces: &[[u32; 3]], centre: [f64; 3]) -
     let o = DVec3::from_array(centre);
     // Per chunk: signed volume, and (area, flipped count, flipped area) for each winding;
     // the chunks' sums are added in order, so the result does not depend on the threads.
-    let partial: Vec<(f64, [f64; 3], [f64; 3])> = faces
+    let partial: Vec<(f64, [f64; 3], [f64; 3])> = install(|| faces
         .par_chunks(PER_TASK)
         .map(|part| {
             let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
@@ -182,7 +187,7 @@ pub fn radial_folds(points: &[[f64; 3]], faces: &[[u32; 3]], centre: [f64; 3]) -
             inward[0] = outward[0];
             (volume, outward, inward)
         })
-        .collect();
+        .collect());
     let volume: f64 = partial.iter().map(|p| p.0).sum();
     // An inward-wound mesh is measured with its faces reversed.
     let pick = |p: &(f64, [f64; 3], [f64; 3])| if volume < 0.0 { p.2 } else { p.1 };

@@ -69,9 +69,11 @@ pub(crate) const PER_TASK: usize = 4096;
 /// `position_first` costs several times a serial scan on these one-comparison tests.
 pub(crate) fn first_index<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
     use rayon::prelude::*;
-    let (chunk, within) = items
-        .par_chunks(PER_TASK)
-        .enumerate()
-        .find_map_first(|(chunk, part)| part.iter().position(&bad).map(|within| (chunk, within)))?;
+    let (chunk, within) = install(|| {
+        items
+            .par_chunks(PER_TASK)
+            .enumerate()
+            .find_map_first(|(chunk, part)| part.iter().position(&bad).map(|within| (chunk, within)))
+    })?;
     Some(chunk * PER_TASK + within)
 }

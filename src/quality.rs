@@ -29,7 +29,7 @@ pub struct MeshDefects {
 /// skipped rather than trusted. With no faces, nothing counts as unreferenced.
 pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
     let n = points.len();
-    let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = rayon::join(
+    let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = crate::parallel::install(|| rayon::join(
         || {
             let mut marks = vec![0u32; n];
             let referenced = atomic_view(&mut marks);
@@ -58,7 +58,7 @@ pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
             (degenerate, unreferenced)
         },
         || duplicate_count(points),
-    );
+    ));
     MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }
 }
 

@@ -85,3 +85,33 @@ def test_demo_mesh_is_irregular_not_star_shaped_and_holed():
     with pytest.warns(shrs.StarShapeWarning, match="not star-shaped"):
         fit = shrs.fit(mesh, 10, nu=1e-5)
     assert 0 < fit.radial_fold_fraction < 0.2
+
+
+def test_per_vertex_passes_match_numpy_and_do_not_depend_on_the_thread_count():
+    # Enough points for many parallel chunks; one bad value placed late, so a parallel
+    # search has to report the first one, not whichever a thread finds.
+    from shrs import _core
+
+    rng = np.random.default_rng(5)
+    points = rng.normal(size=(50_000, 3)) + [3.0, -1.0, 0.5]
+    results = {}
+    try:
+        for threads in (1, 2):
+            shrs.set_num_threads(threads)
+            centroid = np.asarray(_core.vertex_centroid(points))
+            r, theta, phi = _core.spherical_coordinates(points, centroid)
+            results[threads] = (centroid, r, theta, phi)
+            bad = points.copy()
+            bad[[41_000, 45_000]] = np.nan
+            with pytest.raises(shrs.MeshError, match="41000"):
+                _core.vertex_centroid(bad)
+    finally:
+        shrs.set_num_threads(0)
+    centroid, r, theta, phi = results[1]
+    np.testing.assert_allclose(centroid, points.mean(axis=0), rtol=0, atol=1e-14 * np.abs(points).max())
+    rel = points - centroid
+    np.testing.assert_allclose(r, np.linalg.norm(rel, axis=1), rtol=1e-15)
+    np.testing.assert_allclose(theta, np.arccos(rel[:, 2] / np.linalg.norm(rel, axis=1)), atol=1e-12)
+    np.testing.assert_allclose(phi, np.arctan2(rel[:, 1], rel[:, 0]), atol=1e-15)
+    for a, b in zip(results[1], results[2]):
+        np.testing.assert_array_equal(a, b)

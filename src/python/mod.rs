@@ -45,9 +45,10 @@ pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
 pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
     let outcome = py.detach(|| {
         let interrupt = || Python::attach(|py| py.check_signals().is_err());
-        // Inside the shrs pool, so `set_num_threads` bounds every call, not only the
-        // kernels that install it themselves.
-        std::panic::catch_unwind(AssertUnwindSafe(|| crate::parallel::install(|| work(&interrupt))))
+        // On this thread, not inside the pool: Python runs signal handlers only on the
+        // main thread, so `interrupt` polled from a pool worker would never see Ctrl-C.
+        // The kernels enter the pool themselves (`parallel::install`).
+        std::panic::catch_unwind(AssertUnwindSafe(|| work(&interrupt)))
     });
     match outcome {
         Ok(result) => result.map_err(to_pyerr),
