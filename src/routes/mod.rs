@@ -141,9 +141,11 @@ mod cost {
     /// Seconds per Legendre step of the kernel matrix (vectorised across columns).
     pub const KERNEL_STEP: f64 = 0.3e-9;
     /// Seconds per `(lmax + 1)³` of one CG iteration per component (the operator's two
-    /// half-table GEMMs and ring FFTs, and the preconditioner): 1.2 ms at lmax 60 and
-    /// 5.5 ms at lmax 100 on 2 threads, measured.
-    pub const CG_ITERATION: f64 = 1.0e-8;
+    /// half-table GEMMs and ring FFTs, and the preconditioner), one thread's worth:
+    /// 0.55 ms at lmax 60 (163,842 points) and 2.4 ms at lmax 100 (the bunny, 155
+    /// iterations in 0.38 s) on 2 threads, measured quiet. The earlier 1e-8, measured
+    /// under load, sent the bunny at lmax 100 to the kernel form, which took 0.80 s.
+    pub const CG_ITERATION: f64 = 5.0e-9;
     /// Iterations the dispatcher assumes: 10–30 on jittered icospheres, 150–170 on the
     /// mannequin and bunny meshes, measured (ν = 5e-5).
     pub const CG_ITERATIONS: f64 = 150.0;
@@ -480,6 +482,8 @@ mod tests {
         };
         assert_eq!(choose(1000, &options, 1), Route::KernelForm);
         assert_eq!(choose(160_000, &options, 1), Route::ConjugateGradient);
+        // The paper's size at lmax 100 (the bunny): CG measured 0.38 s, the kernel 0.80 s.
+        assert_eq!(choose(3485, &FitOptions { lmax: 100, ..options }, 1), Route::ConjugateGradient);
         let unregularised = FitOptions { nu: 0.0, ..options };
         assert_ne!(choose(1000, &unregularised, 1), Route::KernelForm);
         assert_eq!(choose(160_000, &unregularised, 1), Route::ConjugateGradient);
