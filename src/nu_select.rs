@@ -750,15 +750,7 @@ pub fn fit_auto(
 mod tests {
     use super::*;
 
-    fn directions(n: usize) -> (Vec<f64>, Vec<f64>) {
-        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-        (0..n)
-            .map(|i| {
-                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
-                (z.acos(), (golden * i as f64).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
-            })
-            .unzip()
-    }
+    use crate::routes::test_support::fibonacci as directions;
 
     /// The spectral scores must equal those of direct solves at the same ν.
     #[test]

@@ -306,11 +306,7 @@ mod tests {
             nu: 1e-3,
             regulariser: Regulariser::LaplaceBeltrami,
         };
-        let want = NormalEquations::assemble(&samples, lmax, &fit::never)
-            .unwrap()
-            .solve(&options)
-            .unwrap()
-            .coefficients;
+        let want = primal(&samples, &options);
         let got = solve(&samples, &options, &fit::never).unwrap().coefficients;
         assert!(relative_difference(&got, &want) < 1e-9);
     }

@@ -370,6 +370,17 @@ pub(crate) fn condition_estimate(factor: &Mat<f64>) -> f64 {
 
 #[cfg(test)]
 pub(crate) mod test_support {
+    /// Fibonacci directions: evenly spread, the same every run.
+    pub fn fibonacci(n: usize) -> (Vec<f64>, Vec<f64>) {
+        let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
+        (0..n)
+            .map(|i| {
+                let z = 1.0 - 2.0 * (i as f64 + 0.5) / n as f64;
+                (z.acos(), (golden * i as f64).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI)
+            })
+            .unzip()
+    }
+
     /// Jittered Fibonacci directions: irregular, but covering the sphere.
     pub fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
@@ -405,6 +416,15 @@ pub(crate) mod test_support {
                     + 0.01 * (19.0 * p).sin() * t.sin()
             })
             .collect()
+    }
+
+    /// The primal normal-equations solution, the reference every route is checked against.
+    pub fn primal(samples: &crate::fit::Samples<'_>, options: &crate::fit::FitOptions) -> Vec<f64> {
+        crate::fit::NormalEquations::assemble(samples, options.lmax, &crate::fit::never)
+            .unwrap()
+            .solve(options)
+            .unwrap()
+            .coefficients
     }
 
     /// Relative max-norm difference.

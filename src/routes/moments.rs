@@ -81,12 +81,58 @@ pub fn assemble(
 }
 
 /// One Gauss–Legendre ring: the Fourier coefficients of μ and the basis columns.
-struct Ring {
+pub(super) struct Ring {
     /// `μ(θ_r, φ) = Σ_M alpha[M] cos Mφ + beta[M] sin Mφ`, M = 0..=2·lmax.
-    alpha: Vec<f64>,
-    beta: Vec<f64>,
-    /// `P̄_lm(cos θ_r)` for m ≤ l ≤ lmax, order-major.
-    columns: Vec<f64>,
+    pub alpha: Vec<f64>,
+    pub beta: Vec<f64>,
+    /// `P̄_lm(cos θ_r)` for m ≤ l ≤ lmax, order-major (order m's run starts at
+    /// `Σ_{m' < m} (lmax + 1 − m')`); empty where the caller did not ask for them.
+    pub columns: Vec<f64>,
+}
+
+/// The density `μ = Σ_J s_J Y_J` of moments `s` (degree `2·lmax`, j-ordered) on rings at
+/// `cos θ = nodes[r]`: its Fourier coefficients on each ring and, where `keep_columns(r)`,
+/// the basis columns up to `lmax`, from one Legendre sweep at degree `2·lmax` per ring.
+/// Both quadrature routes (the dense Gram matrix here, the CG operator) start from it.
+pub(super) fn mu_rings(moments: &[f64], lmax: usize, nodes: &[f64], keep_columns: impl Fn(usize) -> bool + Sync) -> Vec<Ring> {
+    let top = 2 * lmax;
+    debug_assert_eq!(moments.len(), sh::num_coefficients(top));
+    let legendre = Legendre::new(top);
+    let table_len = (0..=lmax).map(|m| lmax + 1 - m).sum();
+    parallel::install(|| {
+        nodes
+            .par_iter()
+            .enumerate()
+            .map_init(
+                || vec![0.0; top + 1],
+                |scratch, (r, &x)| {
+                    let keep = keep_columns(r);
+                    let mut ring = Ring {
+                        alpha: vec![0.0; top + 1],
+                        beta: vec![0.0; top + 1],
+                        columns: Vec::with_capacity(if keep { table_len } else { 0 }),
+                    };
+                    legendre.for_each_column(x.clamp(-1.0, 1.0).acos(), scratch, |m, column| {
+                        let norm = if m == 0 { 1.0 } else { SQRT_2 };
+                        let (mut a, mut b) = (0.0, 0.0);
+                        for (i, &p) in column.iter().enumerate() {
+                            let centre = (m + i) * (m + i) + m + i;
+                            a += moments[centre + m] * p;
+                            if m > 0 {
+                                b += moments[centre - m] * p;
+                            }
+                        }
+                        ring.alpha[m] = norm * a;
+                        ring.beta[m] = norm * b;
+                        if keep && m <= lmax {
+                            ring.columns.extend_from_slice(&column[..lmax + 1 - m]);
+                        }
+                    });
+                    ring
+                },
+            )
+            .collect()
+    })
 }
 
 /// A raw pointer to the Gram matrix for disjoint parallel writes.
@@ -116,48 +162,13 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
     debug_assert_eq!(moments.len(), sh::num_coefficients(top));
     let count = 2 * lmax + 1;
     let (nodes, ring_weights) = gauss_legendre(count);
-    let legendre = Legendre::new(top);
     let mut column_offsets = Vec::with_capacity(lmax + 2);
     let mut next = 0;
     for m in 0..=lmax {
         column_offsets.push(next);
         next += lmax + 1 - m;
     }
-    let table_len = next;
-    let rings: Vec<Ring> = parallel::install(|| {
-        nodes
-            .par_iter()
-            .map_init(
-                || vec![0.0; top + 1],
-                |scratch, &x| {
-                    let mut ring = Ring {
-                        alpha: vec![0.0; top + 1],
-                        beta: vec![0.0; top + 1],
-                        columns: vec![0.0; table_len],
-                    };
-                    legendre.for_each_column(x.clamp(-1.0, 1.0).acos(), scratch, |m, column| {
-                        let norm = if m == 0 { 1.0 } else { SQRT_2 };
-                        let (mut a, mut b) = (0.0, 0.0);
-                        for (i, &p) in column.iter().enumerate() {
-                            let centre = (m + i) * (m + i) + m + i;
-                            a += moments[centre + m] * p;
-                            if m > 0 {
-                                b += moments[centre - m] * p;
-                            }
-                        }
-                        ring.alpha[m] = norm * a;
-                        ring.beta[m] = norm * b;
-                        if m <= lmax {
-                            let len = lmax + 1 - m;
-                            ring.columns[column_offsets[m]..column_offsets[m] + len]
-                                .copy_from_slice(&column[..len]);
-                        }
-                    });
-                    ring
-                },
-            )
-            .collect()
-    });
+    let rings = mu_rings(moments, lmax, &nodes, |_| true);
     // P^m: (lmax + 1 − m) × rings.
     let tables: Vec<Mat<f64>> = (0..=lmax)
         .map(|m| {
@@ -376,11 +387,7 @@ mod tests {
             nu: 1e-4,
             regulariser: Regulariser::LaplaceBeltrami,
         };
-        let want = NormalEquations::assemble(&samples, lmax, &fit::never)
-            .unwrap()
-            .solve(&options)
-            .unwrap()
-            .coefficients;
+        let want = primal(&samples, &options);
         let got = assemble(&samples, lmax, &fit::never)
             .unwrap()
             .solve(&options)

@@ -42,7 +42,7 @@ use crate::error::{Result, ShrsError};
 use crate::fit::{FitOptions, Interrupt, IterativeInfo, NormalEquations, Samples, Solution};
 use crate::memory;
 use crate::parallel;
-use crate::sh::{self, Legendre};
+use crate::sh;
 
 /// The relative error (in the preconditioner's norm) that convergence certifies: ten times
 /// below the 1e-9 every exact route promises, as a margin for the condition estimate.
@@ -156,49 +156,15 @@ impl GramOperator {
         let half = rings / 2;
         let nphi = phi_points(lmax);
         let (nodes, weights) = gauss_legendre(rings);
-        let legendre = Legendre::new(top);
         let mut planner = FftPlanner::<f64>::new();
         let forward = planner.plan_fft_forward(nphi);
         let inverse = planner.plan_fft_inverse(nphi);
 
-        struct Ring {
-            alpha: Vec<f64>,
-            beta: Vec<f64>,
-            /// Order-major `P̄_lm` for l ≤ lmax (northern rings only).
-            columns: Vec<f64>,
+        // Basis columns are needed on the northern rings only (the southern follow by parity).
+        let mut per_ring = super::moments::mu_rings(moments, lmax, &nodes, |r| r < half);
+        for (ring, &weight) in per_ring.iter_mut().zip(&weights) {
+            ring.alpha.iter_mut().chain(ring.beta.iter_mut()).for_each(|v| *v *= weight);
         }
-        let table_len = sh::num_coefficients(lmax).div_ceil(2) + lmax + 1;
-        let per_ring: Vec<Ring> = parallel::install(|| {
-            (0..rings)
-                .into_par_iter()
-                .map_init(
-                    || vec![0.0; top + 1],
-                    |scratch, r| {
-                        let mut ring = Ring { alpha: vec![0.0; top + 1], beta: vec![0.0; top + 1], columns: Vec::new() };
-                        if r < half {
-                            ring.columns.reserve(table_len);
-                        }
-                        legendre.for_each_column(nodes[r].clamp(-1.0, 1.0).acos(), scratch, |m, column| {
-                            let norm = if m == 0 { 1.0 } else { SQRT_2 };
-                            let (mut a, mut b) = (0.0, 0.0);
-                            for (i, &p) in column.iter().enumerate() {
-                                let centre = (m + i) * (m + i) + m + i;
-                                a += moments[centre + m] * p;
-                                if m > 0 {
-                                    b += moments[centre - m] * p;
-                                }
-                            }
-                            ring.alpha[m] = norm * a * weights[r];
-                            ring.beta[m] = norm * b * weights[r];
-                            if r < half && m <= lmax {
-                                ring.columns.extend_from_slice(&column[..lmax + 1 - m]);
-                            }
-                        });
-                        ring
-                    },
-                )
-                .collect()
-        });
         let mut offsets = Vec::with_capacity(lmax + 1);
         let mut next = 0;
         for m in 0..=lmax {
@@ -1032,10 +998,6 @@ mod tests {
         assert!((kappa - 50.0).abs() < 1e-6, "{kappa}");
     }
 
-    fn reference(samples: &Samples<'_>, options: &FitOptions) -> Vec<f64> {
-        NormalEquations::assemble(samples, options.lmax, &fit::never).unwrap().solve(options).unwrap().coefficients
-    }
-
     #[test]
     fn cg_matches_the_primal_solution_for_every_regulariser_weights_and_components() {
         let lmax = 14;
@@ -1056,7 +1018,7 @@ mod tests {
                         let settings = Settings { fallback: false, preconditioner, ..Settings::default() };
                         let got = solve(&samples, &options, &settings, &fit::never).unwrap();
                         let info = got.iterative.clone().unwrap();
-                        let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+                        let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
                         assert!(
                             diff < 1e-9,
                             "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})"
@@ -1080,7 +1042,7 @@ mod tests {
         let samples = Samples::radial(&theta, &phi, &radii);
         let options = FitOptions { lmax, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
         let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
-        let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+        let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
         assert!(diff < 1e-9, "{diff} {:?}", got.iterative);
         assert!(got.iterative.unwrap().iterations > 1);
     }
@@ -1096,7 +1058,7 @@ mod tests {
             let options = FitOptions { lmax, nu, regulariser };
             let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
             let info = got.iterative.clone().unwrap();
-            let diff = relative_difference(&got.coefficients, &reference(&samples, &options));
+            let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
             assert!(diff < 1e-9, "{regulariser:?}: {diff} {info:?}");
             assert!(info.iterations > 1 && info.preconditioner == "low-degree-dense", "{info:?}");
         }
@@ -1119,7 +1081,7 @@ mod tests {
         let info = got.iterative.clone().unwrap();
         assert_eq!(info.iterations, 2);
         assert!(info.fallback.unwrap().contains("cap"));
-        assert!(relative_difference(&got.coefficients, &reference(&samples, &options)) < 1e-9);
+        assert!(relative_difference(&got.coefficients, &primal(&samples, &options)) < 1e-9);
     }
 
     #[test]
@@ -1136,7 +1098,7 @@ mod tests {
         let reason = info.fallback.clone().expect("CG cannot certify this system");
         assert!(info.iterations < DEFAULT_MAX_ITERATIONS / 4, "{info:?}");
         assert!(reason.contains("rate since iteration") || reason.contains("condition estimate"), "{reason}");
-        let direct = reference(&samples, &options);
+        let direct = primal(&samples, &options);
         assert!(relative_difference(&got.coefficients, &direct) < 1e-6, "{}", relative_difference(&got.coefficients, &direct));
     }
 
