@@ -80,17 +80,6 @@ impl<T> SharedSlice<T> {
     }
 }
 
-/// `data` cut into the consecutive pieces `bounds[i]..bounds[i + 1]`.
-fn split_at_bounds<'a, T>(mut data: &'a mut [T], bounds: &[usize]) -> Vec<&'a mut [T]> {
-    let mut pieces = Vec::with_capacity(bounds.len().saturating_sub(1));
-    for pair in bounds.windows(2) {
-        let (piece, rest) = std::mem::take(&mut data).split_at_mut(pair[1] - pair[0]);
-        pieces.push(piece);
-        data = rest;
-    }
-    pieces
-}
-
 /// The smallest even `n ≥ at_least` whose only prime factors are 2, 3, 5 and 7 (fast
 /// FFT lengths).
 fn smooth_length(at_least: usize) -> usize {
@@ -195,41 +184,41 @@ impl Nufft {
         // Counting sort by tiles of 8 rows × 32 columns, so neighbouring points share
         // cache lines of the grid. Parallel and stable: each contiguous part of the input
         // counts its own tiles, and writes its points after those of earlier parts.
-        let parts = (4 * rayon::current_num_threads()).min(n.div_ceil(CHUNK)).max(1);
-        let bounds: Vec<usize> = (0..=parts).map(|p| p * n / parts).collect();
-        let histograms: Vec<Vec<usize>> = (0..parts)
-            .into_par_iter()
+        let part_len = n.div_ceil(4 * rayon::current_num_threads()).max(CHUNK);
+        let histograms: Vec<Vec<usize>> = mapped
+            .par_chunks(part_len)
             .map(|part| {
                 let mut counts = vec![0usize; tiles];
-                for &(_, _, tile) in &mapped[bounds[part]..bounds[part + 1]] {
+                for &(_, _, tile) in part {
                     counts[tile as usize] += 1;
                 }
                 counts
             })
             .collect();
-        let mut starts = vec![vec![0usize; tiles]; parts];
+        let mut starts = vec![vec![0usize; tiles]; histograms.len()];
         let mut next = 0;
         for tile in 0..tiles {
-            for part in 0..parts {
+            for (part, counts) in histograms.iter().enumerate() {
                 starts[part][tile] = next;
-                next += histograms[part][tile];
+                next += counts[tile];
             }
         }
         let mut order = vec![0usize; n];
         let mut rank = vec![0usize; n];
         let order_out = SharedSlice(order.as_mut_ptr());
-        let rank_parts: Vec<&mut [usize]> = split_at_bounds(&mut rank, &bounds);
-        rank_parts.into_par_iter().zip(starts.into_par_iter()).enumerate().for_each(|(part, (ranks, mut slots))| {
-            let order_out = &order_out;
-            for (offset, &(_, _, tile)) in mapped[bounds[part]..bounds[part + 1]].iter().enumerate() {
-                let slot = &mut slots[tile as usize];
-                // SAFETY: the slots of all parts and tiles are disjoint ranges of 0..n
-                // (prefix sums of the counts), so every index is written exactly once.
-                unsafe { order_out.write(*slot, bounds[part] + offset) };
-                ranks[offset] = *slot;
-                *slot += 1;
-            }
-        });
+        mapped.par_chunks(part_len).zip(rank.par_chunks_mut(part_len)).zip(starts).enumerate().for_each(
+            |(part, ((points, ranks), mut slots))| {
+                let order_out = &order_out;
+                for (offset, &(_, _, tile)) in points.iter().enumerate() {
+                    let slot = &mut slots[tile as usize];
+                    // SAFETY: the slots of all parts and tiles are disjoint ranges of 0..n
+                    // (prefix sums of the counts), so every index is written exactly once.
+                    unsafe { order_out.write(*slot, part * part_len + offset) };
+                    ranks[offset] = *slot;
+                    *slot += 1;
+                }
+            },
+        );
         // One pass for both coordinates: on half a million points the records no longer
         // fit in cache, and each pass over them in sorted order is a random read.
         let (x, y) = order.par_iter().with_min_len(CHUNK).map(|&i| (mapped[i].0, mapped[i].1)).unzip();

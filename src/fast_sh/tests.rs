@@ -6,15 +6,7 @@ use super::*;
 use crate::fit;
 use crate::routes::batch;
 
-fn random(count: usize, seed: u64) -> Vec<f64> {
-    let mut state = seed.wrapping_mul(0x9E3779B97F4A7C15).wrapping_add(1);
-    (0..count)
-        .map(|_| {
-            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-            ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-        })
-        .collect()
-}
+use crate::routes::test_support::random;
 
 /// Uniform, clustered and polar directions, exactly θ = 0 and π among them.
 fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {

@@ -229,15 +229,7 @@ impl Torus {
 mod tests {
     use super::*;
 
-    fn random(count: usize, seed: u64) -> Vec<f64> {
-        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-        (0..count)
-            .map(|_| {
-                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
-                ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
-            })
-            .collect()
-    }
+    use crate::routes::test_support::random;
 
     /// Σ g_pq e^{i(pθ + qφ)} summed directly.
     fn evaluate(modes: &[Complex64], lmax: usize, theta: f64, phi: f64) -> Complex64 {

@@ -370,6 +370,17 @@ pub(crate) fn condition_estimate(factor: &Mat<f64>) -> f64 {
 
 #[cfg(test)]
 pub(crate) mod test_support {
+    /// `count` pseudo-random values in [−1, 1), the same for every seed on every run.
+    pub fn random(count: usize, seed: u64) -> Vec<f64> {
+        let mut state = seed.wrapping_mul(0x9E3779B97F4A7C15).wrapping_add(1);
+        (0..count)
+            .map(|_| {
+                state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+                ((state >> 11) as f64 / (1u64 << 53) as f64) * 2.0 - 1.0
+            })
+            .collect()
+    }
+
     /// Fibonacci directions: evenly spread, the same every run.
     pub fn fibonacci(n: usize) -> (Vec<f64>, Vec<f64>) {
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
