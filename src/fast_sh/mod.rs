@@ -243,6 +243,21 @@ pub fn adjoint_blocks(
     }))
 }
 
+/// [`adjoint_blocks`] by whichever route is faster: one fast pass at
+/// [`DEFAULT_TOLERANCE`] when the fast route serves every block's degree, else each block
+/// by [`auto_adjoint`].
+pub fn auto_adjoint_blocks(
+    theta: &[f64],
+    phi: &[f64],
+    blocks: &[(&[f64], usize, usize)],
+    interrupt: Interrupt<'_>,
+) -> Result<Vec<Vec<f64>>> {
+    if blocks.iter().all(|&(_, _, lmax)| prefer_fast(theta.len(), lmax)) {
+        return adjoint_blocks(theta, phi, blocks, DEFAULT_TOLERANCE, interrupt);
+    }
+    blocks.iter().map(|&(values, ncomp, lmax)| auto_adjoint(theta, phi, values, ncomp, lmax, interrupt)).collect()
+}
+
 /// The torus modes `|p|, |q| ≤ lmax` out of the array for `|p|, |q| ≤ top` (row `q`).
 fn crop_modes(modes: &[rustfft::num_complex::Complex64], top: usize, lmax: usize) -> Vec<rustfft::num_complex::Complex64> {
     let (big, side, offset) = (2 * top + 1, 2 * lmax + 1, top - lmax);

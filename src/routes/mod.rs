@@ -39,8 +39,8 @@ pub use crate::fast_sh::auto_adjoint as adjoint;
 
 /// The weights' moments `Σ_i w_i Y_j` up to degree `2·lmax` (they determine `AᵀWA`) and
 /// the right-hand sides `AᵀWb` at `lmax`. When the fast route serves both degrees they
-/// come from one spreading pass ([`fast_sh::adjoint_blocks`]): the per-point work, which
-/// dominates large fits, is then paid once instead of twice.
+/// come from one spreading pass ([`fast_sh::auto_adjoint_blocks`]): the per-point work,
+/// which dominates large fits, is then paid once instead of twice.
 pub fn moments_and_rhs(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<(Vec<f64>, Vec<f64>)> {
     use rayon::prelude::*;
     let (n, ncomp) = (samples.len(), samples.ncomp);
@@ -50,15 +50,10 @@ pub fn moments_and_rhs(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<
         out.par_chunks_mut(ncomp).zip(&weights).for_each(|(v, &w)| v.iter_mut().for_each(|x| *x *= w));
         out
     });
-    if fast_sh::prefer_fast(n, 2 * lmax) && fast_sh::prefer_fast(n, lmax) {
-        let blocks = [(&weights[..], 1, 2 * lmax), (&weighted[..], ncomp, lmax)];
-        let mut both = fast_sh::adjoint_blocks(samples.theta, samples.phi, &blocks, fast_sh::DEFAULT_TOLERANCE, interrupt)?;
-        let rhs = both.pop().expect("two blocks");
-        return Ok((both.pop().expect("two blocks"), rhs));
-    }
-    let moments = adjoint(samples.theta, samples.phi, &weights, 1, 2 * lmax, interrupt)?;
-    let rhs = adjoint(samples.theta, samples.phi, &weighted, ncomp, lmax, interrupt)?;
-    Ok((moments, rhs))
+    let blocks = [(&weights[..], 1, 2 * lmax), (&weighted[..], ncomp, lmax)];
+    let mut both = fast_sh::auto_adjoint_blocks(samples.theta, samples.phi, &blocks, interrupt)?;
+    let rhs = both.pop().expect("two blocks");
+    Ok((both.pop().expect("two blocks"), rhs))
 }
 
 /// One way of solving the fit's linear system.
