@@ -17,19 +17,46 @@ pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
     Ok(())
 }
 
-/// Convert faces given as signed indices, checking each refers to an existing vertex.
-/// The error names the first bad face, whatever the thread count.
-pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32; 3]>> {
+/// Check that every face refers to an existing vertex. The error names the first bad
+/// face, whatever the thread count.
+pub fn check_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<()> {
     let bad = |vertex: i64| vertex < 0 || vertex as u64 >= n_vertices as u64;
     if let Some(face) = first_index(faces, |f| f.iter().any(|&v| bad(v))) {
         let vertex = *faces[face].iter().find(|&&v| bad(v)).expect("the face has a bad index");
         return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
     }
+    Ok(())
+}
+
+/// Convert faces given as signed indices, checked by [`check_faces`].
+pub fn validate_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<Vec<[u32; 3]>> {
+    check_faces(faces, n_vertices)?;
     Ok(install(|| faces.par_iter().with_min_len(PER_TASK).map(|f| f.map(|v| v as u32)).collect()))
 }
 
-fn corners(points: &[[f64; 3]], face: &[u32; 3]) -> [DVec3; 3] {
-    face.map(|i| DVec3::from_array(points[i as usize]))
+/// A vertex index as faces store it: `u32` inside the crate, `i64` as numpy hands them
+/// over, so a checked numpy face array can be read without converting it first.
+pub trait VertexIndex: Copy + Send + Sync + PartialEq {
+    /// The index, or `usize::MAX` for a negative one.
+    fn at(self) -> usize;
+}
+
+impl VertexIndex for u32 {
+    #[inline(always)]
+    fn at(self) -> usize {
+        self as usize
+    }
+}
+
+impl VertexIndex for i64 {
+    #[inline(always)]
+    fn at(self) -> usize {
+        usize::try_from(self).unwrap_or(usize::MAX)
+    }
+}
+
+fn corners<I: VertexIndex>(points: &[[f64; 3]], face: &[I; 3]) -> [DVec3; 3] {
+    face.map(|i| DVec3::from_array(points[i.at()]))
 }
 
 /// The mean of the vertices (the paper's centre).
@@ -116,7 +143,9 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
                 for (i, p) in part.iter().enumerate() {
                     let v = DVec3::from_array(*p) - c;
                     r[i] = v.length();
-                    theta[i] = v.x.hypot(v.y).atan2(v.z);
+                    // Not `hypot`: its overflow-safe scaling is a library call as dear as
+                    // `atan2`, and `length` above already overflows first.
+                    theta[i] = (v.x * v.x + v.y * v.y).sqrt().atan2(v.z);
                     phi[i] = v.y.atan2(v.x);
                 }
             });
@@ -157,46 +186,62 @@ pub struct RadialFolds {
 /// points towards the centre. For a consistently outward-wound star-shaped mesh this is 0.
 /// Inward-wound meshes are recognised by their signed volume and measured with the faces
 /// reversed.
-pub fn radial_folds(points: &[[f64; 3]], faces: &[[u32; 3]], centre: [f64; 3]) -> RadialFolds {
-    if faces.is_empty() {
-        return RadialFolds::default();
-    }
+pub fn radial_folds<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centre: [f64; 3]) -> RadialFolds {
+    let partials: Vec<FoldPartial> = install(|| faces.par_chunks(PER_TASK).map(|part| fold_partial(points, part, centre)).collect());
+    RadialFolds::from_partials(&partials, faces.len())
+}
+
+/// One chunk's share of [`radial_folds`]: signed volume, and (area, flipped count,
+/// flipped area) for each winding. Summed chunk by chunk in order by
+/// [`RadialFolds::from_partials`], so the result does not depend on the threads.
+pub(crate) type FoldPartial = (f64, [f64; 3], [f64; 3]);
+
+/// [`FoldPartial`] of the faces `part`, which must index into `points`.
+pub(crate) fn fold_partial<I: VertexIndex>(points: &[[f64; 3]], part: &[[I; 3]], centre: [f64; 3]) -> FoldPartial {
     let o = DVec3::from_array(centre);
-    // Per chunk: signed volume, and (area, flipped count, flipped area) for each winding;
-    // the chunks' sums are added in order, so the result does not depend on the threads.
-    let partial: Vec<(f64, [f64; 3], [f64; 3])> = install(|| faces
-        .par_chunks(PER_TASK)
-        .map(|part| {
-            let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
-            for f in part {
-                let [a, b, c] = corners(points, f);
-                let (a, b, c) = (a - o, b - o, c - o);
-                let det = a.dot(b.cross(c));
-                let area = 0.5 * (b - a).cross(c - a).length();
-                volume += det;
-                outward[0] += area;
-                if det < 0.0 {
-                    outward[1] += 1.0;
-                    outward[2] += area;
-                }
-                if det > 0.0 {
-                    inward[1] += 1.0;
-                    inward[2] += area;
-                }
-            }
-            inward[0] = outward[0];
-            (volume, outward, inward)
-        })
-        .collect());
-    let volume: f64 = partial.iter().map(|p| p.0).sum();
-    // An inward-wound mesh is measured with its faces reversed.
-    let pick = |p: &(f64, [f64; 3], [f64; 3])| if volume < 0.0 { p.2 } else { p.1 };
-    let (area, flipped, flipped_area) =
-        partial.iter().map(pick).fold((0.0, 0.0, 0.0), |(a, n, fa), q| (a + q[0], n + q[1], fa + q[2]));
-    let flipped = flipped as usize;
-    RadialFolds {
-        face_fraction: flipped as f64 / faces.len() as f64,
-        area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 },
+    let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
+    for f in part {
+        let [a, b, c] = corners(points, f);
+        let area = 0.5 * (b - a).cross(c - a).length();
+        fold_terms(a, b, c, o, area, &mut volume, &mut outward, &mut inward);
+    }
+    inward[0] = outward[0];
+    (volume, outward, inward)
+}
+
+/// Add one face (corners `a, b, c`, area `area`) to a [`FoldPartial`]'s sums.
+#[inline(always)]
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn fold_terms(a: DVec3, b: DVec3, c: DVec3, o: DVec3, area: f64, volume: &mut f64, outward: &mut [f64; 3], inward: &mut [f64; 3]) {
+    let (a, b, c) = (a - o, b - o, c - o);
+    let det = a.dot(b.cross(c));
+    *volume += det;
+    outward[0] += area;
+    if det < 0.0 {
+        outward[1] += 1.0;
+        outward[2] += area;
+    }
+    if det > 0.0 {
+        inward[1] += 1.0;
+        inward[2] += area;
+    }
+}
+
+impl RadialFolds {
+    /// The shares from the chunks' partial sums, in chunk order. An inward-wound mesh
+    /// (negative signed volume) is measured with its faces reversed.
+    pub(crate) fn from_partials(partials: &[FoldPartial], faces: usize) -> RadialFolds {
+        if faces == 0 {
+            return RadialFolds::default();
+        }
+        let volume: f64 = partials.iter().map(|p| p.0).sum();
+        let pick = |p: &FoldPartial| if volume < 0.0 { p.2 } else { p.1 };
+        let (area, flipped, flipped_area) =
+            partials.iter().map(pick).fold((0.0, 0.0, 0.0), |(a, n, fa), q| (a + q[0], n + q[1], fa + q[2]));
+        RadialFolds {
+            face_fraction: flipped / faces as f64,
+            area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 },
+        }
     }
 }
 

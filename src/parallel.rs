@@ -77,3 +77,50 @@ pub(crate) fn first_index<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync)
     })?;
     Some(chunk * PER_TASK + within)
 }
+
+/// A pointer to a slice that several threads write at provably disjoint indices.
+pub(crate) struct SharedSlice<T>(pub(crate) *mut T);
+
+// SAFETY: only used where each index is written by one thread (see the callers).
+unsafe impl<T: Send> Sync for SharedSlice<T> {}
+
+impl<T> SharedSlice<T> {
+    /// # Safety
+    /// `index` is in bounds and no other thread reads or writes it concurrently.
+    pub(crate) unsafe fn write(&self, index: usize, value: T) {
+        unsafe { self.0.add(index).write(value) }
+    }
+}
+
+/// The first half of a parallel stable counting sort: `items` in contiguous parts of
+/// `part_len`, each counting its own buckets, and for each part where its run of each
+/// bucket starts in the sorted output (bucket by bucket, earlier parts first).
+///
+/// The caller scatters each part's items to `starts[part][bucket]`, incrementing it:
+/// every output index is then written exactly once, and the order within a bucket is
+/// the input order. Call inside [`install`].
+pub(crate) fn bucket_starts<T: Sync>(
+    items: &[T],
+    part_len: usize,
+    buckets: usize,
+    bucket: impl Fn(&T) -> usize + Sync,
+) -> Vec<Vec<usize>> {
+    use rayon::prelude::*;
+    let mut starts: Vec<Vec<usize>> = items
+        .par_chunks(part_len.max(1))
+        .map(|part| {
+            let mut counts = vec![0usize; buckets];
+            part.iter().for_each(|item| counts[bucket(item)] += 1);
+            counts
+        })
+        .collect();
+    let mut next = 0;
+    for b in 0..buckets {
+        for part in starts.iter_mut() {
+            let count = part[b];
+            part[b] = next;
+            next += count;
+        }
+    }
+    starts
+}

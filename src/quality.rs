@@ -6,7 +6,8 @@
 //! once per copy by an unweighted fit, and a vertex on no face gets zero area weight.
 //! [`mesh_defects`] counts all three so callers can warn about them.
 
-use std::sync::atomic::{AtomicU32, Ordering};
+use crate::geometry::{self, RadialFolds, VertexIndex};
+use crate::parallel::{self, PER_TASK};
 
 use glam::DVec3;
 use rayon::prelude::*;
@@ -27,91 +28,152 @@ pub struct MeshDefects {
 /// `faces` must index into `points` (as returned by
 /// [`geometry::validate_faces`](crate::geometry::validate_faces)); out-of-range indices are
 /// skipped rather than trusted. With no faces, nothing counts as unreferenced.
-pub fn mesh_defects(points: &[[f64; 3]], faces: &[[u32; 3]]) -> MeshDefects {
+pub fn mesh_defects<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]]) -> MeshDefects {
+    mesh_survey(points, faces, None).0
+}
+
+/// [`mesh_defects`], and with a `centre` also [`geometry::radial_folds`] about it, from
+/// one pass over the faces: on a large mesh each pass is mostly reading every face's
+/// corners from memory, in no useful order.
+pub fn mesh_survey<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centre: Option<[f64; 3]>) -> (MeshDefects, Option<RadialFolds>) {
     let n = points.len();
-    let ((degenerate_faces, unreferenced_vertices), duplicate_vertices) = crate::parallel::install(|| rayon::join(
+    let words = n.div_ceil(64);
+    let o = DVec3::from_array(centre.unwrap_or_default());
+    let (((degenerate_faces, unreferenced_vertices), folds), duplicate_vertices) = parallel::install(|| rayon::join(
         || {
-            let mut marks = vec![0u32; n];
-            let referenced = atomic_view(&mut marks);
-            let degenerate: usize = faces
-                .par_chunks(crate::parallel::PER_TASK)
-                .map(|part| {
-                    part.iter()
-                        .filter(|f| {
-                            if f.iter().any(|&i| i as usize >= n) {
-                                return false;
+            // Each task marks the vertices its faces use in its own bitmap (n bits: in
+            // cache on half a million vertices); the bitmaps are or-ed at the end. Marks
+            // in one shared array moved its cache lines between the cores. The chunks'
+            // fold sums are kept apart and added in chunk order, so they do not depend
+            // on the threads.
+            let (referenced, mut chunks) = faces
+                .par_chunks(PER_TASK)
+                .enumerate()
+                .fold(
+                    || (vec![0u64; words], Vec::new()),
+                    |(mut marks, mut chunks), (index, part)| {
+                        let mut degenerate = 0usize;
+                        let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
+                        for f in part {
+                            let at = f.map(|i| i.at());
+                            if at.iter().any(|&i| i >= n) {
+                                continue;
                             }
-                            f.iter().for_each(|&i| referenced[i as usize].store(1, Ordering::Relaxed));
-                            let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
+                            at.iter().for_each(|&i| marks[i / 64] |= 1 << (i % 64));
+                            let [a, b, c] = at.map(|i| DVec3::from_array(points[i]));
                             let longest =
                                 (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
                             // Twice the area against the squared longest edge: scale-free, and
                             // zero for repeated corners as well as collinear ones.
                             let doubled_area = (b - a).cross(c - a).length();
-                            f[0] == f[1] || f[1] == f[2] || f[0] == f[2] || doubled_area <= 1e-12 * longest
-                        })
-                        .count()
-                })
-                .sum();
-            let unreferenced =
-                if faces.is_empty() { 0 } else { marks_unset(referenced) };
-            (degenerate, unreferenced)
+                            degenerate += usize::from(at[0] == at[1] || at[1] == at[2] || at[0] == at[2] || doubled_area <= 1e-12 * longest);
+                            if centre.is_some() {
+                                geometry::fold_terms(a, b, c, o, 0.5 * doubled_area, &mut volume, &mut outward, &mut inward);
+                            }
+                        }
+                        inward[0] = outward[0];
+                        chunks.push((index, degenerate, (volume, outward, inward)));
+                        (marks, chunks)
+                    },
+                )
+                .reduce(
+                    || (vec![0u64; words], Vec::new()),
+                    |(mut marks, mut chunks), (other_marks, other_chunks)| {
+                        marks.iter_mut().zip(&other_marks).for_each(|(a, b)| *a |= b);
+                        chunks.extend(other_chunks);
+                        (marks, chunks)
+                    },
+                );
+            chunks.sort_unstable_by_key(|chunk| chunk.0);
+            let degenerate = chunks.iter().map(|chunk| chunk.1).sum();
+            let referenced: usize = referenced.iter().map(|w| w.count_ones() as usize).sum();
+            let partials: Vec<geometry::FoldPartial> = chunks.into_iter().map(|chunk| chunk.2).collect();
+            let folds = centre.map(|_| RadialFolds::from_partials(&partials, faces.len()));
+            ((degenerate, if faces.is_empty() { 0 } else { n - referenced }), folds)
         },
         || duplicate_count(points),
     ));
-    MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }
-}
-
-/// `data` as atomics, for threads that mark or claim entries in parallel. A zeroed
-/// `vec![0u32; n]` comes from the allocator's zeroed pages, where building a vector of
-/// atomics one by one was a serial pass as long as the parallel work itself.
-fn atomic_view(data: &mut [u32]) -> &[AtomicU32] {
-    // SAFETY: AtomicU32 has the size and alignment of u32, and the exclusive borrow
-    // guarantees no other access for the view's lifetime.
-    unsafe { &*(data as *mut [u32] as *const [AtomicU32]) }
-}
-
-fn marks_unset(marks: &[AtomicU32]) -> usize {
-    marks.par_chunks(crate::parallel::PER_TASK).map(|part| part.iter().filter(|m| m.load(Ordering::Relaxed) == 0).count()).sum()
+    (MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }, folds)
 }
 
 /// Vertices whose exact position occurs earlier in `points` (−0.0 and 0.0 count as equal).
 ///
-/// `n` minus the number of distinct positions, from a lock-free open-addressing set of the
-/// positions' bit patterns filled by all threads: `O(n)`, where a sort of the points was
-/// the largest per-vertex cost of a fit on half a million vertices. Two equal positions
-/// racing for one slot are still counted once: the loser finds the winner's key there.
+/// `n` minus the number of distinct positions. The positions' bit patterns are hashed,
+/// partitioned by the hash's top bits into buckets small enough for a core's cache (a
+/// stable counting sort, [`parallel::bucket_starts`]), and each bucket is counted by one
+/// thread in its own open-addressing set. One set shared by all threads was the slowest
+/// per-vertex pass of a large fit: its cache lines moved between the cores on nearly
+/// every insert, so a second thread gained nothing.
 fn duplicate_count(points: &[[f64; 3]]) -> usize {
+    const PER_BUCKET: usize = 4096;
     let key = |p: &[f64; 3]| p.map(|c| (c + 0.0).to_bits());
-    // Load factor 1/3 to 2/3: short probes, and a table half the size of one at 1/4 to
-    // 1/2, which matters once it no longer fits in cache (half a million points).
-    let capacity = (points.len() + points.len() / 2).next_power_of_two().max(16);
-    let mask = capacity - 1;
-    // Slot holds 1 + the index of a point with that position; 0 is empty.
-    let mut zeroed = vec![0u32; capacity];
-    let slots = atomic_view(&mut zeroed);
-    points
-        .par_iter()
-        .enumerate()
-        .with_min_len(crate::parallel::PER_TASK)
-        .filter(|&(i, p)| {
-            let bits = key(p);
-            let mixed = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15)
-                ^ bits[1].rotate_left(21).wrapping_mul(0xC2B2_AE3D_27D4_EB4F)
-                ^ bits[2].rotate_left(42).wrapping_mul(0x1656_67B1_9E37_79F9);
-            let mut slot = ((mixed ^ (mixed >> 29)) as usize) & mask;
-            loop {
-                let held = match slots[slot].compare_exchange(0, i as u32 + 1, Ordering::AcqRel, Ordering::Acquire) {
-                    Ok(_) => return false,
-                    Err(held) => held,
-                };
-                if key(&points[held as usize - 1]) == bits {
-                    return true;
+    let hash = |bits: [u64; 3]| {
+        // The 64-bit finaliser of MurmurHash3 over a multiply-xor chain: positions read
+        // from single-precision files have 29 zero low bits, so every bit must mix.
+        let mut h = bits[0].wrapping_mul(0x9E37_79B9_7F4A_7C15);
+        h = (h ^ bits[1]).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        h = (h ^ bits[2]).wrapping_mul(0x1656_67B1_9E37_79F9);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xFF51_AFD7_ED55_8CCD);
+        h ^= h >> 33;
+        h = h.wrapping_mul(0xC4CE_B9FE_1A85_EC53);
+        h ^ (h >> 33)
+    };
+    let n = points.len();
+    let bucket_bits = (n.div_ceil(PER_BUCKET).max(1).next_power_of_two().trailing_zeros()).max(1);
+    let bucket = |h: u64| (h >> (64 - bucket_bits)) as usize;
+    let part_len = PER_TASK.max(n.div_ceil(4 * rayon::current_num_threads()));
+    let mut starts = parallel::bucket_starts(points, part_len, 1 << bucket_bits, |p| bucket(hash(key(p))));
+    let bounds: Vec<usize> = starts.first().map(|first| first.clone()).unwrap_or_default().into_iter().chain([n]).collect();
+    // (hash, index) per point in bucket order: the positions themselves are read again
+    // only for equal hashes, i.e. for the duplicates.
+    let mut sorted: Vec<(u64, u32)> = Vec::with_capacity(n);
+    let out = parallel::SharedSlice(sorted.as_mut_ptr());
+    points.par_chunks(part_len).zip(starts.par_iter_mut()).enumerate().for_each(|(part_index, (part, slots))| {
+        let out = &out;
+        for (offset, p) in part.iter().enumerate() {
+            let h = hash(key(p));
+            let slot = &mut slots[bucket(h)];
+            // SAFETY: the slots are disjoint ranges of 0..n (bucket_starts), so every
+            // index below n is written exactly once, by one thread.
+            unsafe { out.write(*slot, (h, (part_index * part_len + offset) as u32)) };
+            *slot += 1;
+        }
+    });
+    // SAFETY: all n entries were written above.
+    unsafe { sorted.set_len(n) };
+    bounds
+        .par_windows(2)
+        .map_init(Vec::new, |table: &mut Vec<u32>, range| {
+            let entries = &sorted[range[0]..range[1]];
+            // Load factor 1/3 to 2/3; a slot holds 1 + an entry's index, 0 is empty.
+            let capacity = (entries.len() + entries.len() / 2).next_power_of_two().max(16);
+            let mask = capacity - 1;
+            table.clear();
+            table.resize(capacity, 0);
+            let mut repeats = 0;
+            for (i, &(h, index)) in entries.iter().enumerate() {
+                let mut slot = h as usize & mask;
+                loop {
+                    match table[slot] {
+                        0 => {
+                            table[slot] = i as u32 + 1;
+                            break;
+                        }
+                        held => {
+                            let (held_hash, held_index) = entries[held as usize - 1];
+                            if held_hash == h && key(&points[held_index as usize]) == key(&points[index as usize]) {
+                                repeats += 1;
+                                break;
+                            }
+                            slot = (slot + 1) & mask;
+                        }
+                    }
                 }
-                slot = (slot + 1) & mask;
             }
+            repeats
         })
-        .count()
+        .sum()
 }
 
 #[cfg(test)]
@@ -122,11 +184,14 @@ mod tests {
     fn counts_each_defect() {
         let p = [[0., 0., 0.], [1., 0., 0.], [0., 1., 0.], [2., 0., 0.], [1., 0., 0.], [-0., 0., 0.], [5., 5., 5.]];
         // a good face, a repeated corner, a collinear one; vertex 6 is on no face
-        let f = [[0, 1, 2], [0, 0, 1], [0, 1, 3], [4, 5, 2]];
+        let f: [[u32; 3]; 4] = [[0, 1, 2], [0, 0, 1], [0, 1, 3], [4, 5, 2]];
         let d = mesh_defects(&p, &f);
+        // numpy's signed indices, negative ones skipped like out-of-range ones
+        assert_eq!(mesh_defects(&p, &f.map(|f| f.map(i64::from))), d);
+        assert_eq!(mesh_defects(&p, &[[0i64, -1, 2]]).degenerate_faces, 0);
         assert_eq!(d, MeshDefects { degenerate_faces: 2, duplicate_vertices: 2, unreferenced_vertices: 1 });
-        assert_eq!(mesh_defects(&p, &[]).unreferenced_vertices, 0);
-        assert_eq!(mesh_defects(&p, &[[0, 1, 99]]).degenerate_faces, 0);
+        assert_eq!(mesh_defects::<u32>(&p, &[]).unreferenced_vertices, 0);
+        assert_eq!(mesh_defects(&p, &[[0u32, 1, 99]]).degenerate_faces, 0);
     }
 
     #[test]

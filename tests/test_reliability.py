@@ -202,6 +202,51 @@ def _flipped_area_fraction(vertices, faces, centre):
     return area[sign * det < 0].sum() / area.sum()
 
 
+def _numpy_defects(vertices, faces):
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    longest = np.max([np.sum((b - a) ** 2, 1), np.sum((c - b) ** 2, 1), np.sum((a - c) ** 2, 1)], axis=0)
+    doubled = np.linalg.norm(np.cross(b - a, c - a), axis=1)
+    repeated = (faces[:, 0] == faces[:, 1]) | (faces[:, 1] == faces[:, 2]) | (faces[:, 0] == faces[:, 2])
+    degenerate = int(np.sum(repeated | (doubled <= 1e-12 * longest)))
+    duplicate = len(vertices) - len(np.unique(vertices + 0.0, axis=0))
+    unreferenced = len(vertices) - len(np.unique(faces))
+    return degenerate, duplicate, unreferenced
+
+
+def test_one_face_pass_counts_defects_and_folds_as_numpy_does_on_any_thread_count():
+    # 20,480 faces (several parallel chunks), coordinates rounded to single precision
+    # (their low mantissa bits are zero, which a weak hash of the positions would
+    # crowd), jittered by about an edge length so some faces fold, with duplicates,
+    # degenerate faces and unreferenced vertices added.
+    sphere = trimesh.creation.icosphere(5)
+    rng = np.random.default_rng(7)
+    vertices = sphere.vertices + rng.normal(scale=0.02, size=sphere.vertices.shape)
+    vertices = np.vstack([vertices, vertices[rng.integers(0, len(vertices), 300)], rng.normal(size=(5, 3))])
+    vertices = vertices.astype(np.float32).astype(np.float64)
+    faces = np.vstack([sphere.faces, [[0, 0, 1], [2, 3, 3]], sphere.faces[:40] + 0]).astype(np.int64)
+    faces[-40:, 2] = faces[-40:, 1]
+    centre = vertices[: len(sphere.vertices)].mean(axis=0)
+    expected = _numpy_defects(vertices, faces)
+    assert expected[0] == 42 and expected[1] >= 250 and expected[2] >= 300
+    folds = _flipped_area_fraction(vertices, faces, centre)
+    assert folds > 0.001
+    before = _core.get_num_threads()
+    try:
+        results = []
+        for threads in (1, 2):
+            shrs.set_num_threads(threads)
+            survey = _core.mesh_survey(vertices, faces, centre)
+            assert survey[:3] == expected
+            assert survey[4] == pytest.approx(folds, rel=1e-12)
+            # Bit for bit the separate passes.
+            assert survey[3:] == _core.radial_folds(vertices, faces, centre)
+            assert survey[:3] == _core.mesh_defects(vertices, faces)
+            results.append(survey)
+        assert results[0] == results[1]
+    finally:
+        shrs.set_num_threads(before)
+
+
 def test_a_mesh_far_from_star_shaped_warns_with_the_measured_fraction():
     path = shared_mesh("common3d__spot.obj")
     mesh = shrs.load(path)

@@ -20,7 +20,7 @@ __all__ = [
     "MAX_LMAX", "MAX_ICOSPHERE_SUBDIVISIONS", "real_sh", "synthesize", "adjoint", "fit_directions", "sweep",
     "spherical_coordinates", "validate_mesh", "vertex_areas", "vertex_centroid", "area_centroid", "radial_folds", "icosphere",
     "uv_sphere", "radial_surface", "check_memory", "memory_budget", "fit_bytes", "set_num_threads",
-    "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects",
+    "get_num_threads", "_panic_for_test", "ray_coverage", "mesh_defects", "mesh_survey",
     "spherical_map", "area_distortion", "flipped_faces", "locate_on_sphere",
     "fit_auto_nu", "closest_points", "ray_crossings",
 ]
@@ -90,6 +90,8 @@ def ray_coverage(
 ) -> Tuple[_I1, _F2]: ...
 # (degenerate faces, duplicate vertices, unreferenced vertices).
 def mesh_defects(vertices: _F2, faces: _I2) -> Tuple[int, int, int]: ...
+# mesh_defects and radial_folds about centre from one pass over the faces.
+def mesh_survey(vertices: _F2, faces: _I2, centre: _Point) -> Tuple[int, int, int, float, float]: ...
 def check_memory(what: str, requested: int) -> None: ...
 def memory_budget() -> Tuple[int, str]: ...
 def fit_bytes(

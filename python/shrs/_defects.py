@@ -16,7 +16,7 @@ from .errors import MeshQualityWarning
 
 
 def warn_mesh_defects(vertices: np.ndarray, faces: Optional[np.ndarray], weights_kind: str,
-                      stacklevel: int = 4) -> tuple:
+                      stacklevel: int = 3) -> tuple:
     """Warn about degenerate faces, duplicate and unreferenced vertices.
 
     Parameters
@@ -33,7 +33,24 @@ def warn_mesh_defects(vertices: np.ndarray, faces: Optional[np.ndarray], weights
         (degenerate faces, duplicate vertices, unreferenced vertices).
     """
     face_array = faces if faces is not None else np.zeros((0, 3), dtype=np.int64)
-    degenerate, duplicate, unreferenced = _core.mesh_defects(vertices, face_array)
+    counts = tuple(_core.mesh_defects(vertices, face_array))
+    warn_defect_counts(counts, weights_kind, stacklevel + 1)
+    return counts
+
+
+def warn_defect_counts(counts: tuple, weights_kind: str, stacklevel: int) -> None:
+    """Warn about defects counted by ``_core.mesh_defects`` or ``_core.mesh_survey``.
+
+    Parameters
+    ----------
+    counts : tuple of int
+        (degenerate faces, duplicate vertices, unreferenced vertices).
+    weights_kind : str
+        As for :func:`warn_mesh_defects`.
+    stacklevel : int
+        Passed to :func:`warnings.warn`.
+    """
+    degenerate, duplicate, unreferenced = counts
     problems = []
     if degenerate:
         problems.append(
@@ -50,4 +67,3 @@ def warn_mesh_defects(vertices: np.ndarray, faces: Optional[np.ndarray], weights
         problems.append(f"{unreferenced} vertex/vertices belong to no face and {effect}")
     if problems:
         warnings.warn("mesh quality: " + "; ".join(problems), MeshQualityWarning, stacklevel=stacklevel)
-    return degenerate, duplicate, unreferenced

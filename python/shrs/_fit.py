@@ -14,7 +14,7 @@ import numpy as np
 
 from . import _core
 from ._io import PathLike, atomic_path, load
-from ._defects import warn_mesh_defects
+from ._defects import warn_defect_counts, warn_mesh_defects
 from .errors import (
     MeshError,
     NotStarShapedError,
@@ -691,7 +691,10 @@ def fit(
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
     vertices, faces, source_mesh = _mesh_arrays(mesh)
     point_weights, weights_kind = _weights(weights, vertices, faces)
-    warn_mesh_defects(vertices, faces, weights_kind)
+    # A radial fit of a mesh counts its defects and folds in one pass, below.
+    defects_warned = method != "radial" or faces is None
+    if defects_warned:
+        warn_mesh_defects(vertices, faces, weights_kind)
     if method != "radial":
         from ._spherical_map import choose_method
 
@@ -711,7 +714,11 @@ def fit(
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
     fold_fraction, fold_area, multi_crossing = (float("nan"), float("nan"), float("nan"))
     if faces is not None:
-        fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
+        if defects_warned:
+            fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
+        else:
+            *counts, fold_fraction, fold_area = _core.mesh_survey(vertices, faces, centre_point)
+            warn_defect_counts(tuple(counts), weights_kind, stacklevel=3)
         if star_check != "ignore":
             from ._quality import _star_arrays
 

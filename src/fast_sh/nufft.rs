@@ -20,6 +20,7 @@ use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
 use super::kernel::Kernel;
+use crate::parallel::{bucket_starts, SharedSlice};
 
 /// Points per parallel work item of the gather.
 const CHUNK: usize = 2048;
@@ -63,20 +64,6 @@ impl Points {
     /// Whether there are none.
     pub fn is_empty(&self) -> bool {
         self.order.is_empty()
-    }
-}
-
-/// A pointer to a slice that several threads write at provably disjoint indices.
-struct SharedSlice<T>(*mut T);
-
-// SAFETY: only used where each index is written by one thread (see the callers).
-unsafe impl<T: Send> Sync for SharedSlice<T> {}
-
-impl<T> SharedSlice<T> {
-    /// # Safety
-    /// `index` is in bounds and no other thread reads or writes it concurrently.
-    unsafe fn write(&self, index: usize, value: T) {
-        unsafe { self.0.add(index).write(value) }
     }
 }
 
@@ -185,24 +172,7 @@ impl Nufft {
         // cache lines of the grid. Parallel and stable: each contiguous part of the input
         // counts its own tiles, and writes its points after those of earlier parts.
         let part_len = n.div_ceil(4 * rayon::current_num_threads()).max(CHUNK);
-        let histograms: Vec<Vec<usize>> = mapped
-            .par_chunks(part_len)
-            .map(|part| {
-                let mut counts = vec![0usize; tiles];
-                for &(_, _, tile) in part {
-                    counts[tile as usize] += 1;
-                }
-                counts
-            })
-            .collect();
-        let mut starts = vec![vec![0usize; tiles]; histograms.len()];
-        let mut next = 0;
-        for tile in 0..tiles {
-            for (part, counts) in histograms.iter().enumerate() {
-                starts[part][tile] = next;
-                next += counts[tile];
-            }
-        }
+        let starts = bucket_starts(&mapped, part_len, tiles, |&(_, _, tile)| tile as usize);
         let mut order = vec![0usize; n];
         let mut rank = vec![0usize; n];
         let order_out = SharedSlice(order.as_mut_ptr());

@@ -258,8 +258,16 @@ fn validate_mesh<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, fac
     let f = rows::<3, i64>(&faces, "faces")?;
     run(py, |_| {
         geometry::validate_points(v, "mesh")?;
-        geometry::validate_faces(f, v.len()).map(|_| ())
+        geometry::check_faces(f, v.len())
     })
+}
+
+/// `faces` as they are, once checked against `vertices`: for the passes that read numpy's
+/// `i64` indices directly rather than convert a large face array first.
+pub(crate) fn checked_in_place<'a>(vertices: &[[f64; 3]], faces: &'a [[i64; 3]]) -> crate::Result<&'a [[i64; 3]]> {
+    geometry::validate_points(vertices, "mesh")?;
+    geometry::check_faces(faces, vertices.len())?;
+    Ok(faces)
 }
 
 pub(crate) fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate::Result<Vec<[u32; 3]>> {
@@ -301,7 +309,7 @@ fn radial_folds<'py>(
     centre: [f64; 3],
 ) -> PyResult<(f64, f64)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let folds = run(py, |_| Ok(geometry::radial_folds(v, &checked_faces(v, f)?, centre)))?;
+    let folds = run(py, |_| Ok(geometry::radial_folds(v, checked_in_place(v, f)?, centre)))?;
     Ok((folds.face_fraction, folds.area_fraction))
 }
 

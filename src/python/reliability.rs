@@ -6,15 +6,30 @@ use std::sync::{Mutex, Once};
 use numpy::PyReadonlyArray2;
 use pyo3::prelude::*;
 
-use super::{checked_faces, rows, run};
+use super::{checked_in_place, rows, run};
 use crate::quality;
 
 /// (degenerate faces, duplicate vertices, unreferenced vertices) of a mesh.
 #[pyfunction]
 fn mesh_defects<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<(usize, usize, usize)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let d = run(py, |_| Ok(quality::mesh_defects(v, &checked_faces(v, f)?)))?;
+    let d = run(py, |_| Ok(quality::mesh_defects(v, checked_in_place(v, f)?)))?;
     Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices))
+}
+
+/// (degenerate faces, duplicate vertices, unreferenced vertices, radial fold face
+/// fraction, radial fold area fraction about `centre`), from one pass over the faces.
+#[pyfunction]
+fn mesh_survey<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray2<'py, f64>,
+    faces: PyReadonlyArray2<'py, i64>,
+    centre: [f64; 3],
+) -> PyResult<(usize, usize, usize, f64, f64)> {
+    let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
+    let (d, folds) = run(py, |_| Ok(quality::mesh_survey(v, checked_in_place(v, f)?, Some(centre))))?;
+    let folds = folds.unwrap_or_default();
+    Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices, folds.face_fraction, folds.area_fraction))
 }
 
 /// The last panic's message and location, recorded by the hook for [`take_panic`].
@@ -55,5 +70,6 @@ pub(crate) fn take_panic() -> Option<String> {
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     install_panic_hook();
     m.add_function(wrap_pyfunction!(mesh_defects, m)?)?;
+    m.add_function(wrap_pyfunction!(mesh_survey, m)?)?;
     Ok(())
 }
