@@ -433,6 +433,11 @@ fn dense_degree(lmax: usize) -> usize {
     lmax.min(24)
 }
 
+/// `ν R_jj`, or 0 without a penalty.
+fn penalty(options: &FitOptions, j: usize) -> f64 {
+    if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 }
+}
+
 /// The preconditioner `M ≈ AᵀWA + νR`, block diagonal: dense blocks (their coefficient
 /// indices and Cholesky factors) and the exact diagonal everywhere else.
 struct Inverse {
@@ -442,47 +447,56 @@ struct Inverse {
 }
 
 impl Inverse {
-    fn build(op: &GramOperator, moments: &[f64], options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
+    /// The dense block over degrees `≤ low`, Cholesky-factored: from the moments alone, so
+    /// it can be built while the operator is ([`Inverse::build`] takes it).
+    fn low_block(moments: &[f64], low: usize, options: &FitOptions) -> Result<(Vec<usize>, Mat<f64>)> {
+        let indices: Vec<usize> = (0..sh::num_coefficients(low)).collect();
+        let mut block = super::moments::gram_from_moments(&moments[..sh::num_coefficients(2 * low)], low);
+        for &j in &indices {
+            block[(j, j)] += penalty(options, j);
+        }
+        // The largest block by far: it gets every thread the pool can spare.
+        super::cholesky_in_place(block.as_mut(), parallel::faer_par())
+            .map_err(|i| ShrsError::NotPositiveDefinite { pivot: i, degree: sh::degree(i), k: sh::num_coefficients(options.lmax) })?;
+        Ok((indices, block))
+    }
+
+    /// The preconditioner of `kind`; `low_block` is [`Inverse::low_block`] at
+    /// [`dense_degree`] for [`Preconditioner::LowDegreeDense`], `None` otherwise.
+    fn build(op: &GramOperator, low_block: Option<Result<(Vec<usize>, Mat<f64>)>>, options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
         let lmax = op.lmax;
         let k = sh::num_coefficients(lmax);
-        let penalty = |j: usize| if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 };
-        let low = (kind == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
+        let low = low_block.is_some().then(|| dense_degree(lmax));
         let not_positive = |j: usize| ShrsError::NotPositiveDefinite { pivot: j, degree: sh::degree(j), k };
-        // Task m ≤ lmax: order m's degrees above the dense block; task lmax + 1: the dense block.
-        // Each part: its indices, and a Cholesky factor (`true`) or the diagonal as one column.
-        let parts: Vec<Result<(Vec<usize>, Mat<f64>, bool)>> = parallel::install(|| {
-            (0..=lmax + 1)
+        // Task m: order m's degrees above the dense block. Each part: its indices, and a
+        // Cholesky factor (`true`) or the diagonal as one column.
+        let mut parts: Vec<Result<(Vec<usize>, Mat<f64>, bool)>> = parallel::install(|| {
+            (0..=lmax)
                 .into_par_iter()
-                .filter(|&m| if m > lmax { low.is_some() } else { low.map_or(true, |low| m.max(low + 1) <= lmax) })
+                .filter(|&m| low.map_or(true, |low| m.max(low + 1) <= lmax))
                 .map(|task| {
-                    let dense = kind == Preconditioner::OrderBlocks || task > lmax;
-                    let (indices, mut block) = if task > lmax {
-                        let low = low.unwrap_or(0);
-                        let gram = super::moments::gram_from_moments(&moments[..sh::num_coefficients(2 * low)], low);
-                        ((0..sh::num_coefficients(low)).collect::<Vec<_>>(), gram)
+                    let dense = kind == Preconditioner::OrderBlocks;
+                    let lmin = low.map_or(task, |low| task.max(low + 1));
+                    let indices = block_indices(task, lmin, lmax);
+                    let mut block = if dense {
+                        op.order_block(task, lmin)
                     } else {
-                        let lmin = low.map_or(task, |low| task.max(low + 1));
-                        let indices = block_indices(task, lmin, lmax);
-                        if dense {
-                            (indices, op.order_block(task, lmin))
-                        } else {
-                            let d = op.order_diagonal(task, lmin);
-                            (indices, Mat::from_fn(d.len(), 1, |i, _| d[i]))
-                        }
+                        let d = op.order_diagonal(task, lmin);
+                        Mat::from_fn(d.len(), 1, |i, _| d[i])
                     };
                     for (i, &j) in indices.iter().enumerate() {
-                        block[(i, if dense { i } else { 0 })] += penalty(j);
+                        block[(i, if dense { i } else { 0 })] += penalty(options, j);
                     }
                     if dense {
-                        // The low-degree block is one task and by far the largest: give it
-                        // every thread, where the per-order blocks each take one.
-                        let par = if task > lmax { parallel::faer_par() } else { Par::Seq };
-                        super::cholesky_in_place(block.as_mut(), par).map_err(|i| not_positive(indices[i]))?;
+                        super::cholesky_in_place(block.as_mut(), Par::Seq).map_err(|i| not_positive(indices[i]))?;
                     }
                     Ok((indices, block, dense))
                 })
                 .collect()
         });
+        if let Some(block) = low_block {
+            parts.push(block.map(|(indices, factor)| (indices, factor, true)));
+        }
         let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
         let mut diagonal = vec![0.0; k];
         let mut blocks = Vec::new();
@@ -648,9 +662,7 @@ fn conjugate_gradients(
     interrupt: Interrupt<'_>,
 ) -> Result<Outcome> {
     let k = sh::num_coefficients(op.lmax);
-    let penalty: Vec<f64> = (0..k)
-        .map(|j| if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 })
-        .collect();
+    let penalty: Vec<f64> = (0..k).map(|j| penalty(options, j)).collect();
     let system = |v: &[f64]| {
         let mut y = op.apply(v, ncomp);
         for (i, out) in y.iter_mut().enumerate() {
@@ -831,9 +843,14 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let op = GramOperator::new(&moments, lmax);
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
-    let outcome = Inverse::build(&op, &moments, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
+    // The dense low-degree block needs only the moments, and one thread factors most of
+    // it: built beside the operator, the other thread is not left idle.
+    let low = (settings.preconditioner == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
+    let (op, low_block) = parallel::install(|| {
+        rayon::join(|| GramOperator::new(&moments, lmax), || low.map(|low| Inverse::low_block(&moments, low, &unregularised)))
+    });
+    let outcome = Inverse::build(&op, low_block, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
         conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
     });
     let (outcome, condition_estimate) = match outcome {
