@@ -482,9 +482,19 @@ def main():
         mesh = shrs.load(MESHES / "derived__igea.ply")
         v, f = trimesh.remesh.subdivide(mesh.vertices, mesh.faces)
         fine = trimesh.Trimesh(v, f, process=False)
-        t_fine, fine_fit = median_time(lambda: shrs.fit(fine, 60, nu=5e-5, star_check="ignore"))
-        record("fit lmax 60, ν 5e-5", f"igea subdivided ({len(v):,})", "shrs", t_fine, f"solver {fine_fit.solver}")
-        target("fit lmax 60", f"igea subdivided ({len(v):,})", "≤ 2.5× the 134k time", f"{t_fine / igea['shrs']:.2f}×", t_fine / igea["shrs"] <= 2.5)
+        # The ratio's two fits are timed here, in turns, so both see the same process
+        # state: the 134k time above came before the numpy peer's 4 GB matrix, and a
+        # fit timed right after such a peer runs measurably slower.
+        coarse_times, fine_times = [], []
+        for _ in range(5):
+            coarse_times.append(median_time(lambda: shrs.fit(mesh, 60, nu=5e-5, star_check="ignore"), repeat=1)[0])
+            t, fine_fit = median_time(lambda: shrs.fit(fine, 60, nu=5e-5, star_check="ignore"), repeat=1)
+            fine_times.append(t)
+        t_coarse, t_fine = float(np.median(coarse_times)), float(np.median(fine_times))
+        record("fit lmax 60, ν 5e-5", f"igea subdivided ({len(v):,})", "shrs", t_fine,
+               f"solver {fine_fit.solver}; the 134k fit timed in turns with it: {t_coarse:.3f} s")
+        target("fit lmax 60", f"igea subdivided ({len(v):,})", "≤ 2.5× the 134k time",
+               f"{t_fine / t_coarse:.2f}× (medians of 5, in turns)", t_fine / t_coarse <= 2.5)
 
     # Threads: the same fit and evaluation on 1 and 2 threads.
     theta, phi = irregular_directions(7)
@@ -494,10 +504,13 @@ def main():
         ("fit lmax 60 ν 5e-5, 163,842", lambda: shrs_fit(points, 60, 5e-5)),
         ("evaluate lmax 100, 163,842", lambda: shrs._core.synthesize(theta, phi, np.ones(((101) ** 2, 1)), 100)),
     ]:
-        shrs.set_num_threads(1)
-        one, _ = median_time(run)
-        shrs.set_num_threads(2)
-        two, _ = median_time(run)
+        # In turns, so a change in the machine's load hits both thread counts alike.
+        times = {1: [], 2: []}
+        for _ in range(5):
+            for threads in (1, 2):
+                shrs.set_num_threads(threads)
+                times[threads].append(median_time(run, repeat=1)[0])
+        one, two = float(np.median(times[1])), float(np.median(times[2]))
         speedups[what] = one / two
         record("threads", what, "shrs 1 thread / 2 threads", two, f"1 thread {one:.3f} s; speed-up {one / two:.2f}")
         target("threads", what, "speed-up ≥ 1.7", f"{one / two:.2f}", one / two >= 1.7)

@@ -74,7 +74,9 @@ def test_pcg_matches_numpy_normal_equations(n, nu, regulariser, weighted, ncomp)
     got = result["coefficients"]
     assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
     info = result["solver_info"]
-    assert info["fallback"] == "" and info["preconditioner"] == "low-degree-dense"
+    # Clustered directions: the default preconditioner's Jacobi probe hands over to the
+    # dense low-degree block.
+    assert info["fallback"] == "" and info["preconditioner"] == "low-degree-dense after jacobi"
     assert info["iterations"] >= 2
     assert info["error_bound"] == pytest.approx(info["relative_residual"] * info["condition"])
     assert info["error_bound"] <= 1e-10 and info["condition"] >= 1.0

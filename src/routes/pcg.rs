@@ -70,7 +70,7 @@ pub struct Settings {
 
 impl Default for Settings {
     fn default() -> Self {
-        Settings { max_iterations: DEFAULT_MAX_ITERATIONS, fallback: true, preconditioner: Preconditioner::LowDegreeDense }
+        Settings { max_iterations: DEFAULT_MAX_ITERATIONS, fallback: true, preconditioner: Preconditioner::Auto }
     }
 }
 
@@ -83,7 +83,24 @@ pub enum Preconditioner {
     OrderBlocks,
     /// The exact dense matrix of the low degrees (l ≤ 24), and the exact diagonal above.
     LowDegreeDense,
+    /// [`Preconditioner::LowDegreeDense`] up to degree 24, where its block is the whole
+    /// matrix; above, Jacobi while it converges fast, else the dense block: after
+    /// [`PROBE_ITERATIONS`] Jacobi steps the residual's fall so far is projected to the
+    /// target, and beyond [`JACOBI_ENOUGH`] iterations CG goes on from where it is with
+    /// the dense block.
+    Auto,
 }
+
+/// Jacobi steps [`Preconditioner::Auto`] takes before it judges them.
+pub const PROBE_ITERATIONS: usize = 12;
+
+/// The projected Jacobi iterations up to which [`Preconditioner::Auto`] keeps Jacobi. The
+/// dense block costs about as much to build as 30 operator products at lmax 60, and
+/// saves iterations only where the sampling is far from uniform. Measured at lmax 60 and
+/// 100 (`docs/performance.md`): Jacobi needed 10, 17 and 41 iterations on the
+/// benchmark's 163k and 41k irregular directions and on igea, against 9, 17 and 36 with
+/// the dense block, and the whole solve took 15–30% less; on the bunny it needs hundreds.
+pub const JACOBI_ENOUGH: f64 = 45.0;
 
 impl Preconditioner {
     /// The name recorded in the fit.
@@ -92,6 +109,7 @@ impl Preconditioner {
             Preconditioner::Jacobi => "jacobi",
             Preconditioner::OrderBlocks => "order-blocks",
             Preconditioner::LowDegreeDense => "low-degree-dense",
+            Preconditioner::Auto => "auto",
         }
     }
 }
@@ -648,10 +666,18 @@ struct Outcome {
     condition: f64,
     /// `None` when certified; else why not.
     failure: Option<String>,
+    /// The probe judged Jacobi too slow: `x` is where CG got to.
+    handover: bool,
 }
 
 /// Preconditioned CG for each column of `rhs` (row-major `k × ncomp`), sharing the
 /// operator products across columns.
+///
+/// `start` is the first iterate (zero if `None`); residuals stay relative to the
+/// zero start's, so a warm start is certified to the same target. With `probe`, CG stops
+/// after that many iterations with `handover` set if it projects more than
+/// [`JACOBI_ENOUGH`] in all.
+#[allow(clippy::too_many_arguments)]
 fn conjugate_gradients(
     op: &GramOperator,
     options: &FitOptions,
@@ -659,6 +685,8 @@ fn conjugate_gradients(
     rhs: &[f64],
     ncomp: usize,
     settings: &Settings,
+    start: Option<&[f64]>,
+    probe: Option<usize>,
     interrupt: Interrupt<'_>,
 ) -> Result<Outcome> {
     let k = sh::num_coefficients(op.lmax);
@@ -677,11 +705,16 @@ fn conjugate_gradients(
         }
         out
     };
-    let mut x = vec![0.0; k * ncomp];
-    let mut r = rhs.to_vec();
+    let reference = column_dot(rhs, &inverse.apply(rhs, ncomp));
+    let (mut x, mut r) = match start {
+        Some(x) => {
+            let ax = system(x);
+            (x.to_vec(), rhs.iter().zip(&ax).map(|(b, a)| b - a).collect::<Vec<_>>())
+        }
+        None => (vec![0.0; k * ncomp], rhs.to_vec()),
+    };
     let mut z = inverse.apply(&r, ncomp);
-    let reference = column_dot(&r, &z);
-    let mut rz = reference.clone();
+    let mut rz = column_dot(&r, &z);
     let mut p = z.clone();
     let mut active: Vec<bool> = reference.iter().map(|&v| v > 0.0).collect();
     let mut history: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); ncomp];
@@ -758,6 +791,31 @@ fn conjugate_gradients(
                 }
             }
         }
+        if probe == Some(iterations) {
+            let projected = (0..ncomp)
+                .filter(|&c| active[c])
+                .map(|c| {
+                    let goal = ERROR_TARGET / condition[c].max(lanczos_condition(&history[c].0, &history[c].1));
+                    if relative[c] <= goal {
+                        0.0
+                    } else if relative[c] >= 1.0 {
+                        f64::INFINITY
+                    } else {
+                        iterations as f64 * goal.ln() / relative[c].ln()
+                    }
+                })
+                .fold(0.0, f64::max);
+            if projected > JACOBI_ENOUGH {
+                return Ok(Outcome {
+                    x,
+                    iterations,
+                    relative_residual: relative.iter().cloned().fold(0.0, f64::max),
+                    condition: condition.iter().cloned().fold(1.0, f64::max),
+                    failure: None,
+                    handover: true,
+                });
+            }
+        }
         let claimed: Vec<usize> =
             (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
         if !claimed.is_empty() {
@@ -817,6 +875,7 @@ fn conjugate_gradients(
         relative_residual: relative.iter().cloned().fold(0.0, f64::max),
         condition: condition.iter().cloned().fold(1.0, f64::max),
         failure,
+        handover: false,
     })
 }
 
@@ -844,15 +903,37 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         return Err(ShrsError::Interrupted);
     }
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
+    let auto = settings.preconditioner == Preconditioner::Auto;
+    // Up to degree 24 the dense block is the whole matrix: one step solves the system.
+    let first = match settings.preconditioner {
+        Preconditioner::Auto if lmax <= dense_degree(lmax) => Preconditioner::LowDegreeDense,
+        Preconditioner::Auto => Preconditioner::Jacobi,
+        kind => kind,
+    };
+    let auto = auto && first == Preconditioner::Jacobi;
     // The dense low-degree block needs only the moments, and one thread factors most of
     // it: built beside the operator, the other thread is not left idle.
-    let low = (settings.preconditioner == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
+    let low = (first == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
     let (op, low_block) = parallel::install(|| {
         rayon::join(|| GramOperator::new(&moments, lmax), || low.map(|low| Inverse::low_block(&moments, low, &unregularised)))
     });
-    let outcome = Inverse::build(&op, low_block, &unregularised, settings.preconditioner).and_then(|(inverse, condition)| {
-        conjugate_gradients(&op, &unregularised, &inverse, &rhs, ncomp, settings, interrupt).map(|o| (o, condition))
-    });
+    let run = |inverse: &Inverse, start: Option<&[f64]>, probe: Option<usize>| {
+        conjugate_gradients(&op, &unregularised, inverse, &rhs, ncomp, settings, start, probe, interrupt)
+    };
+    let mut used = first.name();
+    let outcome = Inverse::build(&op, low_block, &unregularised, first)
+        .and_then(|(inverse, condition)| run(&inverse, None, auto.then_some(PROBE_ITERATIONS)).map(|o| (o, condition)));
+    let outcome = match outcome {
+        Ok((probed, _)) if probed.handover => {
+            used = "low-degree-dense after jacobi";
+            let block = Inverse::low_block(&moments, dense_degree(lmax), &unregularised);
+            Inverse::build(&op, Some(block), &unregularised, Preconditioner::LowDegreeDense).and_then(|(inverse, condition)| {
+                run(&inverse, Some(&probed.x), None)
+                    .map(|o| (Outcome { iterations: probed.iterations + o.iterations, ..o }, condition))
+            })
+        }
+        other => other,
+    };
     let (outcome, condition_estimate) = match outcome {
         Ok(pair) => pair,
         Err(ShrsError::NotPositiveDefinite { .. }) if settings.fallback => {
@@ -860,7 +941,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
                 iterations: 0,
                 relative_residual: f64::NAN,
                 condition: f64::NAN,
-                preconditioner: settings.preconditioner.name(),
+                preconditioner: used,
                 fallback: Some("a preconditioner block was not positive definite".into()),
             };
             return direct(&moments, &rhs, lmax, ncomp, effective, options, info, interrupt);
@@ -871,7 +952,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         iterations: outcome.iterations,
         relative_residual: outcome.relative_residual,
         condition: outcome.condition,
-        preconditioner: settings.preconditioner.name(),
+        preconditioner: used,
         fallback: None,
     };
     if let Some(reason) = outcome.failure {
@@ -1077,7 +1158,33 @@ mod tests {
             let info = got.iterative.clone().unwrap();
             let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
             assert!(diff < 1e-9, "{regulariser:?}: {diff} {info:?}");
-            assert!(info.iterations > 1 && info.preconditioner == "low-degree-dense", "{info:?}");
+            assert!(info.iterations > 1 && info.preconditioner == "low-degree-dense after jacobi", "{info:?}");
+            // The same system with the dense block from the start: the same answer, in
+            // fewer iterations than the probe and the rest together.
+            let dense = Settings { fallback: false, preconditioner: Preconditioner::LowDegreeDense, ..Settings::default() };
+            let direct = solve(&samples, &options, &dense, &fit::never).unwrap();
+            assert!(relative_difference(&direct.coefficients, &got.coefficients) < 1e-9);
+            let direct_iterations = direct.iterative.unwrap().iterations;
+            assert!(direct_iterations < info.iterations && info.iterations <= direct_iterations + PROBE_ITERATIONS + 10, "{info:?}");
+        }
+    }
+
+    #[test]
+    fn the_default_keeps_jacobi_on_near_uniform_directions_and_is_exact() {
+        // Fibonacci directions: the Jacobi-preconditioned system is well conditioned, so
+        // the probe keeps it and no dense block is built.
+        let lmax = 30;
+        let (theta, phi) = fibonacci(4000);
+        let values = radii(&theta, &phi);
+        let samples = Samples { theta: &theta, phi: &phi, values: &values, ncomp: 1, weights: None };
+        for (regulariser, nu) in [(Regulariser::None, 0.0), (Regulariser::LaplaceBeltrami, 5e-5), (Regulariser::Identity, 1e-3)] {
+            let options = FitOptions { lmax, nu, regulariser };
+            let got = solve(&samples, &options, &Settings { fallback: false, ..Settings::default() }, &fit::never).unwrap();
+            let info = got.iterative.clone().unwrap();
+            assert_eq!(info.preconditioner, "jacobi", "{regulariser:?}: {info:?}");
+            assert!(info.iterations as f64 <= JACOBI_ENOUGH, "{info:?}");
+            let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
+            assert!(diff < 1e-9, "{regulariser:?}: {diff} {info:?}");
         }
     }
 
