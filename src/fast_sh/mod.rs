@@ -144,9 +144,15 @@ pub fn synthesize(
     let plan = Plan::get(lmax, width_for(tolerance)?);
     check_memory(&plan, theta.len(), ncomp, false)?;
     Ok(parallel::install(|| {
-        let points = plan.nufft.points(theta, phi);
-        let modes = plan.torus.modes(coefficients, ncomp);
-        let grids: Vec<Vec<f64>> = modes.iter().map(|m| plan.nufft.grid(m)).collect();
+        // The points' sort and the grids are independent, and neither keeps every thread
+        // busy throughout (short serial steps, small FFT batches): side by side.
+        let (points, grids) = rayon::join(
+            || plan.nufft.points(theta, phi),
+            || {
+                let modes = plan.torus.modes(coefficients, ncomp);
+                modes.par_iter().map(|m| plan.nufft.grid(m)).collect::<Vec<Vec<f64>>>()
+            },
+        );
         plan.nufft.gather(&grids, &points)
     }))
 }
@@ -215,15 +221,20 @@ pub fn adjoint_blocks(
         return Err(ShrsError::Interrupted);
     }
     let grids = parallel::install(|| {
-        let mut combined = vec![0.0; n * total];
-        combined.par_chunks_mut(total).enumerate().for_each(|(i, row)| {
-            let mut at = 0;
-            for &(values, ncomp, _) in blocks {
-                row[at..at + ncomp].copy_from_slice(&values[i * ncomp..(i + 1) * ncomp]);
-                at += ncomp;
-            }
-        });
-        let points = plan.nufft.points(theta, phi);
+        let (combined, points) = rayon::join(
+            || {
+                let mut combined = vec![0.0; n * total];
+                combined.par_chunks_mut(total).enumerate().for_each(|(i, row)| {
+                    let mut at = 0;
+                    for &(values, ncomp, _) in blocks {
+                        row[at..at + ncomp].copy_from_slice(&values[i * ncomp..(i + 1) * ncomp]);
+                        at += ncomp;
+                    }
+                });
+                combined
+            },
+            || plan.nufft.points(theta, phi),
+        );
         plan.nufft.spread(&combined, total, &points)
     });
     if interrupt() {
