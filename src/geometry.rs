@@ -145,8 +145,8 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
                     r[i] = v.length();
                     // Not `hypot`: its overflow-safe scaling is a library call as dear as
                     // `atan2`, and `length` above already overflows first.
-                    theta[i] = (v.x * v.x + v.y * v.y).sqrt().atan2(v.z);
-                    phi[i] = v.y.atan2(v.x);
+                    theta[i] = atan2((v.x * v.x + v.y * v.y).sqrt(), v.z);
+                    phi[i] = atan2(v.y, v.x);
                 }
             });
         (r, theta, phi, tolerance)
@@ -159,6 +159,49 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
         return Err(ShrsError::VertexAtCentre { index, radius: r[index] });
     }
     Ok(Spherical { r, theta, phi })
+}
+
+/// `atan(k/8)` for k = 0..=8, correctly rounded.
+const ATAN_EIGHTHS: [f64; 9] = [
+    0.0,
+    0.12435499454676144,
+    0.24497866312686414,
+    0.35877067027057225,
+    0.4636476090008061,
+    0.5585993153435624,
+    0.6435011087932844,
+    0.7188299996216245,
+    0.7853981633974483,
+];
+
+/// `atan2(y, x)` in `(−π, π]` with the signed-zero conventions of C's `atan2`, for finite
+/// arguments, within 2 ulp of the correctly rounded value (tested against numpy).
+///
+/// glibc's `atan2` was most of the spherical-coordinates pass (two calls a vertex). Here:
+/// `a = min/max ∈ [0, 1]`; `atan a = atan c + atan((a − c)/(1 + a c))` with `c` the nearest
+/// eighth, so the second argument is at most 1/16 and seven terms of its Taylor series
+/// reach below half an ulp; then the octant.
+#[inline]
+pub fn atan2(y: f64, x: f64) -> f64 {
+    let (ax, ay) = (x.abs(), y.abs());
+    let (lo, hi) = (ax.min(ay), ax.max(ay));
+    let a = if hi > 0.0 { lo / hi } else { 0.0 };
+    // Nearest eighth by truncation (a ≥ 0): `f64::round` is a library call on baseline x86-64.
+    let k = (a * 8.0 + 0.5) as usize;
+    let c = k as f64 * 0.125;
+    // a − c is exact (Sterbenz). No `mul_add`: without the FMA target feature it is a
+    // library call.
+    let t = (a - c) / (1.0 + a * c);
+    let t2 = t * t;
+    let series = t2 * (-1.0 / 3.0 + t2 * (1.0 / 5.0 + t2 * (-1.0 / 7.0 + t2 * (1.0 / 9.0 + t2 * (-1.0 / 11.0 + t2 * (1.0 / 13.0))))));
+    let mut r = ATAN_EIGHTHS[k.min(8)] + (t + t * series);
+    if ay > ax {
+        r = std::f64::consts::FRAC_PI_2 - r;
+    }
+    if x.is_sign_negative() {
+        r = std::f64::consts::PI - r;
+    }
+    r.copysign(y)
 }
 
 /// Unit direction of `(θ, φ)`.
@@ -265,6 +308,38 @@ mod tests {
         let s = spherical_coordinates(&p, [0.0; 3]).unwrap();
         assert!((s.theta[4]).abs() < 1e-15 && (s.theta[5] - std::f64::consts::PI).abs() < 1e-15);
         assert!(matches!(spherical_coordinates(&p, [1.0, 0.0, 0.0]), Err(ShrsError::VertexAtCentre { index: 0, .. })));
+    }
+
+    #[test]
+    fn atan2_is_within_two_ulp_of_libm_with_its_signed_zeros() {
+        let mut state = 0x2545_F491_4F6C_DD1Du64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            state
+        };
+        let ulps = |got: f64, want: f64| ((got - want) / (want.abs().max(f64::MIN_POSITIVE) * f64::EPSILON)).abs();
+        let mut worst = 0.0f64;
+        for _ in 0..2_000_000 {
+            let bits = next();
+            // Magnitudes over 60 binades, both signs, and exact ties between |x| and |y|.
+            let scale = |b: u64| ((b % 60) as f64 - 30.0).exp2();
+            let x = (((bits >> 11) & 0xFFFF) as f64 - 32768.0) * scale(bits >> 40);
+            let y = if bits % 97 == 0 { x.abs() } else { (((bits >> 27) & 0xFFFF) as f64 - 32768.0) * scale(bits >> 50) };
+            let (got, want) = (atan2(y, x), y.atan2(x));
+            assert!(got.is_finite(), "atan2({y}, {x}) = {got}");
+            worst = worst.max(ulps(got, want));
+        }
+        assert!(worst <= 2.0, "{worst} ulp");
+        for (y, x) in [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (0.0, -1.0), (-0.0, -1.0), (1.0, 0.0), (-1.0, -0.0), (5e-324, 1.0), (1.0, 5e-324), (1e300, -1e-300)] {
+            let (got, want) = (atan2(y, x), y.atan2(x));
+            assert!(got.to_bits() == want.to_bits() || ulps(got, want) <= 2.0, "atan2({y}, {x}): {got} against {want}");
+            assert_eq!(got.is_sign_negative(), want.is_sign_negative(), "atan2({y}, {x})");
+        }
+        for (k, &value) in ATAN_EIGHTHS.iter().enumerate() {
+            assert!(ulps(value, (k as f64 / 8.0).atan()) <= 0.5);
+        }
     }
 
     #[test]
