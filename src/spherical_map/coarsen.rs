@@ -208,8 +208,17 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) ->
     let mut vertex_alive = vec![true; n];
     let mut remaining = n;
     let (mut removed, mut start, mut ring) = (Vec::new(), vec![0usize], Vec::new());
+    // Each collapse queues every edge at the kept vertex again, so an edge can be queued
+    // many times over. Equal entries pop one after another with no change to the mesh in
+    // between, so only the first of them needs checking.
+    let mut last = None;
     while remaining > target.max(4) {
-        let Some(Reverse((_, a, b))) = heap.pop() else { break };
+        let Some(Reverse(entry)) = heap.pop() else { break };
+        if last == Some(entry) {
+            continue;
+        }
+        last = Some(entry);
+        let (_, a, b) = entry;
         if !(vertex_alive[a as usize] && vertex_alive[b as usize]) {
             continue;
         }

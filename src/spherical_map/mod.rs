@@ -100,6 +100,8 @@ impl MapOptions {
 }
 
 const UNTANGLE_PASSES: usize = 10;
+/// Iterative-refinement rounds per solve of a full-size pass.
+const REFINEMENT_ROUNDS: usize = 2;
 /// Consecutive rejected (folded) steps after which a pass ends.
 const STALL: usize = 3;
 /// Steps without a new best after which a pass ends.
@@ -216,11 +218,14 @@ fn area_ratios(sphere_areas: &[f64], mesh_areas: &[f64], keep: impl Fn(usize) ->
         .collect()
 }
 
+fn mean_abs_log(ratios: &[f64]) -> f64 {
+    ratios.iter().map(|r| r.ln().abs()).sum::<f64>() / ratios.len().max(1) as f64
+}
+
 fn summarise(ratios: &[f64]) -> AreaDistortion {
     let mut sorted: Vec<f64> = ratios.to_vec();
     sorted.sort_unstable_by(|a, b| a.total_cmp(b));
-    let mean_abs_log = ratios.iter().map(|r| r.ln().abs()).sum::<f64>() / ratios.len().max(1) as f64;
-    AreaDistortion { p5: percentile(&sorted, 0.05), p95: percentile(&sorted, 0.95), mean_abs_log }
+    AreaDistortion { p5: percentile(&sorted, 0.05), p95: percentile(&sorted, 0.95), mean_abs_log: mean_abs_log(ratios) }
 }
 
 /// Area distortion of a map `sphere` (unit vectors) of a mesh `points` with `faces`.
@@ -420,14 +425,16 @@ pub fn spherical_map(points: &[[f64; 3]], faces: &[[u32; 3]], options: &MapOptio
     let (welded, vertex_map) = topology::weld(points);
     let welded_faces: Vec<[u32; 3]> = faces.iter().map(|f| f.map(|v| vertex_map[v as usize])).collect();
     let closed = topology::close(&welded_faces, welded.len())?;
-    parallel::install(|| map_closed(&welded, closed, vertex_map, options, interrupt))
+    parallel::install(|| map_closed(&welded, closed, vertex_map, options, REFINEMENT_ROUNDS, interrupt))
 }
 
+/// `refinement_rounds`: iterative-refinement rounds per solve (see [`planar_pass`]).
 fn map_closed(
     welded: &[[f64; 3]],
     closed: topology::Closed,
     vertex_map: Vec<u32>,
     options: &MapOptions,
+    refinement_rounds: usize,
     interrupt: Interrupt<'_>,
 ) -> Result<SphericalMap> {
     let faces = &closed.faces;
@@ -480,7 +487,7 @@ fn map_closed(
             Some(c) => c,
             None => own_shape_corners(geometry, faces[cut], options.boundary_scale * (nf as f64).sqrt())?,
         };
-        let result = planar_pass(geometry, faces, cut, corners, &mesh_areas, options, interrupt, &vertex_faces, iterations)?;
+        let result = planar_pass(geometry, faces, cut, corners, &mesh_areas, options, refinement_rounds, interrupt, &vertex_faces, iterations)?;
         if pass == 0 {
             conformal_distortion = result.start;
         }
@@ -583,7 +590,11 @@ fn coarse_start(
     let Ok(closed) = topology::close(&hierarchy.faces, hierarchy.points.len()) else { return Ok(None) };
     let identity: Vec<u32> = (0..hierarchy.points.len() as u32).collect();
     let coarse_options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, ..*options };
-    let map = map_closed(&hierarchy.points, closed, identity, &coarse_options, interrupt)?;
+    // The coarse level's solves are not refined: on the armadillo, igea, the zipper bunny
+    // and the bumpy cube the coarse maps came out the same without refinement (mean |log|
+    // to four digits, same steps and best iterate), and refinement was about a fifth of
+    // each step's time.
+    let map = map_closed(&hierarchy.points, closed, identity, &coarse_options, 0, interrupt)?;
     if map.flipped > 0 {
         return Ok(None);
     }
@@ -799,6 +810,7 @@ fn planar_pass(
     corners: [[f64; 2]; 3],
     mesh_areas: &[f64],
     options: &MapOptions,
+    refinement_rounds: usize,
     interrupt: Interrupt<'_>,
     vertex_faces: &(Vec<u32>, Vec<u32>),
     first_step: usize,
@@ -809,7 +821,6 @@ fn planar_pass(
     let welded = geometry;
     // Unknowns: every vertex but the three on the cut.
     const FIXED: u32 = u32::MAX;
-    const REFINEMENT_STEPS: usize = 2;
     const WEIGHT_RANGE: f64 = 1e12;
     let mut unknown = vec![0u32; n];
     let mut count = 0u32;
@@ -924,7 +935,7 @@ fn planar_pass(
         // Area correction drives the weights over many orders of magnitude; the forward
         // error of one solve then folds the smallest triangles. Iterative refinement with
         // residuals accumulated in double-double arithmetic recovers the lost digits.
-        for _ in 0..REFINEMENT_STEPS {
+        for _ in 0..refinement_rounds {
             let residual = springs.residual(&weights, &plane);
             for (u, r) in residual.iter().enumerate() {
                 rhs[(u, 0)] = r[0].value();
@@ -940,7 +951,9 @@ fn planar_pass(
         let flips = untangle(&mut sphere, faces, cut, vertex_faces);
         let sphere_areas: Vec<f64> = face_areas(&sphere, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect();
         let ratios = area_ratios(&sphere_areas, mesh_areas, keep);
-        let stats = summarise(&ratios);
+        // Only the mean steers the steps; the percentiles (a sort per step) are reported
+        // for the start alone.
+        let stats = if step == 0 { summarise(&ratios) } else { AreaDistortion { mean_abs_log: mean_abs_log(&ratios), ..AreaDistortion::default() } };
         if step == 0 {
             conformal_distortion = stats;
         }

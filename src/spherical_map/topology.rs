@@ -56,7 +56,7 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     let half_edges = half_edge_counts(&out)?;
     // A boundary half-edge has no twin; its loop continues from its head.
     let mut next: HashMap<u32, u32> = HashMap::new();
-    for (&(a, b), _) in half_edges.iter().filter(|(&(a, b), _)| !half_edges.contains_key(&(b, a))) {
+    for (a, b) in half_edges.unpaired() {
         if next.insert(a, b).is_some() {
             return Err(ShrsError::NonManifoldMesh { vertex_a: a as usize, vertex_b: b as usize, faces: 1, reason: "two boundary loops touch at this vertex" });
         }
@@ -83,7 +83,7 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
         // A fan's diagonals must not duplicate an edge the mesh already has (that would
         // make it non-manifold), so pick an apex whose diagonals are all new.
         let k = ring.len();
-        let has_edge = |a: u32, b: u32| half_edges.contains_key(&(a, b)) || half_edges.contains_key(&(b, a));
+        let has_edge = |a: u32, b: u32| half_edges.contains(a, b) || half_edges.contains(b, a);
         let apex = (0..k).find(|&a| (2..k.saturating_sub(1)).all(|i| !has_edge(ring[a], ring[(a + i) % k]))).unwrap_or(0);
         ring.rotate_left(apex);
         // The fan reuses the loop's reversed edges, so orientation stays consistent.
@@ -96,29 +96,65 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     Ok(closed)
 }
 
-fn half_edge_counts(faces: &[[u32; 3]]) -> Result<HashMap<(u32, u32), usize>> {
-    let mut half_edges: HashMap<(u32, u32), usize> = HashMap::with_capacity(3 * faces.len());
+/// The directed edges of a mesh, each at most once, as a sorted list of `a << 32 | b`:
+/// a sort and binary searches cost a tenth of a hash map's inserts and look-ups on the
+/// armadillo's 260k half-edges.
+struct HalfEdges(Vec<u64>);
+
+impl HalfEdges {
+    fn key(a: u32, b: u32) -> u64 {
+        (a as u64) << 32 | b as u64
+    }
+
+    fn contains(&self, a: u32, b: u32) -> bool {
+        self.0.binary_search(&Self::key(a, b)).is_ok()
+    }
+
+    fn iter(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.0.iter().map(|&k| ((k >> 32) as u32, k as u32))
+    }
+
+    /// Directed edges with no twin: the boundary.
+    fn unpaired(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
+        self.iter().filter(|&(a, b)| !self.contains(b, a))
+    }
+
+    fn len(&self) -> usize {
+        self.0.len()
+    }
+}
+
+fn half_edge_counts(faces: &[[u32; 3]]) -> Result<HalfEdges> {
+    let mut keys: Vec<u64> = faces.iter().flat_map(|f| (0..3).map(move |k| HalfEdges::key(f[k], f[(k + 1) % 3]))).collect();
+    keys.sort_unstable();
+    if keys.windows(2).any(|w| w[0] == w[1]) {
+        return Err(first_repeated_half_edge(faces));
+    }
+    Ok(HalfEdges(keys))
+}
+
+/// The error for the first half-edge, in face order, that a second face repeats.
+fn first_repeated_half_edge(faces: &[[u32; 3]]) -> ShrsError {
+    let mut seen = std::collections::HashSet::with_capacity(3 * faces.len());
     for f in faces {
         for k in 0..3 {
             let (a, b) = (f[k], f[(k + 1) % 3]);
-            let count = half_edges.entry((a, b)).or_insert(0);
-            *count += 1;
-            if *count > 1 {
-                return Err(ShrsError::NonManifoldMesh {
+            if !seen.insert((a, b)) {
+                return ShrsError::NonManifoldMesh {
                     vertex_a: a as usize,
                     vertex_b: b as usize,
-                    faces: *count,
+                    faces: 2,
                     reason: "two faces run along this edge in the same direction (non-manifold or inconsistently oriented)",
-                });
+                };
             }
         }
     }
-    Ok(half_edges)
+    ShrsError::Internal("a repeated half-edge was found and then not found".into())
 }
 
 fn check_sphere(closed: &Closed, n_vertices: usize) -> Result<()> {
     let half_edges = half_edge_counts(&closed.faces)?;
-    if let Some(&(a, b)) = half_edges.keys().find(|&&(a, b)| !half_edges.contains_key(&(b, a))) {
+    if let Some((a, b)) = half_edges.unpaired().next() {
         return Err(ShrsError::NonManifoldMesh {
             vertex_a: a as usize,
             vertex_b: b as usize,
@@ -162,6 +198,25 @@ mod tests {
     use super::*;
 
     const OCTAHEDRON: [[u32; 3]; 8] = [[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
+
+    #[test]
+    fn a_repeated_half_edge_is_named_as_the_first_repeat_in_face_order() {
+        // Face 2 repeats face 0's edge 2 → 4 in the same direction; face 3 repeats 0 → 2 later.
+        let faces = [[0, 2, 4], [2, 1, 4], [2, 4, 3], [0, 2, 5]];
+        let err = close(&faces, 6).unwrap_err();
+        assert!(matches!(err, ShrsError::NonManifoldMesh { vertex_a: 2, vertex_b: 4, faces: 2, .. }), "{err:?}");
+    }
+
+    #[test]
+    fn the_unpaired_half_edges_are_the_boundary() {
+        let half_edges = half_edge_counts(&OCTAHEDRON[..4]).unwrap();
+        assert_eq!(half_edges.len(), 12);
+        let mut boundary: Vec<(u32, u32)> = half_edges.unpaired().collect();
+        boundary.sort_unstable();
+        // The four faces around vertex 4; their outer edges run 0 → 2 → 1 → 3 → 0.
+        assert_eq!(boundary, vec![(0, 2), (1, 3), (2, 1), (3, 0)]);
+        assert!(half_edges.contains(2, 4) && half_edges.contains(4, 2) && !half_edges.contains(2, 0));
+    }
 
     #[test]
     fn a_closed_octahedron_needs_no_filling() {
