@@ -1039,6 +1039,30 @@ mod tests {
         assert_eq!(full.coarse_vertices, 0);
     }
 
+    /// The coarse level solves without refinement (see `coarse_start`); on a coarse
+    /// ellipsoid the refined and unrefined schedules pick the same iterate of the same map.
+    #[test]
+    fn the_coarse_level_map_is_the_same_without_refinement() {
+        let sphere = icosphere(5).unwrap();
+        let points: Vec<[f64; 3]> = sphere.vertices.iter().map(|v| [3.0 * v[0], v[1], 0.5 * v[2]]).collect();
+        let hierarchy = coarsen::coarsen(&points, &sphere.faces, COARSE_VERTICES);
+        // 40 steps keep the test short and still span a restart.
+        let options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, max_iterations: 40, ..MapOptions::default() };
+        let map = |rounds: usize| {
+            let closed = topology::close(&hierarchy.faces, hierarchy.points.len()).unwrap();
+            let identity = (0..hierarchy.points.len() as u32).collect();
+            map_closed(&hierarchy.points, closed, identity, &options, rounds, &never).unwrap()
+        };
+        let (plain, refined) = (map(0), map(REFINEMENT_ROUNDS));
+        assert_eq!((plain.iterations, plain.best_iteration, plain.passes), (refined.iterations, refined.best_iteration, refined.passes));
+        assert_eq!(plain.flipped, 0);
+        assert!((plain.distortion.mean_abs_log - refined.distortion.mean_abs_log).abs() < 1e-6, "{:?} {:?}", plain.distortion, refined.distortion);
+        let gap = plain.welded_points.iter().zip(&refined.welded_points).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).fold(0.0, f64::max);
+        // Rounding differences only: the unrefined solves agree to about 1e-8.
+        assert!(gap < 1e-6, "{gap}");
+        assert!(plain.passes > 1, "{}", plain.passes);
+    }
+
     #[test]
     fn an_icosphere_map_is_flip_free_and_area_balanced() {
         let sphere = icosphere(3).unwrap();
