@@ -504,12 +504,15 @@ def main():
         ("fit lmax 60 ν 5e-5, 163,842", lambda: shrs_fit(points, 60, 5e-5)),
         ("evaluate lmax 100, 163,842", lambda: shrs._core.synthesize(theta, phi, np.ones(((101) ** 2, 1)), 100)),
     ]:
-        # In turns, so a change in the machine's load hits both thread counts alike.
+        # In turns, so a change in the machine's load hits both thread counts alike. A
+        # resize builds a new pool, whose first call pays for its threads' fresh malloc
+        # arenas (page faults on every large buffer): one untimed call after each.
         times = {1: [], 2: []}
-        for _ in range(5):
+        for _ in range(4):
             for threads in (1, 2):
                 shrs.set_num_threads(threads)
-                times[threads].append(median_time(run, repeat=1)[0])
+                run()
+                times[threads].append(median_time(run, repeat=2)[0])
         one, two = float(np.median(times[1])), float(np.median(times[2]))
         speedups[what] = one / two
         record("threads", what, "shrs 1 thread / 2 threads", two, f"1 thread {one:.3f} s; speed-up {one / two:.2f}")
