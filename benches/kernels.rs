@@ -33,21 +33,14 @@ fn directions(n: usize) -> (Vec<f64>, Vec<f64>) {
             let wobble = 0.3 * ((i * 7919) % 101) as f64 / 101.0;
             (
                 (z.acos() + 1e-3 * wobble).min(std::f64::consts::PI),
-                (golden * i as f64 + wobble).rem_euclid(std::f64::consts::TAU)
-                    - std::f64::consts::PI,
+                (golden * i as f64 + wobble).rem_euclid(std::f64::consts::TAU) - std::f64::consts::PI,
             )
         })
         .unzip()
 }
 
 fn radii(theta: &[f64], phi: &[f64]) -> Vec<f64> {
-    theta
-        .iter()
-        .zip(phi)
-        .map(|(t, p)| {
-            1.0 + 0.3 * (2.0 * t).cos() * p.sin() + 0.05 * (7.0 * t).sin() * (5.0 * p).cos()
-        })
-        .collect()
+    theta.iter().zip(phi).map(|(t, p)| 1.0 + 0.3 * (2.0 * t).cos() * p.sin() + 0.05 * (7.0 * t).sin() * (5.0 * p).cos()).collect()
 }
 
 /// A well-conditioned SPD matrix without an O(k³) product: symmetric, diagonally dominant.
@@ -64,10 +57,7 @@ fn symmetric(k: usize) -> Mat<f64> {
 
 fn cholesky(c: &mut Criterion) {
     let mut group = c.benchmark_group("cholesky");
-    group
-        .sample_size(10)
-        .warm_up_time(Duration::from_millis(500))
-        .measurement_time(Duration::from_secs(5));
+    group.sample_size(10).warm_up_time(Duration::from_millis(500)).measurement_time(Duration::from_secs(5));
     for k in [3721usize, 10201] {
         let a = symmetric(k);
         group.bench_with_input(BenchmarkId::new("faer", k), &a, |b, a| {
@@ -96,9 +86,7 @@ fn basis_and_adjoint(c: &mut Criterion) {
     let ones = vec![1.0; theta.len()];
     for lmax in [60usize, 120] {
         group.bench_function(BenchmarkId::new("adjoint_20000", lmax), |b| {
-            b.iter(|| {
-                black_box(routes::adjoint(&theta, &phi, &ones, 1, lmax, &fit::never).unwrap())
-            })
+            b.iter(|| black_box(routes::adjoint(&theta, &phi, &ones, 1, lmax, &fit::never).unwrap()))
         });
     }
     group.finish();
@@ -110,8 +98,7 @@ fn gram_from_moments(c: &mut Criterion) {
     let (theta, phi) = directions(5000);
     let ones = vec![1.0; theta.len()];
     for lmax in [30usize, 60] {
-        let moments_vector =
-            routes::adjoint(&theta, &phi, &ones, 1, 2 * lmax, &fit::never).unwrap();
+        let moments_vector = routes::adjoint(&theta, &phi, &ones, 1, 2 * lmax, &fit::never).unwrap();
         group.bench_function(BenchmarkId::new("quadrature", lmax), |b| {
             b.iter(|| black_box(moments::gram_from_moments(&moments_vector, lmax)))
         });
@@ -121,15 +108,9 @@ fn gram_from_moments(c: &mut Criterion) {
 
 fn fit_routes(c: &mut Criterion) {
     let mut group = c.benchmark_group("fit_routes");
-    group
-        .sample_size(10)
-        .measurement_time(Duration::from_secs(5));
+    group.sample_size(10).measurement_time(Duration::from_secs(5));
     let lmax = 40;
-    let options = FitOptions {
-        lmax,
-        nu: 5e-5,
-        regulariser: Regulariser::LaplaceBeltrami,
-    };
+    let options = FitOptions { lmax, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
     for n in [1000usize, 20_000] {
         let (theta, phi) = directions(n);
         let r = radii(&theta, &phi);
@@ -153,9 +134,7 @@ fn fit_routes(c: &mut Criterion) {
     group.bench_function("normal_equations_20000_lmax40", |b| {
         b.iter(|| black_box(NormalEquations::assemble(&samples, 40, &fit::never).unwrap()))
     });
-    group.bench_function("moments_20000_lmax40", |b| {
-        b.iter(|| black_box(moments::assemble(&samples, 40, &fit::never).unwrap()))
-    });
+    group.bench_function("moments_20000_lmax40", |b| b.iter(|| black_box(moments::assemble(&samples, 40, &fit::never).unwrap())));
     group.finish();
 }
 
@@ -217,14 +196,5 @@ fn pcg_operator(c: &mut Criterion) {
     group.finish();
 }
 
-criterion_group!(
-    benches,
-    cholesky,
-    basis_and_adjoint,
-    gram_from_moments,
-    fit_routes,
-    synthesis,
-    fast_sh,
-    pcg_operator
-);
+criterion_group!(benches, cholesky, basis_and_adjoint, gram_from_moments, fit_routes, synthesis, fast_sh, pcg_operator);
 criterion_main!(benches);

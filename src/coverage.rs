@@ -298,12 +298,8 @@ mod tests {
         let axis = DVec3::new(1.0, 1.0, 1.0).normalize();
         let cap = 30f64.to_radians().cos();
         // drop every face with a corner inside the 30 degree cap
-        let faces: Vec<[u32; 3]> = ico
-            .faces
-            .iter()
-            .copied()
-            .filter(|f| f.iter().all(|&v| DVec3::from_array(ico.vertices[v as usize]).dot(axis) < cap))
-            .collect();
+        let faces: Vec<[u32; 3]> =
+            ico.faces.iter().copied().filter(|f| f.iter().all(|&v| DVec3::from_array(ico.vertices[v as usize]).dot(axis) < cap)).collect();
         let queries = sphere::icosphere(5).unwrap().vertices;
         let cover = ray_coverage(&ico.vertices, &faces, [0.0; 3], &queries, 8).unwrap();
         let edge = 0.07; // a bit more than one level-4 edge, in radians
@@ -320,10 +316,7 @@ mod tests {
     #[test]
     fn bad_input_is_refused() {
         let ico = sphere::icosphere(1).unwrap();
-        assert!(matches!(
-            ray_coverage(&ico.vertices, &ico.faces, [0.0; 3], &[[0.0; 3]], 8),
-            Err(ShrsError::NonFiniteInput { .. })
-        ));
+        assert!(matches!(ray_coverage(&ico.vertices, &ico.faces, [0.0; 3], &[[0.0; 3]], 8), Err(ShrsError::NonFiniteInput { .. })));
         assert!(ray_coverage(&ico.vertices, &ico.faces, [0.0; 3], &[[1.0, 0.0, 0.0]], 0).is_err());
         assert!(matches!(
             ray_coverage(&ico.vertices, &ico.faces, ico.vertices[3], &[[1.0, 0.0, 0.0]], 8),

@@ -80,11 +80,16 @@ impl Bvh {
                 nodes[node] = Node { lo, hi, first: start as u32, count: (end - start) as u32 };
                 continue;
             }
-            let axis = if extent.x >= extent.y && extent.x >= extent.z { 0 } else if extent.y >= extent.z { 1 } else { 2 };
+            let axis = if extent.x >= extent.y && extent.x >= extent.z {
+                0
+            } else if extent.y >= extent.z {
+                1
+            } else {
+                2
+            };
             let mid = (start + end) / 2;
-            order[start..end].select_nth_unstable_by(mid - start, |a, b| {
-                centroids[*a as usize][axis].total_cmp(&centroids[*b as usize][axis])
-            });
+            order[start..end]
+                .select_nth_unstable_by(mid - start, |a, b| centroids[*a as usize][axis].total_cmp(&centroids[*b as usize][axis]));
             let left = nodes.len();
             nodes.push(Node { lo: DVec3::ZERO, hi: DVec3::ZERO, first: 0, count: 0 });
             nodes.push(Node { lo: DVec3::ZERO, hi: DVec3::ZERO, first: 0, count: 0 });
@@ -305,9 +310,7 @@ pub fn ray_crossing_counts(bvh: &Bvh, origin: [f64; 3], directions: &[[f64; 3]])
         return Err(ShrsError::NonFiniteInput { what: "directions (finite and non-zero)", index });
     }
     let o = DVec3::from_array(origin);
-    Ok(parallel::install(|| {
-        directions.par_iter().map(|d| bvh.ray_crossings(o, DVec3::from_array(*d)) as u32).collect()
-    }))
+    Ok(parallel::install(|| directions.par_iter().map(|d| bvh.ray_crossings(o, DVec3::from_array(*d)) as u32).collect()))
 }
 
 #[cfg(test)]
@@ -328,11 +331,7 @@ mod tests {
         for _ in 0..500 {
             let p = DVec3::new(next(), next(), next());
             let got = bvh.closest(p);
-            let brute = bvh
-                .triangles
-                .iter()
-                .map(|t| (closest_on_triangle(p, t) - p).length())
-                .fold(f64::INFINITY, f64::min);
+            let brute = bvh.triangles.iter().map(|t| (closest_on_triangle(p, t) - p).length()).fold(f64::INFINITY, f64::min);
             assert!((got.distance - brute).abs() < 1e-12, "{} vs {brute}", got.distance);
         }
     }

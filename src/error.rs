@@ -192,9 +192,7 @@ impl ShrsError {
             | NonManifoldMesh { .. }
             | NotGenusZero { .. }
             | UnreferencedVertex { .. } => ErrorKind::Mesh,
-            Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } | NotConverged { .. } => {
-                ErrorKind::Solve
-            }
+            Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } | NotConverged { .. } => ErrorKind::Solve,
             MemoryLimit { .. } => ErrorKind::Memory,
             Interrupted => ErrorKind::Interrupted,
             Internal(_) => ErrorKind::Internal,

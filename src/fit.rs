@@ -46,10 +46,9 @@ impl Regulariser {
             "none" => Ok(Regulariser::None),
             "identity" => Ok(Regulariser::Identity),
             "laplace-beltrami" => Ok(Regulariser::LaplaceBeltrami),
-            other => Err(ShrsError::param(
-                "regulariser",
-                format!("{other:?} is unknown; use \"laplace-beltrami\", \"identity\" or \"none\""),
-            )),
+            other => {
+                Err(ShrsError::param("regulariser", format!("{other:?} is unknown; use \"laplace-beltrami\", \"identity\" or \"none\"")))
+            }
         }
     }
 
@@ -405,9 +404,8 @@ pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Res
         let below = n - start - width;
         parallel::install(|| {
             let par = parallel::faer_par();
-            crate::routes::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par).map_err(
-                |index| ShrsError::NotPositiveDefinite { pivot: start + index, degree: sh::degree(start + index), k },
-            )?;
+            crate::routes::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
+                .map_err(|index| ShrsError::NotPositiveDefinite { pivot: start + index, degree: sh::degree(start + index), k })?;
             if below > 0 {
                 let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
                 let diagonal = top.into_const().submatrix(start, start, width, width);
@@ -603,10 +601,7 @@ pub fn adjoint_with(
 ) -> Result<Vec<f64>> {
     check_directions(theta, phi, lmax)?;
     if ncomp == 0 || values.len() != theta.len() * ncomp {
-        return Err(ShrsError::param(
-            "values",
-            format!("{} values do not make a ({}, {ncomp}) array", values.len(), theta.len()),
-        ));
+        return Err(ShrsError::param("values", format!("{} values do not make a ({}, {ncomp}) array", values.len(), theta.len())));
     }
     if let Some(index) = values.iter().position(|v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteInput { what: "values", index });
@@ -642,10 +637,9 @@ pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>>
     let legendre = Legendre::new(lmax);
     let mut out = vec![0.0; theta.len() * k];
     parallel::install(|| {
-        out.par_chunks_mut(k).enumerate().for_each_init(
-            || vec![0.0; lmax + 1],
-            |scratch, (i, row)| sh::fill_row(&legendre, theta[i], phi[i], row, scratch),
-        )
+        out.par_chunks_mut(k)
+            .enumerate()
+            .for_each_init(|| vec![0.0; lmax + 1], |scratch, (i, row)| sh::fill_row(&legendre, theta[i], phi[i], row, scratch))
     });
     Ok(out)
 }
@@ -676,9 +670,8 @@ pub fn sweep(
                 return Err(ShrsError::Interrupted);
             }
             let options = FitOptions { lmax, nu, regulariser };
-            let solved = system
-                .solve_interruptible(&options, interrupt)
-                .and_then(|solution| finish(samples, &options, solution, interrupt));
+            let solved =
+                system.solve_interruptible(&options, interrupt).and_then(|solution| finish(samples, &options, solution, interrupt));
             match solved {
                 Ok(fit) => {
                     msd.push(fit.msd);

@@ -64,12 +64,8 @@ fn corners<I: VertexIndex>(points: &[[f64; 3]], face: &[I; 3]) -> [DVec3; 3] {
 /// Summed in fixed chunks, then the chunks' sums in order: the result does not depend
 /// on the thread count.
 pub fn vertex_centroid(points: &[[f64; 3]]) -> [f64; 3] {
-    let partial: Vec<DVec3> = install(|| {
-        points
-            .par_chunks(PER_TASK)
-            .map(|chunk| chunk.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p)))
-            .collect()
-    });
+    let partial: Vec<DVec3> =
+        install(|| points.par_chunks(PER_TASK).map(|chunk| chunk.iter().fold(DVec3::ZERO, |acc, p| acc + DVec3::from_array(*p))).collect());
     let sum = partial.iter().fold(DVec3::ZERO, |acc, p| acc + *p);
     (sum / points.len().max(1) as f64).to_array()
 }
@@ -126,11 +122,8 @@ pub fn spherical_coordinates(points: &[[f64; 3]], centre: [f64; 3]) -> Result<Sp
     }
     let c = DVec3::from_array(centre);
     let (r, theta, phi, tolerance) = install(|| {
-        let extent = points
-            .par_iter()
-            .with_min_len(PER_TASK)
-            .map(|p| (DVec3::from_array(*p) - c).abs().max_element())
-            .reduce(|| 0.0, f64::max);
+        let extent =
+            points.par_iter().with_min_len(PER_TASK).map(|p| (DVec3::from_array(*p) - c).abs().max_element()).reduce(|| 0.0, f64::max);
         let tolerance = 1e-12 * extent.max(f64::MIN_POSITIVE);
         let n = points.len();
         let (mut r, mut theta, mut phi) = (vec![0.0; n], vec![0.0; n], vec![0.0; n]);
@@ -255,7 +248,16 @@ pub(crate) fn fold_partial<I: VertexIndex>(points: &[[f64; 3]], part: &[[I; 3]],
 /// Add one face (corners `a, b, c`, area `area`) to a [`FoldPartial`]'s sums.
 #[inline(always)]
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn fold_terms(a: DVec3, b: DVec3, c: DVec3, o: DVec3, area: f64, volume: &mut f64, outward: &mut [f64; 3], inward: &mut [f64; 3]) {
+pub(crate) fn fold_terms(
+    a: DVec3,
+    b: DVec3,
+    c: DVec3,
+    o: DVec3,
+    area: f64,
+    volume: &mut f64,
+    outward: &mut [f64; 3],
+    inward: &mut [f64; 3],
+) {
     let (a, b, c) = (a - o, b - o, c - o);
     let det = a.dot(b.cross(c));
     *volume += det;
@@ -281,10 +283,7 @@ impl RadialFolds {
         let pick = |p: &FoldPartial| if volume < 0.0 { p.2 } else { p.1 };
         let (area, flipped, flipped_area) =
             partials.iter().map(pick).fold((0.0, 0.0, 0.0), |(a, n, fa), q| (a + q[0], n + q[1], fa + q[2]));
-        RadialFolds {
-            face_fraction: flipped / faces as f64,
-            area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 },
-        }
+        RadialFolds { face_fraction: flipped / faces as f64, area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 } }
     }
 }
 
@@ -295,9 +294,7 @@ mod tests {
     #[test]
     fn octahedron_is_star_shaped_and_its_centre_is_the_origin() {
         let p = [[1., 0., 0.], [-1., 0., 0.], [0., 1., 0.], [0., -1., 0.], [0., 0., 1.], [0., 0., -1.]];
-        let f: Vec<[u32; 3]> = vec![
-            [0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5],
-        ];
+        let f: Vec<[u32; 3]> = vec![[0, 2, 4], [2, 1, 4], [1, 3, 4], [3, 0, 4], [2, 0, 5], [1, 2, 5], [3, 1, 5], [0, 3, 5]];
         assert_eq!(vertex_centroid(&p), [0.0, 0.0, 0.0]);
         let c = area_centroid(&p, &f);
         assert!(c.iter().all(|v| v.abs() < 1e-15));
@@ -332,7 +329,19 @@ mod tests {
             worst = worst.max(ulps(got, want));
         }
         assert!(worst <= 2.0, "{worst} ulp");
-        for (y, x) in [(0.0, 0.0), (-0.0, 0.0), (0.0, -0.0), (-0.0, -0.0), (0.0, -1.0), (-0.0, -1.0), (1.0, 0.0), (-1.0, -0.0), (5e-324, 1.0), (1.0, 5e-324), (1e300, -1e-300)] {
+        for (y, x) in [
+            (0.0, 0.0),
+            (-0.0, 0.0),
+            (0.0, -0.0),
+            (-0.0, -0.0),
+            (0.0, -1.0),
+            (-0.0, -1.0),
+            (1.0, 0.0),
+            (-1.0, -0.0),
+            (5e-324, 1.0),
+            (1.0, 5e-324),
+            (1e300, -1e-300),
+        ] {
             let (got, want) = (atan2(y, x), y.atan2(x));
             assert!(got.to_bits() == want.to_bits() || ulps(got, want) <= 2.0, "atan2({y}, {x}): {got} against {want}");
             assert_eq!(got.is_sign_negative(), want.is_sign_negative(), "atan2({y}, {x})");

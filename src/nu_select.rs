@@ -32,11 +32,11 @@
 //! With fewer points than coefficients the same nonzero σ_i, and the same scores, come
 //! cheaper from the `n × n` kernel form (see [`Spectrum::from_kernel`]).
 
-use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::diag::Diag;
+use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::evd::{self, ComputeEigenvectors};
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
-use faer::dyn_stack::{MemBuffer, MemStack};
 
 use crate::error::{Result, ShrsError};
 use crate::fit::{self, FitOptions, NormalEquations, Regulariser, Samples};
@@ -64,10 +64,7 @@ impl Criterion {
             "gcv" => Ok(Criterion::Gcv),
             "lcurve" => Ok(Criterion::LCurve),
             "loo" => Ok(Criterion::Loo),
-            other => Err(ShrsError::param(
-                "nu",
-                format!("{other:?} is not a number or a known rule; use \"loo\", \"gcv\" or \"lcurve\""),
-            )),
+            other => Err(ShrsError::param("nu", format!("{other:?} is not a number or a known rule; use \"loo\", \"gcv\" or \"lcurve\""))),
         }
     }
 
@@ -149,13 +146,7 @@ impl Spectrum {
         Self::primal(system, samples, lmax, regulariser, false)
     }
 
-    fn primal(
-        system: &NormalEquations,
-        samples: &Samples<'_>,
-        lmax: usize,
-        regulariser: Regulariser,
-        keep_rows: bool,
-    ) -> Result<Self> {
+    fn primal(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
         let nc = samples.ncomp;
         if nc != system.rhs().ncols() {
             return Err(ShrsError::Internal("the samples' components do not match the assembled system".into()));
@@ -211,7 +202,14 @@ impl Spectrum {
         let mut projected = vec![0.0; m * nc];
         parallel::install(|| {
             let mut out = Mat::<f64>::zeros(m, nc);
-            faer::linalg::matmul::matmul(out.as_mut(), Accum::Replace, vectors.transpose(), reduced_rhs.as_ref(), 1.0, parallel::faer_par());
+            faer::linalg::matmul::matmul(
+                out.as_mut(),
+                Accum::Replace,
+                vectors.transpose(),
+                reduced_rhs.as_ref(),
+                1.0,
+                parallel::faer_par(),
+            );
             for i in 0..m {
                 for c in 0..nc {
                     projected[i * nc + c] = out[(i, c)];
@@ -306,13 +304,16 @@ impl Spectrum {
         let sw: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
         let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| geometry::direction(samples.theta[i], samples.phi[i])).collect();
         // Row-major `n × nc`.
-        let b: Vec<f64> =
-            keep.iter().zip(&sw).flat_map(|(&i, s)| (0..nc).map(move |c| s * samples.values[i * nc + c])).collect();
+        let b: Vec<f64> = keep.iter().zip(&sw).flat_map(|(&i, s)| (0..nc).map(move |c| s * samples.values[i * nc + c])).collect();
         let four_pi = 4.0 * std::f64::consts::PI;
         let weight: Vec<f64> = (0..=lmax)
             .map(|l| {
                 let r = regulariser.penalty(l);
-                if r > 0.0 { (2 * l + 1) as f64 / (four_pi * r) } else { 0.0 }
+                if r > 0.0 {
+                    (2 * l + 1) as f64 / (four_pi * r)
+                } else {
+                    0.0
+                }
             })
             .collect();
         let unpenalised = usize::from(regulariser.penalty(0) == 0.0);
@@ -411,8 +412,7 @@ impl Spectrum {
 
     /// The weighted residual sum of squares `‖W^½(Ax − b)‖²` at ν.
     pub fn rss(&self, nu: f64) -> f64 {
-        self.rss_floor
-            + self.sigma.iter().zip(&self.projected).map(|(s, c2)| (nu / (s + nu)).powi(2) * c2 / s).sum::<f64>()
+        self.rss_floor + self.sigma.iter().zip(&self.projected).map(|(s, c2)| (nu / (s + nu)).powi(2) * c2 / s).sum::<f64>()
     }
 
     /// The squared penalty norm `‖Γx‖² = xᵀRx` at ν.
@@ -441,10 +441,7 @@ impl Spectrum {
     /// [`Criterion::Loo`]). Costs one `n × k × rank` product in the primal form, to form the
     /// left singular vectors block by block, plus `O(n · rank)` per ν.
     pub fn loo_scores(&self, samples: &Samples<'_>, nus: &[f64], interrupt: fit::Interrupt<'_>) -> Result<Vec<f64>> {
-        let rows = self
-            .rows
-            .as_ref()
-            .ok_or_else(|| ShrsError::Internal("leave-one-out scores need the spectrum's point rows".into()))?;
+        let rows = self.rows.as_ref().ok_or_else(|| ShrsError::Internal("leave-one-out scores need the spectrum's point rows".into()))?;
         let rank = self.sigma.len();
         let grid = nus.len();
         // Shrinkage factors f_j(ν) = σ_j/(σ_j+ν), alone (for H_ii) and times d_j (for the fit).
@@ -757,8 +754,12 @@ mod tests {
     fn spectral_scores_match_direct_solves() {
         let lmax = 6;
         let (theta, phi) = directions(300);
-        let radii: Vec<f64> =
-            theta.iter().zip(&phi).enumerate().map(|(i, (t, p))| 2.0 + 0.3 * t.cos() * p.sin() + 0.05 * ((i * 7919) % 13) as f64 / 13.0).collect();
+        let radii: Vec<f64> = theta
+            .iter()
+            .zip(&phi)
+            .enumerate()
+            .map(|(i, (t, p))| 2.0 + 0.3 * t.cos() * p.sin() + 0.05 * ((i * 7919) % 13) as f64 / 13.0)
+            .collect();
         let weights: Vec<f64> = (0..300).map(|i| if i % 10 == 0 { 0.0 } else { 0.5 + (i % 3) as f64 }).collect();
         for weights in [None, Some(&weights[..])] {
             for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
@@ -791,7 +792,8 @@ mod tests {
     fn kernel_form_matches_the_primal_form() {
         for (n, lmax) in [(70usize, 10usize), (400, 8)] {
             let (theta, phi) = directions(n);
-            let radii: Vec<f64> = theta.iter().zip(&phi).map(|(t, p)| 1.5 + 0.2 * (2.0 * t).cos() + 0.1 * (3.0 * p).sin() * t.sin()).collect();
+            let radii: Vec<f64> =
+                theta.iter().zip(&phi).map(|(t, p)| 1.5 + 0.2 * (2.0 * t).cos() + 0.1 * (3.0 * p).sin() * t.sin()).collect();
             let weights: Vec<f64> = (0..n).map(|i| if i % 7 == 0 { 0.0 } else { 1.0 + (i % 4) as f64 * 0.25 }).collect();
             for regulariser in [Regulariser::LaplaceBeltrami, Regulariser::Identity] {
                 let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: Some(&weights) };
@@ -802,7 +804,8 @@ mod tests {
                 for nu in [1e-5, 1e-3, 0.1, 10.0] {
                     // Absolute slack for round-off in RSS(0) = ‖b‖² − Σ…, relative to ‖b‖².
                     let slack = 1e-11 * weighted_norm_squared(&samples);
-                    let close = |a: f64, b: f64, what: &str| assert!((a - b).abs() <= 1e-7 * a.abs() + slack, "{what} {a} vs {b} (n {n}, nu {nu})");
+                    let close =
+                        |a: f64, b: f64, what: &str| assert!((a - b).abs() <= 1e-7 * a.abs() + slack, "{what} {a} vs {b} (n {n}, nu {nu})");
                     close(primal.rss(nu), kernel.rss(nu), "rss");
                     close(primal.penalty_squared(nu), kernel.penalty_squared(nu), "penalty");
                     close(primal.dof(nu), kernel.dof(nu), "dof");
@@ -818,7 +821,17 @@ mod tests {
         let lmax = 12;
         let (theta, phi) = directions(1200);
         let k = sh::num_coefficients(lmax);
-        let truth: Vec<f64> = (0..k).map(|j| if j == 0 { 6.0 } else if sh::degree(j) <= 4 { 0.2 / (1 + j) as f64 } else { 0.0 }).collect();
+        let truth: Vec<f64> = (0..k)
+            .map(|j| {
+                if j == 0 {
+                    6.0
+                } else if sh::degree(j) <= 4 {
+                    0.2 / (1 + j) as f64
+                } else {
+                    0.0
+                }
+            })
+            .collect();
         let clean = fit::synthesize(&theta, &phi, &truth, 1, lmax).unwrap();
         let mut state = 12345u64;
         let noisy: Vec<f64> = clean
@@ -858,7 +871,9 @@ mod tests {
                 .enumerate()
                 .flat_map(|(i, (t, p))| (0..nc).map(move |c| (i, c, t, p)))
                 .map(|(i, c, t, p)| {
-                    2.0 + 0.3 * (2.0 * t + c as f64).cos() + 0.2 * (p + c as f64).sin() * t.sin() + 0.03 * ((i * 7919 + c) % 17) as f64 / 17.0
+                    2.0 + 0.3 * (2.0 * t + c as f64).cos()
+                        + 0.2 * (p + c as f64).sin() * t.sin()
+                        + 0.03 * ((i * 7919 + c) % 17) as f64 / 17.0
                 })
                 .collect();
             let weights: Vec<f64> = (0..n).map(|i| if i % 11 == 3 { 0.0 } else { 0.5 + (i % 4) as f64 * 0.5 }).collect();

@@ -11,19 +11,13 @@ use crate::error::{Result, ShrsError};
 fn slot() -> &'static RwLock<Arc<rayon::ThreadPool>> {
     static POOL: OnceLock<RwLock<Arc<rayon::ThreadPool>>> = OnceLock::new();
     POOL.get_or_init(|| {
-        let threads = std::env::var("SHRS_NUM_THREADS")
-            .ok()
-            .and_then(|v| v.trim().parse::<usize>().ok())
-            .unwrap_or(0);
+        let threads = std::env::var("SHRS_NUM_THREADS").ok().and_then(|v| v.trim().parse::<usize>().ok()).unwrap_or(0);
         RwLock::new(Arc::new(build(threads).expect("the default thread pool must build")))
     })
 }
 
 fn build(threads: usize) -> std::result::Result<rayon::ThreadPool, rayon::ThreadPoolBuildError> {
-    rayon::ThreadPoolBuilder::new()
-        .num_threads(threads)
-        .thread_name(|i| format!("shrs-{i}"))
-        .build()
+    rayon::ThreadPoolBuilder::new().num_threads(threads).thread_name(|i| format!("shrs-{i}")).build()
 }
 
 /// Use `threads` worker threads from now on (0 means one per core).
@@ -70,10 +64,7 @@ pub(crate) const PER_TASK: usize = 4096;
 pub(crate) fn first_index<T: Sync>(items: &[T], bad: impl Fn(&T) -> bool + Sync) -> Option<usize> {
     use rayon::prelude::*;
     let (chunk, within) = install(|| {
-        items
-            .par_chunks(PER_TASK)
-            .enumerate()
-            .find_map_first(|(chunk, part)| part.iter().position(&bad).map(|within| (chunk, within)))
+        items.par_chunks(PER_TASK).enumerate().find_map_first(|(chunk, part)| part.iter().position(&bad).map(|within| (chunk, within)))
     })?;
     Some(chunk * PER_TASK + within)
 }
@@ -99,12 +90,7 @@ impl<T> SharedSlice<T> {
 /// The caller scatters each part's items to `starts[part][bucket]`, incrementing it:
 /// every output index is then written exactly once, and the order within a bucket is
 /// the input order. Call inside [`install`].
-pub(crate) fn bucket_starts<T: Sync>(
-    items: &[T],
-    part_len: usize,
-    buckets: usize,
-    bucket: impl Fn(&T) -> usize + Sync,
-) -> Vec<Vec<usize>> {
+pub(crate) fn bucket_starts<T: Sync>(items: &[T], part_len: usize, buckets: usize, bucket: impl Fn(&T) -> usize + Sync) -> Vec<Vec<usize>> {
     use rayon::prelude::*;
     let mut starts: Vec<Vec<usize>> = items
         .par_chunks(part_len.max(1))

@@ -39,60 +39,62 @@ pub fn mesh_survey<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centre
     let n = points.len();
     let words = n.div_ceil(64);
     let o = DVec3::from_array(centre.unwrap_or_default());
-    let (((degenerate_faces, unreferenced_vertices), folds), duplicate_vertices) = parallel::install(|| rayon::join(
-        || {
-            // Each task marks the vertices its faces use in its own bitmap (n bits: in
-            // cache on half a million vertices); the bitmaps are or-ed at the end. Marks
-            // in one shared array moved its cache lines between the cores. The chunks'
-            // fold sums are kept apart and added in chunk order, so they do not depend
-            // on the threads.
-            let (referenced, mut chunks) = faces
-                .par_chunks(PER_TASK)
-                .enumerate()
-                .fold(
-                    || (vec![0u64; words], Vec::new()),
-                    |(mut marks, mut chunks), (index, part)| {
-                        let mut degenerate = 0usize;
-                        let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
-                        for f in part {
-                            let at = f.map(|i| i.at());
-                            if at.iter().any(|&i| i >= n) {
-                                continue;
+    let (((degenerate_faces, unreferenced_vertices), folds), duplicate_vertices) = parallel::install(|| {
+        rayon::join(
+            || {
+                // Each task marks the vertices its faces use in its own bitmap (n bits: in
+                // cache on half a million vertices); the bitmaps are or-ed at the end. Marks
+                // in one shared array moved its cache lines between the cores. The chunks'
+                // fold sums are kept apart and added in chunk order, so they do not depend
+                // on the threads.
+                let (referenced, mut chunks) = faces
+                    .par_chunks(PER_TASK)
+                    .enumerate()
+                    .fold(
+                        || (vec![0u64; words], Vec::new()),
+                        |(mut marks, mut chunks), (index, part)| {
+                            let mut degenerate = 0usize;
+                            let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
+                            for f in part {
+                                let at = f.map(|i| i.at());
+                                if at.iter().any(|&i| i >= n) {
+                                    continue;
+                                }
+                                at.iter().for_each(|&i| marks[i / 64] |= 1 << (i % 64));
+                                let [a, b, c] = at.map(|i| DVec3::from_array(points[i]));
+                                let longest = (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
+                                // Twice the area against the squared longest edge: scale-free, and
+                                // zero for repeated corners as well as collinear ones.
+                                let doubled_area = (b - a).cross(c - a).length();
+                                degenerate +=
+                                    usize::from(at[0] == at[1] || at[1] == at[2] || at[0] == at[2] || doubled_area <= 1e-12 * longest);
+                                if centre.is_some() {
+                                    geometry::fold_terms(a, b, c, o, 0.5 * doubled_area, &mut volume, &mut outward, &mut inward);
+                                }
                             }
-                            at.iter().for_each(|&i| marks[i / 64] |= 1 << (i % 64));
-                            let [a, b, c] = at.map(|i| DVec3::from_array(points[i]));
-                            let longest =
-                                (b - a).length_squared().max((c - b).length_squared()).max((a - c).length_squared());
-                            // Twice the area against the squared longest edge: scale-free, and
-                            // zero for repeated corners as well as collinear ones.
-                            let doubled_area = (b - a).cross(c - a).length();
-                            degenerate += usize::from(at[0] == at[1] || at[1] == at[2] || at[0] == at[2] || doubled_area <= 1e-12 * longest);
-                            if centre.is_some() {
-                                geometry::fold_terms(a, b, c, o, 0.5 * doubled_area, &mut volume, &mut outward, &mut inward);
-                            }
-                        }
-                        inward[0] = outward[0];
-                        chunks.push((index, degenerate, (volume, outward, inward)));
-                        (marks, chunks)
-                    },
-                )
-                .reduce(
-                    || (vec![0u64; words], Vec::new()),
-                    |(mut marks, mut chunks), (other_marks, other_chunks)| {
-                        marks.iter_mut().zip(&other_marks).for_each(|(a, b)| *a |= b);
-                        chunks.extend(other_chunks);
-                        (marks, chunks)
-                    },
-                );
-            chunks.sort_unstable_by_key(|chunk| chunk.0);
-            let degenerate = chunks.iter().map(|chunk| chunk.1).sum();
-            let referenced: usize = referenced.iter().map(|w| w.count_ones() as usize).sum();
-            let partials: Vec<geometry::FoldPartial> = chunks.into_iter().map(|chunk| chunk.2).collect();
-            let folds = centre.map(|_| RadialFolds::from_partials(&partials, faces.len()));
-            ((degenerate, if faces.is_empty() { 0 } else { n - referenced }), folds)
-        },
-        || duplicate_count(points),
-    ));
+                            inward[0] = outward[0];
+                            chunks.push((index, degenerate, (volume, outward, inward)));
+                            (marks, chunks)
+                        },
+                    )
+                    .reduce(
+                        || (vec![0u64; words], Vec::new()),
+                        |(mut marks, mut chunks), (other_marks, other_chunks)| {
+                            marks.iter_mut().zip(&other_marks).for_each(|(a, b)| *a |= b);
+                            chunks.extend(other_chunks);
+                            (marks, chunks)
+                        },
+                    );
+                chunks.sort_unstable_by_key(|chunk| chunk.0);
+                let degenerate = chunks.iter().map(|chunk| chunk.1).sum();
+                let referenced: usize = referenced.iter().map(|w| w.count_ones() as usize).sum();
+                let partials: Vec<geometry::FoldPartial> = chunks.into_iter().map(|chunk| chunk.2).collect();
+                let folds = centre.map(|_| RadialFolds::from_partials(&partials, faces.len()));
+                ((degenerate, if faces.is_empty() { 0 } else { n - referenced }), folds)
+            },
+            || duplicate_count(points),
+        )
+    });
     (MeshDefects { degenerate_faces, duplicate_vertices, unreferenced_vertices }, folds)
 }
 

@@ -18,10 +18,7 @@ pub fn radial_surface(coefficients: &[f64], lmax: usize, centre: [f64; 3], direc
     if let Some(index) = directions.iter().position(|v| !v.iter().all(|c| c.is_finite()) || *v == [0.0; 3]) {
         return Err(ShrsError::NonFiniteInput { what: "directions (finite and non-zero)", index });
     }
-    let (theta, phi): (Vec<f64>, Vec<f64>) = directions
-        .iter()
-        .map(|v| (v[0].hypot(v[1]).atan2(v[2]), v[1].atan2(v[0])))
-        .unzip();
+    let (theta, phi): (Vec<f64>, Vec<f64>) = directions.iter().map(|v| (v[0].hypot(v[1]).atan2(v[2]), v[1].atan2(v[0]))).unzip();
     let radii = fit::synthesize(&theta, &phi, coefficients, 1, lmax)?;
     if let Some(index) = radii.iter().position(|r| !r.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "remeshed radius", index });

@@ -112,9 +112,7 @@ impl Legendre {
                 }
             }
         }
-        let sectoral = (0..=lmax)
-            .map(|m| if m == 0 { 0.0 } else { ((2 * m + 1) as f64 / (2 * m) as f64).sqrt() })
-            .collect();
+        let sectoral = (0..=lmax).map(|m| if m == 0 { 0.0 } else { ((2 * m + 1) as f64 / (2 * m) as f64).sqrt() }).collect();
         let first = (0..=lmax).map(|m| ((2 * m + 3) as f64).sqrt()).collect();
         let zonal_norm = (0..=lmax).map(|l| ((2 * l + 1) as f64 / (4.0 * PI)).sqrt()).collect();
         Legendre { lmax, offsets, ab, sectoral, first, zonal_norm }

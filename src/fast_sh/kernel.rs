@@ -42,7 +42,11 @@ impl Kernel {
         let top = kernel.coefficients.len() - 1;
         let (mut even, mut odd) = (Vec::new(), Vec::new());
         for (i, row) in kernel.coefficients.iter().enumerate() {
-            if (top - i) % 2 == 0 { even.push(*row) } else { odd.push(*row) }
+            if (top - i) % 2 == 0 {
+                even.push(*row)
+            } else {
+                odd.push(*row)
+            }
         }
         if odd.is_empty() {
             odd.push([0.0; MAX_WIDTH]);
@@ -155,12 +159,7 @@ impl Kernel {
             let values: Vec<f64> = nodes.iter().map(|&y| self.tap(j, 0.5 * (y + 1.0))).collect();
             for k in 0..count {
                 let scale = if k == 0 { 1.0 } else { 2.0 } / count as f64;
-                let ck = scale
-                    * values
-                        .iter()
-                        .zip(&nodes)
-                        .map(|(v, &y)| v * (k as f64 * y.acos()).cos())
-                        .sum::<f64>();
+                let ck = scale * values.iter().zip(&nodes).map(|(v, &y)| v * (k as f64 * y.acos()).cos()).sum::<f64>();
                 for d in 0..count {
                     monomial[d][j] += ck * cheb[k][d];
                 }
@@ -233,10 +232,7 @@ impl Kernel {
                 samples.push((j as f64 + delta - 0.5 * w as f64, 0.5 * q * value));
             }
         }
-        frequencies
-            .iter()
-            .map(|&xi| samples.iter().map(|&(d, v)| v * (xi * d).cos()).sum::<f64>())
-            .collect()
+        frequencies.iter().map(|&xi| samples.iter().map(|&(d, v)| v * (xi * d).cos()).sum::<f64>()).collect()
     }
 }
 

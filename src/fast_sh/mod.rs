@@ -129,14 +129,7 @@ fn check_shapes(what: &str, theta: &[f64], phi: &[f64], values: usize, per: usiz
 /// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction to
 /// `tolerance` (see the module docs); returns row-major `n × ncomp`. `tolerance = 0`
 /// runs the exact recurrence ([`crate::routes::batch::synthesize`]).
-pub fn synthesize(
-    theta: &[f64],
-    phi: &[f64],
-    coefficients: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    tolerance: f64,
-) -> Result<Vec<f64>> {
+pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize, tolerance: f64) -> Result<Vec<f64>> {
     check_shapes("synthesis", theta, phi, coefficients.len(), sh::num_coefficients(lmax), ncomp)?;
     if tolerance == 0.0 {
         return Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax));
@@ -309,14 +302,7 @@ pub fn auto_synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: 
 }
 
 /// The adjoint by whichever route is faster for the size, at [`DEFAULT_TOLERANCE`].
-pub fn auto_adjoint(
-    theta: &[f64],
-    phi: &[f64],
-    values: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    interrupt: Interrupt<'_>,
-) -> Result<Vec<f64>> {
+pub fn auto_adjoint(theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, lmax: usize, interrupt: Interrupt<'_>) -> Result<Vec<f64>> {
     let tolerance = if prefer_fast(theta.len(), lmax) { DEFAULT_TOLERANCE } else { 0.0 };
     adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt)
 }

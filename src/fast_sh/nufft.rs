@@ -213,12 +213,7 @@ impl Nufft {
         );
         let mut grid = vec![0.0; self.rows * self.cols];
         grid.par_chunks_mut(self.cols).enumerate().for_each_init(
-            || {
-                (
-                    vec![Complex64::new(0.0, 0.0); n2],
-                    vec![Complex64::new(0.0, 0.0); self.fft2_inverse.get_inplace_scratch_len()],
-                )
-            },
+            || (vec![Complex64::new(0.0, 0.0); n2], vec![Complex64::new(0.0, 0.0); self.fft2_inverse.get_inplace_scratch_len()]),
             |(buffer, scratch), (r, out)| {
                 let a = (r as i64 + self.row_lo).rem_euclid(n1 as i64) as usize;
                 buffer.fill(Complex64::new(0.0, 0.0));
@@ -243,12 +238,7 @@ impl Nufft {
             .par_chunks(self.cols)
             .enumerate()
             .map_init(
-                || {
-                    (
-                        vec![Complex64::new(0.0, 0.0); n2],
-                        vec![Complex64::new(0.0, 0.0); self.fft2_forward.get_inplace_scratch_len()],
-                    )
-                },
+                || (vec![Complex64::new(0.0, 0.0); n2], vec![Complex64::new(0.0, 0.0); self.fft2_forward.get_inplace_scratch_len()]),
                 |(buffer, scratch), (r, row)| {
                     let a = (r as i64 + self.row_lo).rem_euclid(n1 as i64) as usize;
                     buffer.fill(Complex64::new(0.0, 0.0));
@@ -256,9 +246,7 @@ impl Nufft {
                         buffer[(c as i64 + self.col_lo).rem_euclid(n2 as i64) as usize].re += v;
                     }
                     self.fft2_forward.process_with_scratch(buffer, scratch);
-                    let picked = (0..side)
-                        .map(|row| buffer[(row as i64 - lmax as i64).rem_euclid(n2 as i64) as usize])
-                        .collect();
+                    let picked = (0..side).map(|row| buffer[(row as i64 - lmax as i64).rem_euclid(n2 as i64) as usize]).collect();
                     (a, picked)
                 },
             )
@@ -384,7 +372,13 @@ fn gather_body<const W: usize, const P: usize, const FMA: bool>(plan: &Nufft, gr
 }
 
 #[inline(always)]
-fn spread_body<const W: usize, const P: usize, const FMA: bool>(plan: &Nufft, grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]) {
+fn spread_body<const W: usize, const P: usize, const FMA: bool>(
+    plan: &Nufft,
+    grids: &mut [Vec<f64>],
+    xs: &[f64],
+    ys: &[f64],
+    values: &[f64],
+) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {

@@ -49,9 +49,7 @@ fn synthesis_meets_its_bound_against_the_exact_recurrence() {
             let got = synthesize(&theta, &phi, &x, ncomp, lmax, tolerance).unwrap();
             for c in 0..ncomp {
                 let scale = bound_scale(&x, ncomp, c, k);
-                let worst = (0..theta.len())
-                    .map(|i| (got[i * ncomp + c] - exact[i * ncomp + c]).abs())
-                    .fold(0.0, f64::max);
+                let worst = (0..theta.len()).map(|i| (got[i * ncomp + c] - exact[i * ncomp + c]).abs()).fold(0.0, f64::max);
                 eprintln!("synthesis lmax {lmax} tol {tolerance:e}: {:.2e} of the bound", worst / scale);
                 assert!(worst <= tolerance * scale, "lmax {lmax} tol {tolerance}: {worst} > {}", tolerance * scale);
             }
@@ -115,8 +113,7 @@ fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence
     let cases: [&[(usize, usize)]; 2] = [&[(1, 80), (2, 40)], &[(3, 7), (1, 0), (2, 31)]];
     for case in cases {
         let values: Vec<Vec<f64>> = case.iter().enumerate().map(|(b, &(ncomp, _))| random(n * ncomp, 40 + b as u64)).collect();
-        let blocks: Vec<(&[f64], usize, usize)> =
-            case.iter().zip(&values).map(|(&(ncomp, lmax), v)| (&v[..], ncomp, lmax)).collect();
+        let blocks: Vec<(&[f64], usize, usize)> = case.iter().zip(&values).map(|(&(ncomp, lmax), v)| (&v[..], ncomp, lmax)).collect();
         for tolerance in [1e-10, DEFAULT_TOLERANCE] {
             let got = adjoint_blocks(&theta, &phi, &blocks, tolerance, &fit::never).unwrap();
             assert_eq!(got.len(), blocks.len());

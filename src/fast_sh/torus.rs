@@ -160,11 +160,8 @@ impl Torus {
                 let minus = &samples[(lmax - m) * n..(lmax - m + 1) * n];
                 for s in 0..n {
                     let (ring, sign) = if s <= half { (s, 1.0) } else { (n - s, parity) };
-                    let (a, b) = if m == 0 {
-                        (plus[s].re, 0.0)
-                    } else {
-                        (0.5 * (plus[s].re + minus[s].re), 0.5 * (minus[s].im - plus[s].im))
-                    };
+                    let (a, b) =
+                        if m == 0 { (plus[s].re, 0.0) } else { (0.5 * (plus[s].re + minus[s].re), 0.5 * (minus[s].im - plus[s].im)) };
                     amplitudes[ring * stride + (m * 2) * ncomp + c] += sign * a;
                     amplitudes[ring * stride + (m * 2 + 1) * ncomp + c] += sign * b;
                 }
@@ -279,7 +276,9 @@ mod tests {
             let x = random(k * 3, 7 + lmax as u64);
             let raw = random(side * side * 2 * 3, 99);
             let h: Vec<Vec<Complex64>> = (0..3)
-                .map(|c| (0..side * side).map(|i| Complex64::new(raw[2 * (c * side * side + i)], raw[2 * (c * side * side + i) + 1])).collect())
+                .map(|c| {
+                    (0..side * side).map(|i| Complex64::new(raw[2 * (c * side * side + i)], raw[2 * (c * side * side + i) + 1])).collect()
+                })
                 .collect();
             let tx = torus.modes(&x, 3);
             let lhs: f64 = tx.iter().zip(&h).map(|(a, b)| a.iter().zip(b).map(|(u, v)| (u * v.conj()).re).sum::<f64>()).sum();

@@ -17,11 +17,11 @@ use crate::error::{ErrorKind, ShrsError};
 use crate::fit::{self, FitOptions, Regulariser, Samples};
 use crate::{geometry, memory, parallel, sh, sphere};
 
-mod reliability;
 mod coverage;
-mod spherical_map;
 mod distance;
 mod nu_select;
+mod reliability;
+mod spherical_map;
 
 pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
@@ -33,11 +33,9 @@ pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
         ErrorKind::Interrupted => return PyKeyboardInterrupt::new_err(message),
         ErrorKind::Internal => "InternalError",
     };
-    Python::attach(|py| {
-        match py.import("shrs.errors").and_then(|m| m.getattr(class)).and_then(|c| Ok(c.cast_into::<PyType>()?)) {
-            Ok(class) => PyErr::from_type(class, message),
-            Err(_) => PyRuntimeError::new_err(message),
-        }
+    Python::attach(|py| match py.import("shrs.errors").and_then(|m| m.getattr(class)).and_then(|c| Ok(c.cast_into::<PyType>()?)) {
+        Ok(class) => PyErr::from_type(class, message),
+        Err(_) => PyRuntimeError::new_err(message),
     })
 }
 
@@ -69,7 +67,10 @@ pub(crate) fn slice<'a>(array: &'a PyReadonlyArray1<'_, f64>, name: &'static str
     array.as_slice().map_err(|_| to_pyerr(ShrsError::param(name, "must be a contiguous float64 array")))
 }
 
-pub(crate) fn rows<'a, const N: usize, T: numpy::Element>(array: &'a PyReadonlyArray2<'_, T>, name: &'static str) -> PyResult<&'a [[T; N]]> {
+pub(crate) fn rows<'a, const N: usize, T: numpy::Element>(
+    array: &'a PyReadonlyArray2<'_, T>,
+    name: &'static str,
+) -> PyResult<&'a [[T; N]]> {
     if array.shape()[1] != N {
         return Err(to_pyerr(ShrsError::param(name, format!("must have shape (n, {N}), got {:?}", array.shape()))));
     }
@@ -92,7 +93,12 @@ fn mesh_out<'py>(py: Python<'py>, mesh: sphere::TriMesh) -> PyResult<(Bound<'py,
 
 /// Real orthonormal SH basis matrix, shape (n, (lmax+1)²).
 #[pyfunction]
-fn real_sh<'py>(py: Python<'py>, theta: PyReadonlyArray1<'py, f64>, phi: PyReadonlyArray1<'py, f64>, lmax: usize) -> PyResult<Bound<'py, PyAny>> {
+fn real_sh<'py>(
+    py: Python<'py>,
+    theta: PyReadonlyArray1<'py, f64>,
+    phi: PyReadonlyArray1<'py, f64>,
+    lmax: usize,
+) -> PyResult<Bound<'py, PyAny>> {
     let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
     let n = t.len();
     let data = run(py, |_| fit::basis_matrix(t, p, lmax))?;
@@ -277,7 +283,11 @@ pub(crate) fn checked_faces(vertices: &[[f64; 3]], faces: &[[i64; 3]]) -> crate:
 
 /// Barycentric vertex areas, shape (n,).
 #[pyfunction]
-fn vertex_areas<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<Bound<'py, PyArray1<f64>>> {
+fn vertex_areas<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray2<'py, f64>,
+    faces: PyReadonlyArray2<'py, i64>,
+) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
     let areas = run(py, |_| Ok(geometry::vertex_areas(v, &checked_faces(v, f)?)))?;
     Ok(PyArray1::from_vec(py, areas))

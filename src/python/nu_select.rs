@@ -41,8 +41,7 @@ fn fit_auto_nu<'py>(
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let criterion = Criterion::from_name(criterion).map_err(to_pyerr)?;
     let samples = Samples { theta: t, phi: p, values: r, ncomp, weights: w };
-    let (result, search, route) =
-        run(py, |interrupt| nu_select::fit_auto(&samples, lmax, regulariser, criterion, grid_points, interrupt))?;
+    let (result, search, route) = run(py, |interrupt| nu_select::fit_auto(&samples, lmax, regulariser, criterion, grid_points, interrupt))?;
     let out = fit_result(py, result, t.len(), lmax, ncomp, route)?;
     out.set_item("nu", search.nu)?;
     out.set_item("criterion", search.criterion.name())?;

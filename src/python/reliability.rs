@@ -11,7 +11,11 @@ use crate::quality;
 
 /// (degenerate faces, duplicate vertices, unreferenced vertices) of a mesh.
 #[pyfunction]
-fn mesh_defects<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<(usize, usize, usize)> {
+fn mesh_defects<'py>(
+    py: Python<'py>,
+    vertices: PyReadonlyArray2<'py, f64>,
+    faces: PyReadonlyArray2<'py, i64>,
+) -> PyResult<(usize, usize, usize)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
     let d = run(py, |_| Ok(quality::mesh_defects(v, checked_in_place(v, f)?)))?;
     Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices))

@@ -101,22 +101,10 @@ impl BatchState {
     /// Order `m`'s column lane by lane with the scalar extended-range recurrence (before
     /// the southern parity).
     #[cold]
-    fn scaled_column(
-        &self,
-        legendre: &Legendre,
-        m: usize,
-        column: &mut [Lanes],
-        spare: &mut [f64],
-    ) {
+    fn scaled_column(&self, legendre: &Legendre, m: usize, column: &mut [Lanes], spare: &mut [f64]) {
         let len = column.len();
         for t in 0..LANES {
-            legendre.fill_column(
-                m,
-                self.u[t],
-                self.seed[t],
-                self.seed_exp[t],
-                &mut spare[..len],
-            );
+            legendre.fill_column(m, self.u[t], self.seed[t], self.seed_exp[t], &mut spare[..len]);
             for (row, &v) in column.iter_mut().zip(spare.iter()) {
                 row[t] = v;
             }
@@ -125,13 +113,7 @@ impl BatchState {
 
     /// The column of order `m`; call for `m = 0, 1, …, lmax` in turn.
     #[inline(always)]
-    fn column<'s>(
-        &mut self,
-        legendre: &Legendre,
-        m: usize,
-        scratch: &'s mut [Lanes],
-        spare: &mut [f64],
-    ) -> &'s [Lanes] {
+    fn column<'s>(&mut self, legendre: &Legendre, m: usize, scratch: &'s mut [Lanes], spare: &mut [f64]) -> &'s [Lanes] {
         let len = legendre.lmax() + 1 - m;
         let column = &mut scratch[..len];
         if m == 0 {
@@ -159,11 +141,7 @@ fn zonal(legendre: &Legendre, u: &Lanes, out: &mut [Lanes]) {
     out[0] = [legendre.zonal_norm[0]; LANES];
     for l in 1..out.len() {
         let lf = l as f64;
-        let (a, b, norm) = (
-            (lf - 1.0) / lf,
-            (2.0 * lf - 1.0) / lf,
-            legendre.zonal_norm[l],
-        );
+        let (a, b, norm) = ((lf - 1.0) / lf, (2.0 * lf - 1.0) / lf, legendre.zonal_norm[l]);
         let row = &mut out[l];
         for t in 0..LANES {
             d[t] = a * d[t] - b * u[t] * p[t];
@@ -217,12 +195,7 @@ impl Rotation {
             step.0[t] = c;
             step.1[t] = s;
         }
-        Rotation {
-            phi: *phi,
-            step,
-            cos: [1.0; LANES],
-            sin: [0.0; LANES],
-        }
+        Rotation { phi: *phi, step, cos: [1.0; LANES], sin: [0.0; LANES] }
     }
 
     /// Advance from order `m − 1` to `m`.
@@ -257,13 +230,7 @@ fn load(values: &[f64], start: usize, pad: f64) -> Lanes {
 /// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction, in
 /// parallel; returns row-major `n × ncomp`. The same numbers as
 /// [`crate::sh::synthesize_point`] per direction, to rounding.
-pub fn synthesize(
-    theta: &[f64],
-    phi: &[f64],
-    coefficients: &[f64],
-    ncomp: usize,
-    lmax: usize,
-) -> Vec<f64> {
+pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Vec<f64> {
     let n = theta.len();
     let legendre = Legendre::new(lmax);
     let mut out = vec![0.0; n * ncomp];
@@ -273,10 +240,7 @@ pub fn synthesize(
         for m in 0..=lmax {
             for l in m..=lmax {
                 let centre = l * l + l;
-                let pair = (
-                    coefficients[centre + m],
-                    if m > 0 { coefficients[centre - m] } else { 0.0 },
-                );
+                let pair = (coefficients[centre + m], if m > 0 { coefficients[centre - m] } else { 0.0 });
                 let sign = if (l - m) % 2 == 0 { 1.0 } else { -1.0 };
                 north[legendre.offsets[m] + l - m] = pair;
                 south[legendre.offsets[m] + l - m] = (sign * pair.0, sign * pair.1);
@@ -311,39 +275,21 @@ pub fn synthesize(
         return out;
     }
     parallel::install(|| {
-        out.par_chunks_mut(LANES * ncomp)
-            .enumerate()
-            .with_min_len(8)
-            .for_each_init(
-                || {
-                    (
-                        vec![[0.0; LANES]; lmax + 1],
-                        vec![0.0; lmax + 1],
-                        vec![[0.0; LANES]; 3 * ncomp],
-                    )
-                },
-                |(scratch, spare, acc), (batch, values)| {
-                    let start = batch * LANES;
-                    let th = load(theta, start, std::f64::consts::FRAC_PI_2);
-                    let ph = load(phi, start, 0.0);
-                    synthesize_batch(
-                        &legendre,
-                        &th,
-                        &ph,
-                        coefficients,
-                        ncomp,
-                        scratch,
-                        spare,
-                        acc,
-                    );
-                    let total = &acc[2 * ncomp..];
-                    for (t, value) in values.chunks_mut(ncomp).enumerate() {
-                        for c in 0..ncomp {
-                            value[c] = total[c][t];
-                        }
+        out.par_chunks_mut(LANES * ncomp).enumerate().with_min_len(8).for_each_init(
+            || (vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1], vec![[0.0; LANES]; 3 * ncomp]),
+            |(scratch, spare, acc), (batch, values)| {
+                let start = batch * LANES;
+                let th = load(theta, start, std::f64::consts::FRAC_PI_2);
+                let ph = load(phi, start, 0.0);
+                synthesize_batch(&legendre, &th, &ph, coefficients, ncomp, scratch, spare, acc);
+                let total = &acc[2 * ncomp..];
+                for (t, value) in values.chunks_mut(ncomp).enumerate() {
+                    for c in 0..ncomp {
+                        value[c] = total[c][t];
                     }
-                },
-            )
+                }
+            },
+        )
     });
     out
 }
@@ -371,10 +317,7 @@ fn synthesize_batch_generic(
         if m > 0 {
             rotation.advance(m);
         }
-        cos_acc
-            .iter_mut()
-            .chain(sin_acc.iter_mut())
-            .for_each(|v| *v = [0.0; LANES]);
+        cos_acc.iter_mut().chain(sin_acc.iter_mut()).for_each(|v| *v = [0.0; LANES]);
         for (i, p) in column.iter().enumerate() {
             let l = m + i;
             let centre = l * l + l;
@@ -398,8 +341,7 @@ fn synthesize_batch_generic(
                 }
             } else {
                 for t in 0..LANES {
-                    total[c][t] += SQRT_2
-                        * (rotation.cos[t] * cos_acc[c][t] + rotation.sin[t] * sin_acc[c][t]);
+                    total[c][t] += SQRT_2 * (rotation.cos[t] * cos_acc[c][t] + rotation.sin[t] * sin_acc[c][t]);
                 }
             }
         }
@@ -474,11 +416,7 @@ fn synthesize_single_generic(
             }
         }
         for t in 0..LANES {
-            total[t] += if m == 0 {
-                cos_sum[t]
-            } else {
-                SQRT_2 * (rotation.cos[t] * cos_sum[t] + rotation.sin[t] * sin_sum[t])
-            };
+            total[t] += if m == 0 { cos_sum[t] } else { SQRT_2 * (rotation.cos[t] * cos_sum[t] + rotation.sin[t] * sin_sum[t]) };
         }
     }
     total
@@ -497,14 +435,7 @@ unsafe fn synthesize_single_avx2(
     synthesize_single_generic(legendre, th, ph, pairs, scratch, spare)
 }
 
-fn synthesize_single(
-    legendre: &Legendre,
-    th: &Lanes,
-    ph: &Lanes,
-    pairs: &[(f64, f64)],
-    scratch: &mut [Lanes],
-    spare: &mut [f64],
-) -> Lanes {
+fn synthesize_single(legendre: &Legendre, th: &Lanes, ph: &Lanes, pairs: &[(f64, f64)], scratch: &mut [Lanes], spare: &mut [f64]) -> Lanes {
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has the features the function was compiled for.
@@ -544,9 +475,7 @@ fn synthesize_batch(
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has the features the function was compiled for.
-        return unsafe {
-            synthesize_batch_avx2(legendre, th, ph, coefficients, ncomp, scratch, spare, acc)
-        };
+        return unsafe { synthesize_batch_avx2(legendre, th, ph, coefficients, ncomp, scratch, spare, acc) };
     }
     synthesize_batch_generic(legendre, th, ph, coefficients, ncomp, scratch, spare, acc)
 }
@@ -554,14 +483,7 @@ fn synthesize_batch(
 /// `Aᵀ V`: for row-major `n × ncomp` values `V`, the row-major `k × ncomp` sums
 /// `Σ_i Y_j(θ_i, φ_i) V_ic`, in parallel, without forming `A`; polls `interrupt` between
 /// blocks of points.
-pub fn adjoint(
-    theta: &[f64],
-    phi: &[f64],
-    values: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    interrupt: Interrupt<'_>,
-) -> Result<Vec<f64>> {
+pub fn adjoint(theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, lmax: usize, interrupt: Interrupt<'_>) -> Result<Vec<f64>> {
     let n = theta.len();
     if phi.len() != n || values.len() != n * ncomp || ncomp == 0 {
         return Err(ShrsError::Internal(format!(
@@ -572,10 +494,7 @@ pub fn adjoint(
     }
     let k = sh::num_coefficients(lmax);
     let threads = parallel::num_threads();
-    memory::check(
-        "the adjoint accumulators",
-        memory::f64_bytes((threads as u128 * LANES as u128 + 2) * (k * ncomp) as u128),
-    )?;
+    memory::check("the adjoint accumulators", memory::f64_bytes((threads as u128 * LANES as u128 + 2) * (k * ncomp) as u128))?;
     let legendre = Legendre::new(lmax);
     let offsets = order_offsets(lmax);
     let (order, batches) = hemisphere_batches(theta);
@@ -594,14 +513,7 @@ pub fn adjoint(
                 .par_iter()
                 .with_min_len(16)
                 .fold(
-                    || {
-                        (
-                            vec![[0.0; LANES]; k * ncomp],
-                            vec![[0.0; LANES]; lmax + 1],
-                            vec![0.0; lmax + 1],
-                            vec![[0.0; LANES]; 2 * ncomp],
-                        )
-                    },
+                    || (vec![[0.0; LANES]; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1], vec![[0.0; LANES]; 2 * ncomp]),
                     |(mut acc, mut scratch, mut spare, mut weighted), &(start, len, southern)| {
                         let pad = if southern { 0.75 * PI } else { 0.25 * PI };
                         let (mut th, mut ph) = ([pad; LANES], [0.0; LANES]);
@@ -615,38 +527,14 @@ pub fn adjoint(
                             }
                         }
                         if ncomp == 1 {
-                            accumulate_single(
-                                &legendre,
-                                &offsets,
-                                &th,
-                                &ph,
-                                &value[0],
-                                southern,
-                                &mut acc,
-                                &mut scratch,
-                                &mut spare,
-                            );
+                            accumulate_single(&legendre, &offsets, &th, &ph, &value[0], southern, &mut acc, &mut scratch, &mut spare);
                         } else {
-                            accumulate_batch(
-                                &legendre,
-                                &offsets,
-                                &th,
-                                &ph,
-                                &value,
-                                &mut acc,
-                                &mut scratch,
-                                &mut spare,
-                                &mut weighted,
-                            );
+                            accumulate_batch(&legendre, &offsets, &th, &ph, &value, &mut acc, &mut scratch, &mut spare, &mut weighted);
                         }
                         (acc, scratch, spare, weighted)
                     },
                 )
-                .map(|(acc, ..)| {
-                    acc.iter()
-                        .map(|lanes| pairwise_sum(lanes))
-                        .collect::<Vec<f64>>()
-                })
+                .map(|(acc, ..)| acc.iter().map(|lanes| pairwise_sum(lanes)).collect::<Vec<f64>>())
                 .reduce(
                     || vec![0.0; k * ncomp],
                     |mut a, b| {
@@ -701,9 +589,7 @@ unsafe fn accumulate_batch_avx2(
     spare: &mut [f64],
     weighted: &mut [Lanes],
 ) {
-    accumulate_batch_generic(
-        legendre, offsets, theta, phi, value, acc, scratch, spare, weighted,
-    )
+    accumulate_batch_generic(legendre, offsets, theta, phi, value, acc, scratch, spare, weighted)
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -721,15 +607,9 @@ fn accumulate_batch(
     #[cfg(target_arch = "x86_64")]
     if std::is_x86_feature_detected!("avx2") && std::is_x86_feature_detected!("fma") {
         // SAFETY: the CPU has the features the function was compiled for.
-        return unsafe {
-            accumulate_batch_avx2(
-                legendre, offsets, theta, phi, value, acc, scratch, spare, weighted,
-            )
-        };
+        return unsafe { accumulate_batch_avx2(legendre, offsets, theta, phi, value, acc, scratch, spare, weighted) };
     }
-    accumulate_batch_generic(
-        legendre, offsets, theta, phi, value, acc, scratch, spare, weighted,
-    )
+    accumulate_batch_generic(legendre, offsets, theta, phi, value, acc, scratch, spare, weighted)
 }
 
 /// Point indices sorted into northern then southern directions, and batches
@@ -740,11 +620,7 @@ fn hemisphere_batches(theta: &[f64]) -> (Vec<usize>, Vec<(usize, usize, bool)>) 
     for southern in [false, true] {
         let first = order.len();
         order.extend((0..n).filter(|&i| (theta[i] > std::f64::consts::FRAC_PI_2) == southern));
-        batches.extend(
-            (first..order.len())
-                .step_by(LANES)
-                .map(|s| (s, (order.len() - s).min(LANES), southern)),
-        );
+        batches.extend((first..order.len()).step_by(LANES).map(|s| (s, (order.len() - s).min(LANES), southern)));
     }
     (order, batches)
 }
@@ -800,11 +676,7 @@ fn accumulate_single_generic<const SOUTH: bool>(
                     cos_block[1][t] += q1[t] * vc[t];
                     sin_block[1][t] += q1[t] * vs[t];
                 }
-                for ((&(a, b), c), s) in ab[2..]
-                    .iter()
-                    .zip(&mut cos_block[2..])
-                    .zip(&mut sin_block[2..])
-                {
+                for ((&(a, b), c), s) in ab[2..].iter().zip(&mut cos_block[2..]).zip(&mut sin_block[2..]) {
                     for t in 0..LANES {
                         let q = a * ((flip(q1[t]) - b * q2[t]) - su[t] * q1[t]);
                         c[t] += q * vc[t];
@@ -867,22 +739,16 @@ fn accumulate_single(
         // SAFETY: the CPU has the features the functions were compiled for.
         return unsafe {
             if southern {
-                accumulate_single_avx2::<true>(
-                    legendre, offsets, theta, phi, value, acc, scratch, spare,
-                )
+                accumulate_single_avx2::<true>(legendre, offsets, theta, phi, value, acc, scratch, spare)
             } else {
-                accumulate_single_avx2::<false>(
-                    legendre, offsets, theta, phi, value, acc, scratch, spare,
-                )
+                accumulate_single_avx2::<false>(legendre, offsets, theta, phi, value, acc, scratch, spare)
             }
         };
     }
     if southern {
         accumulate_single_generic::<true>(legendre, offsets, theta, phi, value, acc, scratch, spare)
     } else {
-        accumulate_single_generic::<false>(
-            legendre, offsets, theta, phi, value, acc, scratch, spare,
-        )
+        accumulate_single_generic::<false>(legendre, offsets, theta, phi, value, acc, scratch, spare)
     }
 }
 
@@ -940,11 +806,7 @@ fn accumulate_batch_generic(
             }
         }
         let (cos_block, sin_block) = acc[base..base + 2 * len * ncomp].split_at_mut(len * ncomp);
-        for ((a, b), p) in cos_block
-            .chunks_exact_mut(ncomp)
-            .zip(sin_block.chunks_exact_mut(ncomp))
-            .zip(column)
-        {
+        for ((a, b), p) in cos_block.chunks_exact_mut(ncomp).zip(sin_block.chunks_exact_mut(ncomp)).zip(column) {
             for c in 0..ncomp {
                 for t in 0..LANES {
                     a[c][t] += p[t] * cos_w[c][t];
@@ -963,25 +825,7 @@ mod tests {
     fn awkward_directions() -> (Vec<f64>, Vec<f64>) {
         // Poles, near-poles (scaled seeds at high order), the equator, both hemispheres,
         // and a count that leaves a partial batch.
-        let theta = vec![
-            0.0,
-            1e-9,
-            1e-3,
-            0.02,
-            0.3,
-            1.0,
-            PI / 2.0,
-            2.0,
-            3.0,
-            PI - 1e-4,
-            PI - 1e-8,
-            PI,
-            0.7,
-            2.9,
-            1.3,
-            0.05,
-            3.1,
-        ];
+        let theta = vec![0.0, 1e-9, 1e-3, 0.02, 0.3, 1.0, PI / 2.0, 2.0, 3.0, PI - 1e-4, PI - 1e-8, PI, 0.7, 2.9, 1.3, 0.05, 3.1];
         let phi: Vec<f64> = (0..theta.len()).map(|i| -3.1 + 0.37 * i as f64).collect();
         (theta, phi)
     }
@@ -992,35 +836,17 @@ mod tests {
         for lmax in [0usize, 1, 7, 150, 700] {
             let k = sh::num_coefficients(lmax);
             let ncomp = if lmax == 7 { 3 } else { 1 };
-            let coefficients: Vec<f64> = (0..k * ncomp)
-                .map(|j| {
-                    (((j * 7919) % 1013) as f64 / 506.0 - 1.0) / (1.0 + (j / ncomp) as f64).sqrt()
-                })
-                .collect();
+            let coefficients: Vec<f64> =
+                (0..k * ncomp).map(|j| (((j * 7919) % 1013) as f64 / 506.0 - 1.0) / (1.0 + (j / ncomp) as f64).sqrt()).collect();
             let got = synthesize(&theta, &phi, &coefficients, ncomp, lmax);
             let legendre = Legendre::new(lmax);
-            let (mut scratch, mut acc, mut value) =
-                (vec![0.0; lmax + 1], vec![0.0; 2 * ncomp], vec![0.0; ncomp]);
+            let (mut scratch, mut acc, mut value) = (vec![0.0; lmax + 1], vec![0.0; 2 * ncomp], vec![0.0; ncomp]);
             let scale: f64 = coefficients.iter().map(|c| c.abs()).sum();
             for (i, (&t, &p)) in theta.iter().zip(&phi).enumerate() {
-                sh::synthesize_point(
-                    &legendre,
-                    t,
-                    p,
-                    &coefficients,
-                    ncomp,
-                    &mut value,
-                    &mut scratch,
-                    &mut acc,
-                );
+                sh::synthesize_point(&legendre, t, p, &coefficients, ncomp, &mut value, &mut scratch, &mut acc);
                 for c in 0..ncomp {
                     let diff = (got[i * ncomp + c] - value[c]).abs();
-                    assert!(
-                        diff < 1e-13 * scale,
-                        "lmax {lmax} point {i}: {} vs {}",
-                        got[i * ncomp + c],
-                        value[c]
-                    );
+                    assert!(diff < 1e-13 * scale, "lmax {lmax} point {i}: {} vs {}", got[i * ncomp + c], value[c]);
                 }
             }
         }
@@ -1032,19 +858,13 @@ mod tests {
         let n = theta.len();
         for (lmax, ncomp) in [(0usize, 1usize), (9, 2), (400, 1)] {
             let k = sh::num_coefficients(lmax);
-            let values: Vec<f64> = (0..n * ncomp)
-                .map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8)
-                .collect();
+            let values: Vec<f64> = (0..n * ncomp).map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8).collect();
             let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
             let got = adjoint(&theta, &phi, &values, ncomp, lmax, &fit::never).unwrap();
             for j in (0..k).step_by(7) {
                 for c in 0..ncomp {
                     let want: f64 = (0..n).map(|i| a[i * k + j] * values[i * ncomp + c]).sum();
-                    assert!(
-                        (got[j * ncomp + c] - want).abs() < 1e-12,
-                        "lmax {lmax} j {j}: {} vs {want}",
-                        got[j * ncomp + c]
-                    );
+                    assert!((got[j * ncomp + c] - want).abs() < 1e-12, "lmax {lmax} j {j}: {} vs {want}", got[j * ncomp + c]);
                 }
             }
         }

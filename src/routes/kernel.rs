@@ -38,17 +38,10 @@ pub fn bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
 }
 
 /// Solve the penalised fit of `samples` in kernel form.
-pub fn solve(
-    samples: &Samples<'_>,
-    options: &FitOptions,
-    interrupt: Interrupt<'_>,
-) -> Result<Solution> {
+pub fn solve(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Solution> {
     options.validate()?;
     if !applies(options) {
-        return Err(ShrsError::param(
-            "solver",
-            "\"kernel-form\" needs nu > 0 and a regulariser other than \"none\"",
-        ));
+        return Err(ShrsError::param("solver", "\"kernel-form\" needs nu > 0 and a regulariser other than \"none\""));
     }
     samples.validate()?;
     let lmax = options.lmax;
@@ -60,9 +53,7 @@ pub fn solve(
     let n = kept.len();
     let k = sh::num_coefficients(lmax);
     if n == 0 {
-        return Err(ShrsError::EmptyInput {
-            what: "set of points with positive weight",
-        });
+        return Err(ShrsError::EmptyInput { what: "set of points with positive weight" });
     }
     memory::check("the kernel matrix of this fit", bytes(n, lmax, ncomp))?;
     let theta: Vec<f64> = kept.iter().map(|&i| samples.theta[i]).collect();
@@ -80,13 +71,7 @@ pub fn solve(
     let first = usize::from(constant_free);
     // Σ_l coefficient[l] P_l(x): the degree-l weight of the kernel.
     let coefficient: Vec<f64> = (0..=lmax)
-        .map(|l| {
-            if l < first {
-                0.0
-            } else {
-                (2 * l + 1) as f64 / (4.0 * PI * options.nu * options.regulariser.penalty(l))
-            }
-        })
+        .map(|l| if l < first { 0.0 } else { (2 * l + 1) as f64 / (4.0 * PI * options.nu * options.regulariser.penalty(l)) })
         .collect();
     if interrupt() {
         return Err(ShrsError::Interrupted);
@@ -95,22 +80,19 @@ pub fn solve(
     let mut storage = vec![0.0; n * n];
     parallel::install(|| {
         // Column j of the lower triangle is contiguous in column-major storage.
-        storage
-            .par_chunks_mut(n)
-            .enumerate()
-            .for_each(|(j, column)| {
-                let uj = directions[j];
-                let rows = &mut column[j..];
-                for (tile, out) in rows.chunks_mut(TILE).enumerate() {
-                    let start = j + tile * TILE;
-                    let mut x = [0.0; TILE];
-                    for (t, xv) in x.iter_mut().enumerate().take(out.len()) {
-                        let ui = directions[start + t];
-                        *xv = (ui[0] * uj[0] + ui[1] * uj[1] + ui[2] * uj[2]).clamp(-1.0, 1.0);
-                    }
-                    kernel_tile(&coefficient, &x, out);
+        storage.par_chunks_mut(n).enumerate().for_each(|(j, column)| {
+            let uj = directions[j];
+            let rows = &mut column[j..];
+            for (tile, out) in rows.chunks_mut(TILE).enumerate() {
+                let start = j + tile * TILE;
+                let mut x = [0.0; TILE];
+                for (t, xv) in x.iter_mut().enumerate().take(out.len()) {
+                    let ui = directions[start + t];
+                    *xv = (ui[0] * uj[0] + ui[1] * uj[1] + ui[2] * uj[2]).clamp(-1.0, 1.0);
                 }
-            })
+                kernel_tile(&coefficient, &x, out);
+            }
+        })
     });
     let mut system = MatMut::from_column_major_slice_mut(&mut storage, n, n);
     for (i, &p) in kept.iter().enumerate() {
@@ -119,42 +101,32 @@ pub fn solve(
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let (factor, residual_weights, ratios) =
-        parallel::install(|| -> Result<(Mat<f64>, Mat<f64>, Vec<f64>)> {
-            let par = parallel::faer_par();
-            super::cholesky_in_place(system.rb_mut(), par).map_err(|pivot| {
-                ShrsError::NotPositiveDefinite {
-                    pivot,
-                    degree: 0,
-                    k: n,
-                }
-            })?;
-            // Only the lower triangle is the factor; the upper still holds nothing useful.
-            let factor = Mat::from_fn(n, n, |i, j| if i >= j { system[(i, j)] } else { 0.0 });
-            let mut y = Mat::from_fn(n, ncomp, |i, c| samples.values[kept[i] * ncomp + c]);
-            super::cholesky_solve_in_place(&factor, y.as_mut(), par);
-            let mut ratios = vec![0.0; ncomp];
-            if constant_free {
-                // Block elimination with T = Y₀₀·1 and z = M⁻¹1: c = y − (Y₀₀x₀) z, and Tᵀc = 0
-                // fixes Y₀₀x₀ = 1ᵀy / 1ᵀz.
-                let mut z = Mat::from_fn(n, 1, |_, _| 1.0);
-                super::cholesky_solve_in_place(&factor, z.as_mut(), par);
-                let tz: f64 = (0..n).map(|i| z[(i, 0)]).sum();
-                for c in 0..ncomp {
-                    let ty: f64 = (0..n).map(|i| y[(i, c)]).sum();
-                    let ratio = ty / tz;
-                    ratios[c] = ratio;
-                    for i in 0..n {
-                        y[(i, c)] -= ratio * z[(i, 0)];
-                    }
+    let (factor, residual_weights, ratios) = parallel::install(|| -> Result<(Mat<f64>, Mat<f64>, Vec<f64>)> {
+        let par = parallel::faer_par();
+        super::cholesky_in_place(system.rb_mut(), par).map_err(|pivot| ShrsError::NotPositiveDefinite { pivot, degree: 0, k: n })?;
+        // Only the lower triangle is the factor; the upper still holds nothing useful.
+        let factor = Mat::from_fn(n, n, |i, j| if i >= j { system[(i, j)] } else { 0.0 });
+        let mut y = Mat::from_fn(n, ncomp, |i, c| samples.values[kept[i] * ncomp + c]);
+        super::cholesky_solve_in_place(&factor, y.as_mut(), par);
+        let mut ratios = vec![0.0; ncomp];
+        if constant_free {
+            // Block elimination with T = Y₀₀·1 and z = M⁻¹1: c = y − (Y₀₀x₀) z, and Tᵀc = 0
+            // fixes Y₀₀x₀ = 1ᵀy / 1ᵀz.
+            let mut z = Mat::from_fn(n, 1, |_, _| 1.0);
+            super::cholesky_solve_in_place(&factor, z.as_mut(), par);
+            let tz: f64 = (0..n).map(|i| z[(i, 0)]).sum();
+            for c in 0..ncomp {
+                let ty: f64 = (0..n).map(|i| y[(i, c)]).sum();
+                let ratio = ty / tz;
+                ratios[c] = ratio;
+                for i in 0..n {
+                    y[(i, c)] -= ratio * z[(i, 0)];
                 }
             }
-            Ok((factor, y, ratios))
-        })?;
-    let c: Vec<f64> = (0..n)
-        .flat_map(|i| (0..ncomp).map(move |cc| (i, cc)))
-        .map(|(i, cc)| residual_weights[(i, cc)])
-        .collect();
+        }
+        Ok((factor, y, ratios))
+    })?;
+    let c: Vec<f64> = (0..n).flat_map(|i| (0..ncomp).map(move |cc| (i, cc))).map(|(i, cc)| residual_weights[(i, cc)]).collect();
     let mut coefficients = super::adjoint(&theta, &phi, &c, ncomp, lmax, interrupt)?;
     for j in 0..k {
         let l = sh::degree(j);
@@ -162,9 +134,7 @@ pub fn solve(
             continue;
         }
         let d = options.nu * options.regulariser.penalty(l);
-        coefficients[j * ncomp..(j + 1) * ncomp]
-            .iter_mut()
-            .for_each(|v| *v /= d);
+        coefficients[j * ncomp..(j + 1) * ncomp].iter_mut().for_each(|v| *v /= d);
     }
     if constant_free {
         let y00 = 1.0 / (4.0 * PI).sqrt();
@@ -173,16 +143,9 @@ pub fn solve(
         }
     }
     if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
-        return Err(ShrsError::NonFiniteResult {
-            what: "coefficient vector",
-            index: index / ncomp,
-        });
+        return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
     }
-    Ok(Solution {
-        coefficients,
-        condition_estimate: super::condition_estimate(&factor),
-        iterative: None,
-    })
+    Ok(Solution { coefficients, condition_estimate: super::condition_estimate(&factor), iterative: None })
 }
 
 const TILE: usize = 64;
@@ -196,12 +159,7 @@ fn kernel_tile(coefficient: &[f64], x: &[f64; TILE], out: &mut [f64]) {
     let mut current = *x;
     let mut sum = [0.0; TILE];
     for t in 0..TILE {
-        sum[t] = coefficient[0]
-            + if lmax >= 1 {
-                coefficient[1] * x[t]
-            } else {
-                0.0
-            };
+        sum[t] = coefficient[0] + if lmax >= 1 { coefficient[1] * x[t] } else { 0.0 };
     }
     for (l, &weight) in coefficient.iter().enumerate().skip(2) {
         let lf = l as f64;
@@ -228,41 +186,18 @@ mod tests {
         let lmax = 20; // k = 441 > n = 300
         let (theta, phi) = directions(300, 2);
         let radii = radii(&theta, &phi);
-        let weights: Vec<f64> = (0..300)
-            .map(|i| {
-                if i % 37 == 0 {
-                    0.0
-                } else {
-                    0.1 + ((i * 11) % 9) as f64 / 3.0
-                }
-            })
-            .collect();
+        let weights: Vec<f64> = (0..300).map(|i| if i % 37 == 0 { 0.0 } else { 0.1 + ((i * 11) % 9) as f64 / 3.0 }).collect();
         for weighted in [false, true] {
-            let samples = Samples {
-                theta: &theta,
-                phi: &phi,
-                values: &radii,
-                ncomp: 1,
-                weights: weighted.then_some(&weights[..]),
-            };
+            let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: weighted.then_some(&weights[..]) };
             let reference = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
-            for (regulariser, nu) in [
-                (Regulariser::LaplaceBeltrami, 5e-5),
-                (Regulariser::LaplaceBeltrami, 1e-2),
-                (Regulariser::Identity, 1e-3),
-            ] {
-                let options = FitOptions {
-                    lmax,
-                    nu,
-                    regulariser,
-                };
+            for (regulariser, nu) in
+                [(Regulariser::LaplaceBeltrami, 5e-5), (Regulariser::LaplaceBeltrami, 1e-2), (Regulariser::Identity, 1e-3)]
+            {
+                let options = FitOptions { lmax, nu, regulariser };
                 let want = reference.solve(&options).unwrap().coefficients;
                 let got = solve(&samples, &options, &fit::never).unwrap().coefficients;
                 let diff = relative_difference(&got, &want);
-                assert!(
-                    diff < 1e-9,
-                    "{regulariser:?} nu={nu} weighted={weighted}: {diff}"
-                );
+                assert!(diff < 1e-9, "{regulariser:?} nu={nu} weighted={weighted}: {diff}");
             }
         }
     }
@@ -274,11 +209,7 @@ mod tests {
         let (theta, phi) = directions(150, 4);
         let radii = radii(&theta, &phi);
         let samples = Samples::radial(&theta, &phi, &radii);
-        let options = FitOptions {
-            lmax,
-            nu: 1e-4,
-            regulariser: Regulariser::LaplaceBeltrami,
-        };
+        let options = FitOptions { lmax, nu: 1e-4, regulariser: Regulariser::LaplaceBeltrami };
         let solution = solve(&samples, &options, &fit::never).unwrap();
         let result = fit::finish(&samples, &options, solution, &fit::never).unwrap();
         let total: f64 = result.residuals.iter().sum();
@@ -289,23 +220,9 @@ mod tests {
     fn kernel_form_fits_several_components() {
         let lmax = 10;
         let (theta, phi) = directions(80, 9);
-        let values: Vec<f64> = theta
-            .iter()
-            .zip(&phi)
-            .flat_map(|(t, p)| [t.cos(), p.sin() * t.sin()])
-            .collect();
-        let samples = Samples {
-            theta: &theta,
-            phi: &phi,
-            values: &values,
-            ncomp: 2,
-            weights: None,
-        };
-        let options = FitOptions {
-            lmax,
-            nu: 1e-3,
-            regulariser: Regulariser::LaplaceBeltrami,
-        };
+        let values: Vec<f64> = theta.iter().zip(&phi).flat_map(|(t, p)| [t.cos(), p.sin() * t.sin()]).collect();
+        let samples = Samples { theta: &theta, phi: &phi, values: &values, ncomp: 2, weights: None };
+        let options = FitOptions { lmax, nu: 1e-3, regulariser: Regulariser::LaplaceBeltrami };
         let want = primal(&samples, &options);
         let got = solve(&samples, &options, &fit::never).unwrap().coefficients;
         assert!(relative_difference(&got, &want) < 1e-9);
@@ -316,14 +233,7 @@ mod tests {
         let (theta, phi) = directions(10, 1);
         let radii = vec![1.0; 10];
         let samples = Samples::radial(&theta, &phi, &radii);
-        let options = FitOptions {
-            lmax: 4,
-            nu: 0.0,
-            regulariser: Regulariser::LaplaceBeltrami,
-        };
-        assert!(matches!(
-            solve(&samples, &options, &fit::never),
-            Err(ShrsError::InvalidParameter { name: "solver", .. })
-        ));
+        let options = FitOptions { lmax: 4, nu: 0.0, regulariser: Regulariser::LaplaceBeltrami };
+        assert!(matches!(solve(&samples, &options, &fit::never), Err(ShrsError::InvalidParameter { name: "solver", .. })));
     }
 }

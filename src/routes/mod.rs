@@ -28,10 +28,10 @@ use faer::reborrow::ReborrowMut;
 use faer::{Mat, MatMut, Par};
 
 use crate::error::{Result, ShrsError};
+use crate::fast_sh;
 use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samples, Solution};
 use crate::parallel;
 use crate::sh;
-use crate::fast_sh;
 
 /// `Aᵀ V` (moments, right-hand sides): the fast route past its crossover, the exact
 /// batched recurrence below it ([`crate::fast_sh::auto_adjoint`]).
@@ -71,12 +71,7 @@ pub enum Route {
 
 impl Route {
     /// Every route, in the order the dispatcher prefers on a tie.
-    pub const ALL: [Route; 4] = [
-        Route::NormalEquations,
-        Route::GramFromMoments,
-        Route::KernelForm,
-        Route::ConjugateGradient,
-    ];
+    pub const ALL: [Route; 4] = [Route::NormalEquations, Route::GramFromMoments, Route::KernelForm, Route::ConjugateGradient];
 
     /// The name recorded in a fit (`SHFit.solver`) and accepted by [`Route::from_name`].
     pub fn name(self) -> &'static str {
@@ -148,13 +143,7 @@ mod cost {
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
 /// components, on `threads` threads; `None` where the route does not apply.
-pub fn estimated_seconds(
-    route: Route,
-    n: usize,
-    options: &FitOptions,
-    ncomp: usize,
-    threads: usize,
-) -> Option<f64> {
+pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: usize, threads: usize) -> Option<f64> {
     if !route.applies(options) {
         return None;
     }
@@ -166,9 +155,7 @@ pub fn estimated_seconds(
     // routes::adjoint takes for the size (one thread's seconds).
     let moments = || fast_sh::auto_seconds(n as usize, 2 * options.lmax) + c * fast_sh::auto_seconds(n as usize, options.lmax);
     let seconds = match route {
-        Route::NormalEquations => {
-            n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GRAM_PRODUCT / t + cholesky
-        }
+        Route::NormalEquations => n * k * cost::BASIS / t + (n * k * k + 2.0 * n * k * c) * cost::GRAM_PRODUCT / t + cholesky,
         Route::GramFromMoments => (moments() + 2.0 * l.powi(5) * cost::SMALL_GEMM) / t + cholesky,
         Route::ConjugateGradient => {
             let k2 = (2.0 * l + 1.0) * (2.0 * l + 1.0);
@@ -210,12 +197,7 @@ pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
 
 /// Fit by the route `route`, or by the dispatcher's choice when `None`; returns the fit
 /// and the route taken.
-pub fn fit(
-    samples: &Samples<'_>,
-    options: &FitOptions,
-    route: Option<Route>,
-    interrupt: Interrupt<'_>,
-) -> Result<(fit::Fit, Route)> {
+pub fn fit(samples: &Samples<'_>, options: &FitOptions, route: Option<Route>, interrupt: Interrupt<'_>) -> Result<(fit::Fit, Route)> {
     // CG may fall back to a dense solve only when the caller left the choice to us.
     let settings = pcg::Settings { fallback: route.is_none(), ..Default::default() };
     fit_with(samples, options, route, &settings, interrupt)
@@ -237,10 +219,7 @@ pub fn fit_with(
         Some(r) if !r.applies(options) => {
             return Err(ShrsError::param(
                 "solver",
-                format!(
-                    "{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"",
-                    r.name()
-                ),
+                format!("{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"", r.name()),
             ))
         }
         Some(r) => r,
@@ -273,19 +252,10 @@ fn cg_budget(n: usize, options: &FitOptions, ncomp: usize) -> usize {
 }
 
 /// The coefficients by `route` (which must apply).
-pub fn solve(
-    route: Route,
-    samples: &Samples<'_>,
-    options: &FitOptions,
-    interrupt: Interrupt<'_>,
-) -> Result<Solution> {
+pub fn solve(route: Route, samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Solution> {
     match route {
-        Route::NormalEquations => {
-            NormalEquations::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
-        }
-        Route::GramFromMoments => {
-            moments::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt)
-        }
+        Route::NormalEquations => NormalEquations::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt),
+        Route::GramFromMoments => moments::assemble(samples, options.lmax, interrupt)?.solve_interruptible(options, interrupt),
         Route::KernelForm => kernel::solve(samples, options, interrupt),
         Route::ConjugateGradient => pcg::solve(samples, options, &pcg::Settings::default(), interrupt),
     }
@@ -293,17 +263,9 @@ pub fn solve(
 
 /// The normal equations up to `lmax` by whichever assembly is cheaper; one assembly serves
 /// a whole sweep, so only the assembly cost is compared.
-pub fn assemble_normal_equations(
-    samples: &Samples<'_>,
-    lmax: usize,
-    interrupt: Interrupt<'_>,
-) -> Result<(NormalEquations, Route)> {
+pub fn assemble_normal_equations(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<(NormalEquations, Route)> {
     let effective = samples.validate()?;
-    let probe = FitOptions {
-        lmax,
-        nu: 0.0,
-        regulariser: Regulariser::None,
-    };
+    let probe = FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None };
     if assembles_by_moments(effective, &probe, samples.ncomp) {
         Ok((moments::assemble(samples, lmax, interrupt)?, Route::GramFromMoments))
     } else {
@@ -321,23 +283,14 @@ fn assembles_by_moments(n: usize, probe: &FitOptions, ncomp: usize) -> bool {
 
 /// Factor the SPD matrix whose lower triangle `matrix` holds, in place (its lower
 /// triangle becomes `L`); the error names the first pivot that is not positive.
-pub(crate) fn cholesky_in_place(
-    matrix: MatMut<'_, f64>,
-    par: Par,
-) -> std::result::Result<(), usize> {
+pub(crate) fn cholesky_in_place(matrix: MatMut<'_, f64>, par: Par) -> std::result::Result<(), usize> {
     use faer::linalg::cholesky::llt::factor;
     let n = matrix.nrows();
-    let mut buffer = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(
-        n,
-        par,
-        Default::default(),
-    ));
+    let mut buffer = MemBuffer::new(factor::cholesky_in_place_scratch::<f64>(n, par, Default::default()));
     let stack = MemStack::new(&mut buffer);
-    factor::cholesky_in_place(matrix, Default::default(), par, stack, Default::default())
-        .map(|_| ())
-        .map_err(|e| match e {
-            faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
-        })
+    factor::cholesky_in_place(matrix, Default::default(), par, stack, Default::default()).map(|_| ()).map_err(|e| match e {
+        faer::linalg::cholesky::llt::factor::LltError::NonPositivePivot { index } => index,
+    })
 }
 
 /// Solve `L Lᵀ X = B` in place for a factor from [`cholesky_in_place`].
@@ -345,11 +298,7 @@ pub(crate) fn cholesky_solve_in_place(factor: &Mat<f64>, rhs: MatMut<'_, f64>, p
     use faer::linalg::triangular_solve;
     let mut rhs = rhs;
     triangular_solve::solve_lower_triangular_in_place(factor.as_ref(), rhs.rb_mut(), par);
-    triangular_solve::solve_upper_triangular_in_place(
-        factor.as_ref().transpose(),
-        rhs.rb_mut(),
-        par,
-    );
+    triangular_solve::solve_upper_triangular_in_place(factor.as_ref().transpose(), rhs.rb_mut(), par);
 }
 
 /// `(max L_jj / min L_jj)²` of a Cholesky factor (see [`Solution::condition_estimate`]).
@@ -390,22 +339,15 @@ pub(crate) mod test_support {
     /// Jittered Fibonacci directions: irregular, but covering the sphere.
     pub fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
         let golden = std::f64::consts::PI * (3.0 - 5f64.sqrt());
-        let mut state = seed
-            .wrapping_mul(6364136223846793005)
-            .wrapping_add(1442695040888963407);
+        let mut state = seed.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
         let mut uniform = move || {
-            state = state
-                .wrapping_mul(6364136223846793005)
-                .wrapping_add(1442695040888963407);
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
             ((state >> 11) as f64) / (1u64 << 53) as f64 - 0.5
         };
         (0..n)
             .map(|i| {
-                let z =
-                    (1.0 - 2.0 * (i as f64 + 0.5 + 0.4 * uniform()) / n as f64).clamp(-1.0, 1.0);
-                let phi = (golden * i as f64 + 0.3 * uniform())
-                    .rem_euclid(2.0 * std::f64::consts::PI)
-                    - std::f64::consts::PI;
+                let z = (1.0 - 2.0 * (i as f64 + 0.5 + 0.4 * uniform()) / n as f64).clamp(-1.0, 1.0);
+                let phi = (golden * i as f64 + 0.3 * uniform()).rem_euclid(2.0 * std::f64::consts::PI) - std::f64::consts::PI;
                 (z.acos(), phi)
             })
             .unzip()
@@ -417,29 +359,20 @@ pub(crate) mod test_support {
             .iter()
             .zip(phi)
             .map(|(&t, &p)| {
-                1.0 + 0.3 * (2.0 * t).cos() * p.sin()
-                    + 0.05 * (7.0 * t).sin() * (5.0 * p).cos()
-                    + 0.01 * (19.0 * p).sin() * t.sin()
+                1.0 + 0.3 * (2.0 * t).cos() * p.sin() + 0.05 * (7.0 * t).sin() * (5.0 * p).cos() + 0.01 * (19.0 * p).sin() * t.sin()
             })
             .collect()
     }
 
     /// The primal normal-equations solution, the reference every route is checked against.
     pub fn primal(samples: &crate::fit::Samples<'_>, options: &crate::fit::FitOptions) -> Vec<f64> {
-        crate::fit::NormalEquations::assemble(samples, options.lmax, &crate::fit::never)
-            .unwrap()
-            .solve(options)
-            .unwrap()
-            .coefficients
+        crate::fit::NormalEquations::assemble(samples, options.lmax, &crate::fit::never).unwrap().solve(options).unwrap().coefficients
     }
 
     /// Relative max-norm difference.
     pub fn relative_difference(a: &[f64], b: &[f64]) -> f64 {
         let scale = b.iter().fold(0.0f64, |m, v| m.max(v.abs()));
-        a.iter()
-            .zip(b)
-            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()))
-            / scale
+        a.iter().zip(b).fold(0.0f64, |m, (x, y)| m.max((x - y).abs())) / scale
     }
 }
 
@@ -453,9 +386,7 @@ mod tests {
         let lmax = 17;
         let (theta, phi) = directions(300, 1);
         let k = sh::num_coefficients(lmax);
-        let values: Vec<f64> = (0..600)
-            .map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8)
-            .collect();
+        let values: Vec<f64> = (0..600).map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8).collect();
         let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
         let got = adjoint(&theta, &phi, &values, 2, lmax, &fit::never).unwrap();
         let mut want = vec![0.0; k * 2];
@@ -466,11 +397,7 @@ mod tests {
                 }
             }
         }
-        assert!(
-            relative_difference(&got, &want) < 1e-13,
-            "{}",
-            relative_difference(&got, &want)
-        );
+        assert!(relative_difference(&got, &want) < 1e-13, "{}", relative_difference(&got, &want));
     }
 
     #[test]
@@ -483,10 +410,7 @@ mod tests {
         let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
         let got = adjoint(&theta, &phi, &values, 1, lmax, &fit::never).unwrap();
         let want: Vec<f64> = (0..k).map(|j| a[j] - 0.5 * a[k + j]).collect();
-        let err = got
-            .iter()
-            .zip(&want)
-            .fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
+        let err = got.iter().zip(&want).fold(0.0f64, |m, (x, y)| m.max((x - y).abs()));
         assert!(err < 1e-12, "{err}");
     }
 
@@ -501,11 +425,7 @@ mod tests {
 
     #[test]
     fn dispatcher_prefers_the_kernel_for_few_points_and_moments_for_many() {
-        let options = FitOptions {
-            lmax: 60,
-            nu: 5e-5,
-            regulariser: Regulariser::LaplaceBeltrami,
-        };
+        let options = FitOptions { lmax: 60, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
         assert_eq!(choose(1000, &options, 1), Route::KernelForm);
         assert_eq!(choose(160_000, &options, 1), Route::ConjugateGradient);
         // The paper's size at lmax 100 (the bunny): CG measured 0.38 s, the kernel 0.80 s.

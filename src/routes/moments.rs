@@ -39,19 +39,11 @@ pub fn bytes(lmax: usize, ncomp: usize) -> u64 {
     let threads = parallel::num_threads() as u128;
     // Gram, its copy and factor in the solve, the ring tables, per-thread accumulators
     // and GEMM blocks.
-    memory::f64_bytes(
-        3 * k * k
-            + rings * (k / 2 + 4 * lmax as u128 + 4)
-            + threads * (k2 + k * ncomp as u128 + 4 * k),
-    )
+    memory::f64_bytes(3 * k * k + rings * (k / 2 + 4 * lmax as u128 + 4) + threads * (k2 + k * ncomp as u128 + 4 * k))
 }
 
 /// Assemble the normal equations of `samples` up to `lmax` from moments.
-pub fn assemble(
-    samples: &Samples<'_>,
-    lmax: usize,
-    interrupt: Interrupt<'_>,
-) -> Result<NormalEquations> {
+pub fn assemble(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) -> Result<NormalEquations> {
     let effective_points = samples.validate()?;
     if lmax > MAX_LMAX {
         return Err(ShrsError::param(
@@ -60,10 +52,7 @@ pub fn assemble(
         ));
     }
     let ncomp = samples.ncomp;
-    memory::check(
-        "the moment assembly of the normal equations",
-        bytes(lmax, ncomp),
-    )?;
+    memory::check("the moment assembly of the normal equations", bytes(lmax, ncomp))?;
     let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
@@ -71,13 +60,7 @@ pub fn assemble(
     let gram = gram_from_moments(&moments, lmax);
     let k = sh::num_coefficients(lmax);
     let rhs = Mat::from_fn(k, ncomp, |j, c| rhs[j * ncomp + c]);
-    Ok(NormalEquations::from_parts(
-        lmax,
-        ncomp,
-        gram,
-        rhs,
-        effective_points,
-    ))
+    Ok(NormalEquations::from_parts(lmax, ncomp, gram, rhs, effective_points))
 }
 
 /// One Gauss–Legendre ring: the Fourier coefficients of μ and the basis columns.
@@ -170,13 +153,8 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
     }
     let rings = mu_rings(moments, lmax, &nodes, |_| true);
     // P^m: (lmax + 1 − m) × rings.
-    let tables: Vec<Mat<f64>> = (0..=lmax)
-        .map(|m| {
-            Mat::from_fn(lmax + 1 - m, count, |i, r| {
-                rings[r].columns[column_offsets[m] + i]
-            })
-        })
-        .collect();
+    let tables: Vec<Mat<f64>> =
+        (0..=lmax).map(|m| Mat::from_fn(lmax + 1 - m, count, |i, r| rings[r].columns[column_offsets[m] + i])).collect();
     // ∫₀^{2π} cos(Kφ) μ_r dφ and ∫₀^{2π} sin(Kφ) μ_r dφ for signed K.
     let cos_integral = |r: usize, kk: i64| -> f64 {
         if kk == 0 {
@@ -185,33 +163,21 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
             PI * rings[r].alpha[kk.unsigned_abs() as usize]
         }
     };
-    let sin_integral = |r: usize, kk: i64| -> f64 {
-        kk.signum() as f64 * PI * rings[r].beta[kk.unsigned_abs() as usize]
-    };
+    let sin_integral = |r: usize, kk: i64| -> f64 { kk.signum() as f64 * PI * rings[r].beta[kk.unsigned_abs() as usize] };
 
     let mut gram = Mat::<f64>::zeros(k, k);
-    let target = GramPtr {
-        data: gram.as_ptr_mut(),
-        col_stride: gram.col_stride(),
-    };
+    let target = GramPtr { data: gram.as_ptr_mut(), col_stride: gram.col_stride() };
     parallel::install(|| {
         // Low orders carry the most work; rayon's stealing balances the rest.
         (0..=lmax).into_par_iter().for_each_init(
-            || {
-                (
-                    vec![0.0; count],
-                    Mat::<f64>::zeros(lmax + 1, count),
-                    Mat::<f64>::zeros(lmax + 1, lmax + 1),
-                )
-            },
+            || (vec![0.0; count], Mat::<f64>::zeros(lmax + 1, count), Mat::<f64>::zeros(lmax + 1, lmax + 1)),
             |(f, scaled, block), m1| {
                 let p1 = tables[m1].as_ref();
                 let n1 = lmax + 1 - m1;
                 for m2 in 0..=m1 {
                     let p2 = tables[m2].as_ref();
                     let n2 = lmax + 1 - m2;
-                    let norm =
-                        if m1 > 0 { SQRT_2 } else { 1.0 } * if m2 > 0 { SQRT_2 } else { 1.0 };
+                    let norm = if m1 > 0 { SQRT_2 } else { 1.0 } * if m2 > 0 { SQRT_2 } else { 1.0 };
                     let (sum, diff) = ((m1 + m2) as i64, m1 as i64 - m2 as i64);
                     // Signs: +1 is the cos(mφ) function (order +m), −1 the sin(mφ) one (order −m).
                     for s1 in if m1 == 0 { &[1i64][..] } else { &[1, -1][..] } {
@@ -219,9 +185,7 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
                             for r in 0..count {
                                 let integral = match (s1, s2) {
                                     (1, 1) => 0.5 * (cos_integral(r, diff) + cos_integral(r, sum)),
-                                    (-1, -1) => {
-                                        0.5 * (cos_integral(r, diff) - cos_integral(r, sum))
-                                    }
+                                    (-1, -1) => 0.5 * (cos_integral(r, diff) - cos_integral(r, sum)),
                                     (-1, 1) => 0.5 * (sin_integral(r, sum) + sin_integral(r, diff)),
                                     _ => 0.5 * (sin_integral(r, sum) - sin_integral(r, diff)),
                                 };
@@ -234,14 +198,7 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
                                 }
                             }
                             let mut block = block.as_mut().submatrix_mut(0, 0, n1, n2);
-                            faer::linalg::matmul::matmul(
-                                block.rb_mut(),
-                                Accum::Replace,
-                                p1,
-                                scaled.rb().transpose(),
-                                1.0,
-                                Par::Seq,
-                            );
+                            faer::linalg::matmul::matmul(block.rb_mut(), Accum::Replace, p1, scaled.rb().transpose(), 1.0, Par::Seq);
                             for i2 in 0..n2 {
                                 let l2 = m2 + i2;
                                 let b = (l2 * l2 + l2) as i64 + s2 * m2 as i64;
@@ -289,8 +246,7 @@ mod tests {
 
     fn gram_difference(theta: &[f64], phi: &[f64], weights: &[f64], lmax: usize) -> f64 {
         let k = sh::num_coefficients(lmax);
-        let moments =
-            crate::routes::adjoint(theta, phi, weights, 1, 2 * lmax, &fit::never).unwrap();
+        let moments = crate::routes::adjoint(theta, phi, weights, 1, 2 * lmax, &fit::never).unwrap();
         let got = gram_from_moments(&moments, lmax);
         let want = direct_gram(theta, phi, weights, lmax);
         let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
@@ -306,9 +262,7 @@ mod tests {
     #[test]
     fn moment_gram_equals_the_direct_product_at_low_degree() {
         let (theta, phi) = directions(400, 3);
-        let weights: Vec<f64> = (0..400)
-            .map(|i| 0.5 + ((i * 13) % 7) as f64 / 7.0)
-            .collect();
+        let weights: Vec<f64> = (0..400).map(|i| 0.5 + ((i * 13) % 7) as f64 / 7.0).collect();
         for lmax in [0, 1, 2, 6, 11] {
             let diff = gram_difference(&theta, &phi, &weights, lmax);
             assert!(diff < 1e-13, "lmax {lmax}: {diff}");
@@ -329,35 +283,13 @@ mod tests {
         let lmax = 12;
         let (theta, phi) = directions(900, 7);
         let radii = radii(&theta, &phi);
-        let weights: Vec<f64> = (0..900)
-            .map(|i| {
-                if i % 50 == 0 {
-                    0.0
-                } else {
-                    0.2 + ((i * 7) % 5) as f64
-                }
-            })
-            .collect();
+        let weights: Vec<f64> = (0..900).map(|i| if i % 50 == 0 { 0.0 } else { 0.2 + ((i * 7) % 5) as f64 }).collect();
         for weighted in [false, true] {
-            let samples = Samples {
-                theta: &theta,
-                phi: &phi,
-                values: &radii,
-                ncomp: 1,
-                weights: weighted.then_some(&weights[..]),
-            };
+            let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: weighted.then_some(&weights[..]) };
             let reference = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
             let moments = assemble(&samples, lmax, &fit::never).unwrap();
-            for (regulariser, nu) in [
-                (Regulariser::None, 0.0),
-                (Regulariser::Identity, 1e-2),
-                (Regulariser::LaplaceBeltrami, 1e-5),
-            ] {
-                let options = FitOptions {
-                    lmax,
-                    nu,
-                    regulariser,
-                };
+            for (regulariser, nu) in [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)] {
+                let options = FitOptions { lmax, nu, regulariser };
                 let want = reference.solve(&options).unwrap().coefficients;
                 let got = moments.solve(&options).unwrap().coefficients;
                 let diff = relative_difference(&got, &want);
@@ -370,29 +302,11 @@ mod tests {
     fn moment_route_fits_several_components() {
         let lmax = 8;
         let (theta, phi) = directions(500, 11);
-        let values: Vec<f64> = theta
-            .iter()
-            .zip(&phi)
-            .flat_map(|(t, p)| [t.cos() * p.sin(), (3.0 * t).sin(), 1.0 + p.cos()])
-            .collect();
-        let samples = Samples {
-            theta: &theta,
-            phi: &phi,
-            values: &values,
-            ncomp: 3,
-            weights: None,
-        };
-        let options = FitOptions {
-            lmax,
-            nu: 1e-4,
-            regulariser: Regulariser::LaplaceBeltrami,
-        };
+        let values: Vec<f64> = theta.iter().zip(&phi).flat_map(|(t, p)| [t.cos() * p.sin(), (3.0 * t).sin(), 1.0 + p.cos()]).collect();
+        let samples = Samples { theta: &theta, phi: &phi, values: &values, ncomp: 3, weights: None };
+        let options = FitOptions { lmax, nu: 1e-4, regulariser: Regulariser::LaplaceBeltrami };
         let want = primal(&samples, &options);
-        let got = assemble(&samples, lmax, &fit::never)
-            .unwrap()
-            .solve(&options)
-            .unwrap()
-            .coefficients;
+        let got = assemble(&samples, lmax, &fit::never).unwrap().solve(&options).unwrap().coefficients;
         assert!(relative_difference(&got, &want) < 1e-10);
     }
 }

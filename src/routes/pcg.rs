@@ -123,8 +123,14 @@ pub fn bytes(lmax: usize, ncomp: usize) -> u64 {
     let threads = parallel::num_threads() as u128;
     // Moments, northern tables, μ grid, ring coefficients, order blocks, CG vectors,
     // per-thread adjoint accumulators.
-    memory::f64_bytes(k2 + l * k / 2 + 2 * l * nphi + 2 * l * (4 * l + 2) + 4 * l * k / 3 + 8 * k * ncomp as u128
-        + threads * 4 * (k2 + k * ncomp as u128))
+    memory::f64_bytes(
+        k2 + l * k / 2
+            + 2 * l * nphi
+            + 2 * l * (4 * l + 2)
+            + 4 * l * k / 3
+            + 8 * k * ncomp as u128
+            + threads * 4 * (k2 + k * ncomp as u128),
+    )
 }
 
 /// Points per ring: enough to integrate `f·μ·cos(mφ)` (frequency ≤ 4·lmax) exactly, rounded
@@ -328,8 +334,7 @@ impl GramOperator {
                     let (pe, po) = (self.even[m].as_ref(), self.odd[m].as_ref());
                     let sums = |sign: f64| {
                         Mat::from_fn(half, width, |p, col| {
-                            coefficients[((p * 2) * width + col) * lm1 + m]
-                                + sign * coefficients[((p * 2 + 1) * width + col) * lm1 + m]
+                            coefficients[((p * 2) * width + col) * lm1 + m] + sign * coefficients[((p * 2 + 1) * width + col) * lm1 + m]
                         })
                     };
                     let mut ye = Mat::<f64>::zeros(pe.nrows(), width);
@@ -453,7 +458,11 @@ fn dense_degree(lmax: usize) -> usize {
 
 /// `ν R_jj`, or 0 without a penalty.
 fn penalty(options: &FitOptions, j: usize) -> f64 {
-    if options.nu > 0.0 { options.nu * options.regulariser.penalty(sh::degree(j)) } else { 0.0 }
+    if options.nu > 0.0 {
+        options.nu * options.regulariser.penalty(sh::degree(j))
+    } else {
+        0.0
+    }
 }
 
 /// The preconditioner `M ≈ AᵀWA + νR`, block diagonal: dense blocks (their coefficient
@@ -474,14 +483,22 @@ impl Inverse {
             block[(j, j)] += penalty(options, j);
         }
         // The largest block by far: it gets every thread the pool can spare.
-        super::cholesky_in_place(block.as_mut(), parallel::faer_par())
-            .map_err(|i| ShrsError::NotPositiveDefinite { pivot: i, degree: sh::degree(i), k: sh::num_coefficients(options.lmax) })?;
+        super::cholesky_in_place(block.as_mut(), parallel::faer_par()).map_err(|i| ShrsError::NotPositiveDefinite {
+            pivot: i,
+            degree: sh::degree(i),
+            k: sh::num_coefficients(options.lmax),
+        })?;
         Ok((indices, block))
     }
 
     /// The preconditioner of `kind`; `low_block` is [`Inverse::low_block`] at
     /// [`dense_degree`] for [`Preconditioner::LowDegreeDense`], `None` otherwise.
-    fn build(op: &GramOperator, low_block: Option<Result<(Vec<usize>, Mat<f64>)>>, options: &FitOptions, kind: Preconditioner) -> Result<(Self, f64)> {
+    fn build(
+        op: &GramOperator,
+        low_block: Option<Result<(Vec<usize>, Mat<f64>)>>,
+        options: &FitOptions,
+        kind: Preconditioner,
+    ) -> Result<(Self, f64)> {
         let lmax = op.lmax;
         let k = sh::num_coefficients(lmax);
         let low = low_block.is_some().then(|| dense_degree(lmax));
@@ -780,8 +797,9 @@ fn conjugate_gradients(
                 break;
             }
             if iterations % 20 == 0 {
-                if let Some(reason) =
-                    (0..ncomp).filter(|&c| active[c]).find_map(|c| hopeless(&checks[c], iterations, relative[c], condition[c], settings.max_iterations))
+                if let Some(reason) = (0..ncomp)
+                    .filter(|&c| active[c])
+                    .find_map(|c| hopeless(&checks[c], iterations, relative[c], condition[c], settings.max_iterations))
                 {
                     failure = Some(reason);
                     break;
@@ -816,8 +834,7 @@ fn conjugate_gradients(
                 });
             }
         }
-        let claimed: Vec<usize> =
-            (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
+        let claimed: Vec<usize> = (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
         if !claimed.is_empty() {
             // Recompute the residual from scratch: the recursive one can drift below it.
             let true_r: Vec<f64> = {
@@ -928,8 +945,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
             used = "low-degree-dense after jacobi";
             let block = Inverse::low_block(&moments, dense_degree(lmax), &unregularised);
             Inverse::build(&op, Some(block), &unregularised, Preconditioner::LowDegreeDense).and_then(|(inverse, condition)| {
-                run(&inverse, Some(&probed.x), None)
-                    .map(|o| (Outcome { iterations: probed.iterations + o.iterations, ..o }, condition))
+                run(&inverse, Some(&probed.x), None).map(|o| (Outcome { iterations: probed.iterations + o.iterations, ..o }, condition))
             })
         }
         other => other,
@@ -960,11 +976,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
             let info = IterativeInfo { fallback: Some(reason), ..info };
             return direct(&moments, &rhs, lmax, ncomp, effective, options, info, interrupt);
         }
-        return Err(ShrsError::NotConverged {
-            iterations: outcome.iterations,
-            relative_residual: outcome.relative_residual,
-            reason,
-        });
+        return Err(ShrsError::NotConverged { iterations: outcome.iterations, relative_residual: outcome.relative_residual, reason });
     }
     if let Some(index) = outcome.x.iter().position(|v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
@@ -1102,25 +1114,23 @@ mod tests {
         let n = 1500;
         let (theta, phi) = directions(n, 9);
         let radii = radii(&theta, &phi);
-        let three: Vec<f64> =
-            theta.iter().zip(&phi).flat_map(|(t, p)| [t.sin() * p.cos(), t.sin() * p.sin() * 1.3, t.cos() + 0.1 * (5.0 * p).sin()]).collect();
+        let three: Vec<f64> = theta
+            .iter()
+            .zip(&phi)
+            .flat_map(|(t, p)| [t.sin() * p.cos(), t.sin() * p.sin() * 1.3, t.cos() + 0.1 * (5.0 * p).sin()])
+            .collect();
         let weights: Vec<f64> = (0..n).map(|i| if i % 40 == 0 { 0.0 } else { 0.2 + ((i * 7) % 5) as f64 }).collect();
         for (values, ncomp) in [(&radii, 1usize), (&three, 3)] {
             for weighted in [false, true] {
                 let samples = Samples { theta: &theta, phi: &phi, values, ncomp, weights: weighted.then_some(&weights[..]) };
-                for (regulariser, nu) in
-                    [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)]
-                {
+                for (regulariser, nu) in [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)] {
                     let options = FitOptions { lmax, nu, regulariser };
                     for preconditioner in [Preconditioner::Jacobi, Preconditioner::OrderBlocks, Preconditioner::LowDegreeDense] {
                         let settings = Settings { fallback: false, preconditioner, ..Settings::default() };
                         let got = solve(&samples, &options, &settings, &fit::never).unwrap();
                         let info = got.iterative.clone().unwrap();
                         let diff = relative_difference(&got.coefficients, &primal(&samples, &options));
-                        assert!(
-                            diff < 1e-9,
-                            "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})"
-                        );
+                        assert!(diff < 1e-9, "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})");
                         // Below degree 24 the low-degree block is the whole matrix: one step.
                         let steps = if preconditioner == Preconditioner::LowDegreeDense { 1 } else { 2 };
                         assert!(info.iterations >= steps && info.relative_residual * info.condition <= ERROR_TARGET, "{info:?}");

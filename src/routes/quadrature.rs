@@ -65,15 +65,8 @@ mod tests {
             // ∫ x^d dx = 2/(d+1) for even d, 0 for odd d, up to d = 2·count − 1.
             for d in [2 * count - 2, 2 * count - 1, count] {
                 let got: f64 = x.iter().zip(&w).map(|(x, w)| w * x.powi(d as i32)).sum();
-                let want = if d % 2 == 0 {
-                    2.0 / (d as f64 + 1.0)
-                } else {
-                    0.0
-                };
-                assert!(
-                    (got - want).abs() < 1e-13,
-                    "count {count} degree {d}: {got} vs {want}"
-                );
+                let want = if d % 2 == 0 { 2.0 / (d as f64 + 1.0) } else { 0.0 };
+                assert!((got - want).abs() < 1e-13, "count {count} degree {d}: {got} vs {want}");
             }
         }
     }
@@ -86,11 +79,7 @@ mod tests {
         let p = |l: usize, x: f64| legendre_and_derivative(l, x).0;
         for (a, b) in [(300usize, 300usize), (300, 298), (150, 151), (299, 301)] {
             let got: f64 = x.iter().zip(&w).map(|(&x, w)| w * p(a, x) * p(b, x)).sum();
-            let want = if a == b {
-                2.0 / (2.0 * a as f64 + 1.0)
-            } else {
-                0.0
-            };
+            let want = if a == b { 2.0 / (2.0 * a as f64 + 1.0) } else { 0.0 };
             assert!((got - want).abs() < 1e-14, "({a}, {b}): {got} vs {want}");
         }
     }

@@ -31,7 +31,8 @@ impl Cholesky {
         // per column). On the armadillo (43k unknowns) supernodal made the map ~20% faster
         // (8.2–10.0 s against 11.4–12.3 s, alternating runs); on cheburashka (6.7k) it was
         // slower (3.3 s against 2.7 s).
-        let threshold = if pattern.nrows() >= SUPERNODAL_UNKNOWNS { SupernodalThreshold::FORCE_SUPERNODAL } else { SupernodalThreshold::AUTO };
+        let threshold =
+            if pattern.nrows() >= SUPERNODAL_UNKNOWNS { SupernodalThreshold::FORCE_SUPERNODAL } else { SupernodalThreshold::AUTO };
         let params = CholeskySymbolicParams { supernodal_flop_ratio_threshold: threshold, ..Default::default() };
         let symbolic = factorize_symbolic_cholesky(pattern, Side::Lower, SymmetricOrdering::Amd, params).map_err(solver_error)?;
         let par = crate::parallel::faer_par();
@@ -43,7 +44,6 @@ impl Cholesky {
         let values = vec![0.0; symbolic.len_val()];
         Ok(Cholesky { symbolic, values, memory, par })
     }
-
 
     /// Factorise `matrix` (lower triangle, the analysed pattern).
     pub(super) fn factor(&mut self, matrix: SparseColMatRef<'_, usize, f64>) -> Result<()> {
@@ -123,12 +123,16 @@ mod tests {
                 }
             }
             let mut factor = Cholesky::new(symbolic.as_ref(), 2).unwrap();
-            assert_eq!(matches!(factor.symbolic.raw(), faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Supernodal(_)), n >= SUPERNODAL_UNKNOWNS);
+            assert_eq!(
+                matches!(factor.symbolic.raw(), faer::sparse::linalg::cholesky::SymbolicCholeskyRaw::Supernodal(_)),
+                n >= SUPERNODAL_UNKNOWNS
+            );
             for _ in 0..2 {
                 factor.factor(matrix.as_ref()).unwrap();
                 let mut x = rhs.clone();
                 factor.solve(x.as_mut());
-                let error = (0..n).flat_map(|r| (0..2).map(move |c| (r, c))).map(|(r, c)| (x[(r, c)] - truth[(r, c)]).abs()).fold(0.0, f64::max);
+                let error =
+                    (0..n).flat_map(|r| (0..2).map(move |c| (r, c))).map(|(r, c)| (x[(r, c)] - truth[(r, c)]).abs()).fold(0.0, f64::max);
                 assert!(error < 1e-6, "{side}: {error}");
             }
         }

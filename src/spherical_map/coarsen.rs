@@ -359,9 +359,13 @@ mod tests {
         let h = coarsen(&sphere.vertices, &sphere.faces, 200);
         assert!(h.removed() > 2000);
         let fine = h.prolong_on_sphere(&h.points);
-        let edge = (DVec3::from_array(sphere.vertices[sphere.faces[0][0] as usize]) - DVec3::from_array(sphere.vertices[sphere.faces[0][1] as usize])).length();
-        let worst = fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).fold(0.0, f64::max);
-        let mean = fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).sum::<f64>() / fine.len() as f64;
+        let edge = (DVec3::from_array(sphere.vertices[sphere.faces[0][0] as usize])
+            - DVec3::from_array(sphere.vertices[sphere.faces[0][1] as usize]))
+        .length();
+        let worst =
+            fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).fold(0.0, f64::max);
+        let mean = fine.iter().zip(&sphere.vertices).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).sum::<f64>()
+            / fine.len() as f64;
         // Mean-value weights are exact on planar rings; on the sphere's curved rings the
         // normalised combination is off by a fraction of an edge, compounded over levels.
         assert!(worst < 0.25 * edge && mean < 0.05 * edge, "worst {worst}, mean {mean}, edge {edge}");
@@ -383,7 +387,8 @@ mod tests {
         // The ellipsoid is not planar: test linear precision on a flat disc instead.
         let grid = 12;
         let id = |i: usize, j: usize| (i * (grid + 1) + j) as u32;
-        let mut flat: Vec<[f64; 3]> = (0..=grid).flat_map(|i| (0..=grid).map(move |j| [i as f64 + 0.3 * ((i * j) as f64).sin(), j as f64, 0.0])).collect();
+        let mut flat: Vec<[f64; 3]> =
+            (0..=grid).flat_map(|i| (0..=grid).map(move |j| [i as f64 + 0.3 * ((i * j) as f64).sin(), j as f64, 0.0])).collect();
         let mut tris = Vec::new();
         for i in 0..grid {
             for j in 0..grid {
@@ -395,7 +400,12 @@ mod tests {
         // manifold; only interior grid vertices away from the rim are checked.
         let apex = flat.len() as u32;
         flat.push([grid as f64 / 2.0, grid as f64 / 2.0, -30.0]);
-        let rim: Vec<u32> = (0..grid).map(|j| id(0, j)).chain((0..grid).map(|i| id(i, grid))).chain((1..=grid).rev().map(|j| id(grid, j))).chain((1..=grid).rev().map(|i| id(i, 0))).collect();
+        let rim: Vec<u32> = (0..grid)
+            .map(|j| id(0, j))
+            .chain((0..grid).map(|i| id(i, grid)))
+            .chain((1..=grid).rev().map(|j| id(grid, j)))
+            .chain((1..=grid).rev().map(|i| id(i, 0)))
+            .collect();
         for k in 0..rim.len() {
             tris.push([rim[k], rim[(k + 1) % rim.len()], apex]);
         }

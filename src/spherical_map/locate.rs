@@ -33,10 +33,7 @@ impl<'a> Locator<'a> {
     fn contains(&self, f: u32, q: DVec3) -> bool {
         let [a, b, c] = self.faces[f as usize].map(|i| DVec3::from_array(self.points[i as usize]));
         let tolerance = -1e-14;
-        q.dot(a + b + c) > 0.0
-            && q.dot(b.cross(c)) >= tolerance
-            && a.dot(q.cross(c)) >= tolerance
-            && a.dot(b.cross(q)) >= tolerance
+        q.dot(a + b + c) > 0.0 && q.dot(b.cross(c)) >= tolerance && a.dot(q.cross(c)) >= tolerance && a.dot(b.cross(q)) >= tolerance
     }
 
     /// The face containing direction `q`, or failing that (only on a map with flipped
@@ -45,7 +42,8 @@ impl<'a> Locator<'a> {
         let q = DVec3::from_array(q).normalize_or_zero();
         let n = self.cells as i64;
         let centre = Self::cell(self.cells, q);
-        let (cx, cy, cz) = ((centre / (self.cells * self.cells)) as i64, ((centre / self.cells) % self.cells) as i64, (centre % self.cells) as i64);
+        let (cx, cy, cz) =
+            ((centre / (self.cells * self.cells)) as i64, ((centre / self.cells) % self.cells) as i64, (centre % self.cells) as i64);
         let mut nearest = (f64::INFINITY, 0u32);
         for radius in 1..=n {
             for x in (cx - radius).max(0)..=(cx + radius).min(n - 1) {
@@ -54,7 +52,8 @@ impl<'a> Locator<'a> {
                         let cell = ((x * n + y) * n + z) as usize;
                         for &v in &self.cell_vertices[self.cell_start[cell] as usize..self.cell_start[cell + 1] as usize] {
                             let d = (DVec3::from_array(self.points[v as usize]) - q).length_squared();
-                            let around = &self.vertex_faces[self.vertex_start[v as usize] as usize..self.vertex_start[v as usize + 1] as usize];
+                            let around =
+                                &self.vertex_faces[self.vertex_start[v as usize] as usize..self.vertex_start[v as usize + 1] as usize];
                             if d < nearest.0 && !around.is_empty() {
                                 nearest = (d, around[0]);
                             }

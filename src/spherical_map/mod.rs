@@ -209,13 +209,8 @@ fn percentile(sorted: &[f64], q: f64) -> f64 {
 
 /// Per-face ratio of sphere-area share to mesh-area share, over the faces `keep` selects.
 fn area_ratios(sphere_areas: &[f64], mesh_areas: &[f64], keep: impl Fn(usize) -> bool + Sync) -> Vec<f64> {
-    let (s, m) = (0..sphere_areas.len())
-        .filter(|&f| keep(f))
-        .fold((0.0, 0.0), |(s, m), f| (s + sphere_areas[f], m + mesh_areas[f]));
-    (0..sphere_areas.len())
-        .into_par_iter()
-        .map(|f| if keep(f) { (sphere_areas[f] / s) / (mesh_areas[f] / m) } else { 1.0 })
-        .collect()
+    let (s, m) = (0..sphere_areas.len()).filter(|&f| keep(f)).fold((0.0, 0.0), |(s, m), f| (s + sphere_areas[f], m + mesh_areas[f]));
+    (0..sphere_areas.len()).into_par_iter().map(|f| if keep(f) { (sphere_areas[f] / s) / (mesh_areas[f] / m) } else { 1.0 }).collect()
 }
 
 fn mean_abs_log(ratios: &[f64]) -> f64 {
@@ -253,7 +248,8 @@ fn untangle(sphere: &mut [[f64; 3]], faces: &[[u32; 3]], skip: usize, vertex_fac
         let [a, b, c] = faces[f].map(|i| if i as usize == moved { at } else { DVec3::from_array(s[i as usize]) });
         a.dot(b.cross(c))
     };
-    let flipped = |s: &[[f64; 3]]| (0..faces.len()).filter(|&f| f != skip && !(det(s, f, usize::MAX, DVec3::ZERO) > 0.0)).collect::<Vec<_>>();
+    let flipped =
+        |s: &[[f64; 3]]| (0..faces.len()).filter(|&f| f != skip && !(det(s, f, usize::MAX, DVec3::ZERO) > 0.0)).collect::<Vec<_>>();
     let mut bad = flipped(sphere);
     for _ in 0..UNTANGLE_PASSES {
         if bad.is_empty() {
@@ -448,8 +444,7 @@ fn map_closed(
     // Degenerate faces still need a share of the sphere, or their ratios are undefined.
     let floor = 1e-9 * total / nf as f64;
     let mesh_areas: Vec<f64> = raw_areas.iter().map(|&a| a.max(floor)).collect();
-    let vertex_faces =
-        locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+    let vertex_faces = locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
 
     // Each pass re-solves from the previous pass's sphere as its geometry, so its weights
     // start near 1 again: one pass alone would need weights spanning more orders of
@@ -479,15 +474,19 @@ fn map_closed(
             Some(b) if pass > 0 => &b.sphere,
             _ => welded,
         };
-        let areas: Vec<f64> =
-            if pass == 0 { mesh_areas.clone() } else { face_areas(geometry, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect() };
+        let areas: Vec<f64> = if pass == 0 {
+            mesh_areas.clone()
+        } else {
+            face_areas(geometry, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect()
+        };
         let cut = cut_face(geometry, faces, closed.original_faces, &areas);
         let corners = if pass == 0 { None } else { projected_corners(geometry, faces[cut]) };
         let corners = match corners {
             Some(c) => c,
             None => own_shape_corners(geometry, faces[cut], options.boundary_scale * (nf as f64).sqrt())?,
         };
-        let result = planar_pass(geometry, faces, cut, corners, &mesh_areas, options, refinement_rounds, interrupt, &vertex_faces, iterations)?;
+        let result =
+            planar_pass(geometry, faces, cut, corners, &mesh_areas, options, refinement_rounds, interrupt, &vertex_faces, iterations)?;
         if pass == 0 {
             conformal_distortion = result.start;
         }
@@ -682,13 +681,14 @@ struct Springs {
     vertex: Vec<u32>,
 }
 
-
 impl Springs {
     fn new(faces: &[[u32; 3]], cut: usize, unknown: &[u32], nu: usize) -> Springs {
         let edges = || {
-            faces.iter().enumerate().filter(move |&(f, _)| f != cut).flat_map(|(f, face)| {
-                (0..3).map(move |k| (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize, (3 * f + k) as u32))
-            })
+            faces
+                .iter()
+                .enumerate()
+                .filter(move |&(f, _)| f != cut)
+                .flat_map(|(f, face)| (0..3).map(move |k| (face[(k + 1) % 3] as usize, face[(k + 2) % 3] as usize, (3 * f + k) as u32)))
         };
         let mut start = vec![0usize; nu + 1];
         let mut vertex = vec![0u32; nu];
@@ -866,8 +866,7 @@ fn planar_pass(
         }
     }
     let solver_error = |what: &str| ShrsError::Internal(format!("sparse solve of the spherical map failed: {what}"));
-    let (symbolic, argsort) =
-        SymbolicSparseColMat::try_new_from_indices(nu, nu, &pairs).map_err(|e| solver_error(&format!("{e:?}")))?;
+    let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(nu, nu, &pairs).map_err(|e| solver_error(&format!("{e:?}")))?;
     let mut factor = cholesky::Cholesky::new(symbolic.as_ref(), 2)?;
 
     let mut values = Vec::with_capacity(pairs.len());
@@ -953,7 +952,11 @@ fn planar_pass(
         let ratios = area_ratios(&sphere_areas, mesh_areas, keep);
         // Only the mean steers the steps; the percentiles (a sort per step) are reported
         // for the start alone.
-        let stats = if step == 0 { summarise(&ratios) } else { AreaDistortion { mean_abs_log: mean_abs_log(&ratios), ..AreaDistortion::default() } };
+        let stats = if step == 0 {
+            summarise(&ratios)
+        } else {
+            AreaDistortion { mean_abs_log: mean_abs_log(&ratios), ..AreaDistortion::default() }
+        };
         if step == 0 {
             conformal_distortion = stats;
         }
@@ -1056,8 +1059,18 @@ mod tests {
         let (plain, refined) = (map(0), map(REFINEMENT_ROUNDS));
         assert_eq!((plain.iterations, plain.best_iteration, plain.passes), (refined.iterations, refined.best_iteration, refined.passes));
         assert_eq!(plain.flipped, 0);
-        assert!((plain.distortion.mean_abs_log - refined.distortion.mean_abs_log).abs() < 1e-6, "{:?} {:?}", plain.distortion, refined.distortion);
-        let gap = plain.welded_points.iter().zip(&refined.welded_points).map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length()).fold(0.0, f64::max);
+        assert!(
+            (plain.distortion.mean_abs_log - refined.distortion.mean_abs_log).abs() < 1e-6,
+            "{:?} {:?}",
+            plain.distortion,
+            refined.distortion
+        );
+        let gap = plain
+            .welded_points
+            .iter()
+            .zip(&refined.welded_points)
+            .map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length())
+            .fold(0.0, f64::max);
         // Rounding differences only: the unrefined solves agree to about 1e-8.
         assert!(gap < 1e-6, "{gap}");
         assert!(plain.passes > 1, "{}", plain.passes);
@@ -1088,7 +1101,8 @@ mod tests {
     fn mobius_normalisation_centres_a_lopsided_map() {
         let sphere = icosphere(3).unwrap();
         let faces = &sphere.faces;
-        let shifted: Vec<[f64; 3]> = sphere.vertices.iter().map(|&p| mobius(DVec3::from_array(p), DVec3::new(0.0, 0.0, 0.4)).to_array()).collect();
+        let shifted: Vec<[f64; 3]> =
+            sphere.vertices.iter().map(|&p| mobius(DVec3::from_array(p), DVec3::new(0.0, 0.0, 0.4)).to_array()).collect();
         let areas = face_areas(&sphere.vertices, faces);
         let (moved, shift) = mobius_normalise(&shifted, faces, &areas).unwrap();
         assert!(shift > 0.3, "{shift}");

@@ -58,7 +58,12 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     let mut next: HashMap<u32, u32> = HashMap::new();
     for (a, b) in half_edges.unpaired() {
         if next.insert(a, b).is_some() {
-            return Err(ShrsError::NonManifoldMesh { vertex_a: a as usize, vertex_b: b as usize, faces: 1, reason: "two boundary loops touch at this vertex" });
+            return Err(ShrsError::NonManifoldMesh {
+                vertex_a: a as usize,
+                vertex_b: b as usize,
+                faces: 1,
+                reason: "two boundary loops touch at this vertex",
+            });
         }
     }
     let mut holes = 0;
