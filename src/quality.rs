@@ -26,7 +26,7 @@ pub struct MeshDefects {
 /// Count degenerate faces, duplicate vertices and unreferenced vertices.
 ///
 /// `faces` must index into `points` (as returned by
-/// [`geometry::validate_faces`](crate::geometry::validate_faces)); out-of-range indices are
+/// [`geometry::validate_faces`]); out-of-range indices are
 /// skipped rather than trusted. With no faces, nothing counts as unreferenced.
 pub fn mesh_defects<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]]) -> MeshDefects {
     mesh_survey(points, faces, None).0
