@@ -505,8 +505,8 @@ def main():
         ("evaluate lmax 100, 163,842", lambda: shrs._core.synthesize(theta, phi, np.ones(((101) ** 2, 1)), 100)),
     ]:
         # In turns, so a change in the machine's load hits both thread counts alike. A
-        # resize builds a new pool, whose first call pays for its threads' fresh malloc
-        # arenas (page faults on every large buffer): one untimed call after each.
+        # resize builds a new pool, and its first call was measured about 10% slower
+        # (more for the short evaluation): one untimed call after each.
         times = {1: [], 2: []}
         for _ in range(4):
             for threads in (1, 2):

@@ -227,49 +227,45 @@ pub fn radial_folds<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centr
     RadialFolds::from_partials(&partials, faces.len())
 }
 
-/// One chunk's share of [`radial_folds`]: signed volume, and (area, flipped count,
+/// One chunk's share of [`radial_folds`]: the signed volume and area, and (flipped count,
 /// flipped area) for each winding. Summed chunk by chunk in order by
 /// [`RadialFolds::from_partials`], so the result does not depend on the threads.
-pub(crate) type FoldPartial = (f64, [f64; 3], [f64; 3]);
-
-/// [`FoldPartial`] of the faces `part`, which must index into `points`.
-pub(crate) fn fold_partial<I: VertexIndex>(points: &[[f64; 3]], part: &[[I; 3]], centre: [f64; 3]) -> FoldPartial {
-    let o = DVec3::from_array(centre);
-    let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
-    for f in part {
-        let [a, b, c] = corners(points, f);
-        let area = 0.5 * (b - a).cross(c - a).length();
-        fold_terms(a, b, c, o, area, &mut volume, &mut outward, &mut inward);
-    }
-    inward[0] = outward[0];
-    (volume, outward, inward)
+#[derive(Debug, Clone, Copy, Default)]
+pub(crate) struct FoldPartial {
+    volume: f64,
+    area: f64,
+    outward: [f64; 2],
+    inward: [f64; 2],
 }
 
-/// Add one face (corners `a, b, c`, area `area`) to a [`FoldPartial`]'s sums.
-#[inline(always)]
-#[allow(clippy::too_many_arguments)]
-pub(crate) fn fold_terms(
-    a: DVec3,
-    b: DVec3,
-    c: DVec3,
-    o: DVec3,
-    area: f64,
-    volume: &mut f64,
-    outward: &mut [f64; 3],
-    inward: &mut [f64; 3],
-) {
-    let (a, b, c) = (a - o, b - o, c - o);
-    let det = a.dot(b.cross(c));
-    *volume += det;
-    outward[0] += area;
-    if det < 0.0 {
-        outward[1] += 1.0;
-        outward[2] += area;
+impl FoldPartial {
+    /// Add one face with corners `a, b, c` and area `area`, seen from `o`.
+    #[inline(always)]
+    pub(crate) fn add(&mut self, a: DVec3, b: DVec3, c: DVec3, o: DVec3, area: f64) {
+        let (a, b, c) = (a - o, b - o, c - o);
+        let det = a.dot(b.cross(c));
+        self.volume += det;
+        self.area += area;
+        if det < 0.0 {
+            self.outward[0] += 1.0;
+            self.outward[1] += area;
+        }
+        if det > 0.0 {
+            self.inward[0] += 1.0;
+            self.inward[1] += area;
+        }
     }
-    if det > 0.0 {
-        inward[1] += 1.0;
-        inward[2] += area;
+}
+
+/// [`FoldPartial`] of the faces `part`, which must index into `points`.
+fn fold_partial<I: VertexIndex>(points: &[[f64; 3]], part: &[[I; 3]], centre: [f64; 3]) -> FoldPartial {
+    let o = DVec3::from_array(centre);
+    let mut partial = FoldPartial::default();
+    for f in part {
+        let [a, b, c] = corners(points, f);
+        partial.add(a, b, c, o, 0.5 * (b - a).cross(c - a).length());
     }
+    partial
 }
 
 impl RadialFolds {
@@ -279,10 +275,10 @@ impl RadialFolds {
         if faces == 0 {
             return RadialFolds::default();
         }
-        let volume: f64 = partials.iter().map(|p| p.0).sum();
-        let pick = |p: &FoldPartial| if volume < 0.0 { p.2 } else { p.1 };
+        let volume: f64 = partials.iter().map(|p| p.volume).sum();
+        let pick = |p: &FoldPartial| if volume < 0.0 { p.inward } else { p.outward };
         let (area, flipped, flipped_area) =
-            partials.iter().map(pick).fold((0.0, 0.0, 0.0), |(a, n, fa), q| (a + q[0], n + q[1], fa + q[2]));
+            partials.iter().fold((0.0, 0.0, 0.0), |(a, n, fa), p| (a + p.area, n + pick(p)[0], fa + pick(p)[1]));
         RadialFolds { face_fraction: flipped / faces as f64, area_fraction: if area > 0.0 { flipped_area / area } else { 0.0 } }
     }
 }

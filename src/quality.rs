@@ -54,7 +54,7 @@ pub fn mesh_survey<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centre
                         || (vec![0u64; words], Vec::new()),
                         |(mut marks, mut chunks), (index, part)| {
                             let mut degenerate = 0usize;
-                            let (mut volume, mut outward, mut inward) = (0.0, [0.0; 3], [0.0; 3]);
+                            let mut folds = geometry::FoldPartial::default();
                             for f in part {
                                 let at = f.map(|i| i.at());
                                 if at.iter().any(|&i| i >= n) {
@@ -69,11 +69,10 @@ pub fn mesh_survey<I: VertexIndex>(points: &[[f64; 3]], faces: &[[I; 3]], centre
                                 degenerate +=
                                     usize::from(at[0] == at[1] || at[1] == at[2] || at[0] == at[2] || doubled_area <= 1e-12 * longest);
                                 if centre.is_some() {
-                                    geometry::fold_terms(a, b, c, o, 0.5 * doubled_area, &mut volume, &mut outward, &mut inward);
+                                    folds.add(a, b, c, o, 0.5 * doubled_area);
                                 }
                             }
-                            inward[0] = outward[0];
-                            chunks.push((index, degenerate, (volume, outward, inward)));
+                            chunks.push((index, degenerate, folds));
                             (marks, chunks)
                         },
                     )
@@ -126,7 +125,7 @@ fn duplicate_count(points: &[[f64; 3]]) -> usize {
     let bucket = |h: u64| (h >> (64 - bucket_bits)) as usize;
     let part_len = PER_TASK.max(n.div_ceil(4 * rayon::current_num_threads()));
     let mut starts = parallel::bucket_starts(points, part_len, 1 << bucket_bits, |p| bucket(hash(key(p))));
-    let bounds: Vec<usize> = starts.first().map(|first| first.clone()).unwrap_or_default().into_iter().chain([n]).collect();
+    let bounds: Vec<usize> = starts.first().cloned().unwrap_or_default().into_iter().chain([n]).collect();
     // (hash, index) per point in bucket order: the positions themselves are read again
     // only for equal hashes, i.e. for the duplicates.
     let mut sorted: Vec<(u64, u32)> = Vec::with_capacity(n);

@@ -920,14 +920,12 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         return Err(ShrsError::Interrupted);
     }
     let unregularised = FitOptions { nu: if regularised { options.nu } else { 0.0 }, ..*options };
-    let auto = settings.preconditioner == Preconditioner::Auto;
     // Up to degree 24 the dense block is the whole matrix: one step solves the system.
-    let first = match settings.preconditioner {
-        Preconditioner::Auto if lmax <= dense_degree(lmax) => Preconditioner::LowDegreeDense,
-        Preconditioner::Auto => Preconditioner::Jacobi,
-        kind => kind,
+    let (first, probe) = match settings.preconditioner {
+        Preconditioner::Auto if lmax <= dense_degree(lmax) => (Preconditioner::LowDegreeDense, None),
+        Preconditioner::Auto => (Preconditioner::Jacobi, Some(PROBE_ITERATIONS)),
+        kind => (kind, None),
     };
-    let auto = auto && first == Preconditioner::Jacobi;
     // The dense low-degree block needs only the moments, and one thread factors most of
     // it: built beside the operator, the other thread is not left idle.
     let low = (first == Preconditioner::LowDegreeDense).then(|| dense_degree(lmax));
@@ -939,7 +937,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     };
     let mut used = first.name();
     let outcome = Inverse::build(&op, low_block, &unregularised, first)
-        .and_then(|(inverse, condition)| run(&inverse, None, auto.then_some(PROBE_ITERATIONS)).map(|o| (o, condition)));
+        .and_then(|(inverse, condition)| run(&inverse, None, probe).map(|o| (o, condition)));
     let outcome = match outcome {
         Ok((probed, _)) if probed.handover => {
             used = "low-degree-dense after jacobi";
