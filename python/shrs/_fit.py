@@ -695,13 +695,16 @@ def fit(
     defects_warned = method != "radial" or faces is None
     if defects_warned:
         warn_mesh_defects(vertices, faces, weights_kind)
+    # "auto" measures the folds to choose; a radial choice then reuses them and the centre.
+    centre_point, auto_folds = None, None
     if method != "radial":
         from ._spherical_map import choose_method
 
         fold_area = float("nan")
         if faces is not None and method == "auto":
             centre_point = _centre(centre, vertices, faces)
-            fold_area = _core.radial_folds(vertices, faces, centre_point)[1]
+            auto_folds = _core.radial_folds(vertices, faces, centre_point)
+            fold_area = auto_folds[1]
         method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
         if method == "spherical-map":
             return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
@@ -709,13 +712,14 @@ def fit(
     else:
         reason = "requested"
     _check_fit_memory(len(vertices), lmax, 1, nu if nu_rule is None else nu_rule, regulariser, solver)
-    centre_point = _centre(centre, vertices, faces)
+    if centre_point is None:
+        centre_point = _centre(centre, vertices, faces)
     start = time.perf_counter()
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
     fold_fraction, fold_area, multi_crossing = (float("nan"), float("nan"), float("nan"))
     if faces is not None:
         if defects_warned:
-            fold_fraction, fold_area = _core.radial_folds(vertices, faces, centre_point)
+            fold_fraction, fold_area = auto_folds or _core.radial_folds(vertices, faces, centre_point)
         else:
             *counts, fold_fraction, fold_area = _core.mesh_survey(vertices, faces, centre_point)
             warn_defect_counts(tuple(counts), weights_kind, stacklevel=3)
