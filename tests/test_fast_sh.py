@@ -39,7 +39,7 @@ def test_synthesis_meets_its_bound_against_the_exact_recurrence(lmax, n):
     rng = np.random.default_rng(lmax + 10)
     x = rng.normal(size=((lmax + 1) ** 2, 2))
     exact = _core.synthesize(theta, phi, x, lmax, tolerance=0.0)
-    for tolerance in (1e-6, 1e-10, 1e-13, 1e-14):
+    for tolerance in (1e-6, 1e-10, 1e-12, 1e-13):
         fast = _core.synthesize(theta, phi, x, lmax, tolerance=tolerance)
         error = np.abs(fast - exact).max(axis=0)
         assert np.all(error <= synthesis_bound(x, lmax, tolerance)), (tolerance, error)
@@ -65,7 +65,7 @@ def test_adjoint_is_the_transpose_and_meets_its_bound(lmax, n):
     v = rng.normal(size=(len(theta), 1))
     x = rng.normal(size=(k, 1))
     exact = _core.adjoint(theta, phi, v, lmax, tolerance=0.0)
-    for tolerance in (1e-6, 1e-10, 1e-13, 1e-14):
+    for tolerance in (1e-6, 1e-10, 1e-12, 1e-13):
         fast = _core.adjoint(theta, phi, v, lmax, tolerance=tolerance)
         bound = tolerance * np.abs(v).sum() * np.sqrt(k / (4 * np.pi))
         assert np.abs(fast - exact).max() <= bound, tolerance
@@ -97,7 +97,7 @@ def test_tolerance_zero_is_exact_and_bad_tolerances_are_refused():
     np.testing.assert_array_equal(fit.evaluate(theta, phi, tolerance=0.0), fit.evaluate(theta, phi))
     np.testing.assert_allclose(fit.evaluate(theta, phi, tolerance=1e-12), fit.evaluate(theta, phi, tolerance=0.0),
                                rtol=0, atol=synthesis_bound(fit.coefficients.reshape(-1, 1), 12, 1e-12).max())
-    for bad in (-1e-3, 1e-16, float("nan"), 1.0):
+    for bad in (-1e-3, 1e-14, float("nan"), 1.0):
         with pytest.raises(shrs.ParameterError, match="tolerance"):
             _core.synthesize(theta, phi, x, 3, tolerance=bad)
         with pytest.raises(shrs.ParameterError, match="tolerance"):

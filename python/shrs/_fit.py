@@ -314,7 +314,7 @@ class SHFit:
         tolerance : float, optional
             ``None`` (default) picks the faster route for the size: the exact recurrence
             for small problems, the torus-FFT + NUFFT route to 1e-13 for large ones.
-            ``0`` forces the exact recurrence; ``eps`` in ``[1e-14, 1)`` forces the fast
+            ``0`` forces the exact recurrence; ``eps`` in ``[1e-13, 1)`` forces the fast
             route with error at most ``eps * ||x||_2 * sqrt(k / 4 pi)`` (see
             ``docs/performance.md``).
 

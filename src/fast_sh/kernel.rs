@@ -1,5 +1,6 @@
 //! The "exponential of semicircle" spreading kernel of Barnett, Magland & af Klinteberg
-//! (2019), `φ(z) = exp(β (√(1 − z²) − 1))` on `|z| ≤ 1`, for oversampling 2.
+//! (2019), `φ(z) = exp(β (√(1 − z²) − 1))` on `|z| ≤ 1`, for a grid oversampled two or
+//! four times ([`Oversampling`]).
 //!
 //! The kernel is `width` grid cells wide. A point at grid coordinate `x` touches the cells
 //! `i0 .. i0 + width` with `i0 = ⌈x − width/2⌉`; the weight of cell `i0 + j` depends only
@@ -14,6 +15,27 @@ use crate::routes::quadrature::gauss_legendre;
 
 /// The widest kernel: about 1e-15 relative, where double rounding takes over.
 pub const MAX_WIDTH: usize = 16;
+
+/// How many times finer than the modes the NUFFT grid is in each dimension. A finer grid
+/// lets a narrower kernel reach the same accuracy (FINUFFT's trade): fewer grid cells per
+/// point, more cells per FFT. It pays when the points outnumber the grid cells by far.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash)]
+pub enum Oversampling {
+    /// σ = 2, the usual choice and the synthesis's.
+    Two,
+    /// σ = 4, for spreading many points.
+    Four,
+}
+
+impl Oversampling {
+    /// The factor σ.
+    pub fn factor(self) -> usize {
+        match self {
+            Oversampling::Two => 2,
+            Oversampling::Four => 4,
+        }
+    }
+}
 
 /// Spreading kernel and its tables for one width.
 #[derive(Debug, Clone)]
@@ -30,11 +52,16 @@ pub struct Kernel {
 }
 
 impl Kernel {
-    /// The kernel `width` cells wide (2 ≤ width ≤ [`MAX_WIDTH`]).
-    pub fn new(width: usize) -> Self {
+    /// The kernel `width` cells wide (2 ≤ width ≤ [`MAX_WIDTH`]) for a grid oversampled
+    /// `oversampling` times.
+    pub fn new(width: usize, oversampling: Oversampling) -> Self {
         assert!((2..=MAX_WIDTH).contains(&width), "kernel width {width} out of range");
-        // β = 2.30 w is the FINUFFT choice for oversampling 2.
-        let beta = 2.30 * width as f64;
+        // FINUFFT's β = γ π w (1 − 1/(2σ)) with γ ≈ 0.976: 2.30 w for σ = 2.
+        let per_cell = match oversampling {
+            Oversampling::Two => 2.30,
+            Oversampling::Four => 2.30 * (7.0 / 8.0) / (3.0 / 4.0),
+        };
+        let beta = per_cell * width as f64;
         let mut kernel = Kernel { width, beta, coefficients: Vec::new(), even: Vec::new(), odd: Vec::new() };
         kernel.coefficients = kernel.fit_polynomials();
         kernel.mirror_taps();
@@ -56,12 +83,29 @@ impl Kernel {
         kernel
     }
 
-    /// The kernel width for `tolerance`: FINUFFT's rule for oversampling 2 (one cell per
-    /// digit, plus one) makes the error about `tolerance`, up to 3× above it measured;
-    /// one more cell buys the digit that makes it a bound. Capped at [`MAX_WIDTH`].
+    /// The kernel width for `tolerance` on a grid oversampled twice, for both transforms'
+    /// bounds (`super` module docs): FINUFFT's rule (one cell per digit, plus one) makes
+    /// the error about `tolerance`, up to 3× above it measured; one more cell buys the
+    /// digit that makes it a bound. Capped at [`MAX_WIDTH`].
     pub fn width_for(tolerance: f64) -> usize {
         let digits = (10.0 / tolerance).log10().ceil() + 1.0;
         (digits.max(2.0) as usize).min(MAX_WIDTH)
+    }
+
+    /// The kernel width for the *adjoint's* bound to `tolerance` on a grid oversampled
+    /// four times, where each cell buys about 1.2 digits: the width with
+    /// `1.2·w − 0.8 ≥ log10(3/ε)` digits, so every entry of the error matrix `Ã − A` stays
+    /// at least 3× under `ε·√(k/4π)` (measured in `super::tests`). The synthesis's bound
+    /// sums a whole row of those errors, so it keeps the twice-oversampled rule.
+    pub fn wide_adjoint_width_for(tolerance: f64) -> usize {
+        let width = (((3.0 / tolerance).log10() + 0.8) / 1.2).ceil();
+        (width.max(2.0) as usize).min(MAX_WIDTH)
+    }
+
+    /// Multiply-adds per point and component of a spread or gather: `width` rows of the
+    /// taps rounded up to whole 4-lane vectors (`nufft`'s padded lanes).
+    pub fn taps_per_point(width: usize) -> usize {
+        width * width.div_ceil(4) * 4
     }
 
     /// Cells covered by the kernel.
@@ -268,23 +312,26 @@ mod tests {
 
     #[test]
     fn horner_tables_match_the_exact_kernel_to_its_edge_value() {
-        let errors = [
-            (2, check::<2>(&Kernel::new(2))),
-            (5, check::<5>(&Kernel::new(5))),
-            (8, check::<8>(&Kernel::new(8))),
-            (11, check::<11>(&Kernel::new(11))),
-            (14, check::<14>(&Kernel::new(14))),
-            (16, check::<16>(&Kernel::new(16))),
-        ];
-        for (width, error) in errors {
-            let edge = (-2.30 * width as f64).exp();
-            assert!(error <= 3.0 * edge + 1e-14, "width {width}: {error:e} vs edge {edge:e}");
+        for oversampling in [Oversampling::Two, Oversampling::Four] {
+            let kernels: Vec<Kernel> = [2, 5, 8, 11, 14, 16].iter().map(|&w| Kernel::new(w, oversampling)).collect();
+            let errors = [
+                check::<2>(&kernels[0]),
+                check::<5>(&kernels[1]),
+                check::<8>(&kernels[2]),
+                check::<11>(&kernels[3]),
+                check::<14>(&kernels[4]),
+                check::<16>(&kernels[5]),
+            ];
+            for (kernel, error) in kernels.iter().zip(errors) {
+                let edge = (-kernel.beta).exp();
+                assert!(error <= 3.0 * edge + 1e-14, "{oversampling:?} width {}: {error:e} vs edge {edge:e}", kernel.width);
+            }
         }
     }
 
     #[test]
     fn fourier_transform_matches_a_fine_midpoint_rule_on_the_polynomials() {
-        let kernel = Kernel::new(12);
+        let kernel = Kernel::new(12, Oversampling::Four);
         let xi = [0.0, 0.3, 1.1, 1.6];
         let got = kernel.fourier(&xi);
         for (i, &f) in xi.iter().enumerate() {

@@ -7,12 +7,16 @@
 //! 2. [`nufft`]: a type-2 non-uniform FFT from those modes to the directions, with the
 //!    "exponential of semicircle" kernel ([`kernel`]) on a grid oversampled twice.
 //!
-//! The adjoint `Aᵀv` runs the exact adjoints backwards: type-1 NUFFT, FFT, Legendre.
+//! The adjoint `Aᵀv` runs the exact adjoints backwards: type-1 NUFFT, FFT, Legendre. With
+//! many more points than grid cells it spreads onto a grid oversampled four times
+//! instead, where a kernel three cells narrower meets its bound: 12 × 12 multiply-adds
+//! per point instead of 15 × 16, for FFTs four times the size ([`adjoint_layout`]).
 //!
 //! # Accuracy
-//! The only approximation is the NUFFT's kernel. For a `tolerance` `ε`, the kernel is
-//! `w = ⌈log10(10/ε)⌉ + 1` cells wide (at most 16, so `ε ≥` [`MIN_TOLERANCE`]), and the
-//! documented, tested guarantee (`tests/test_fast_sh.py`, and this module's tests) is
+//! The only approximation is the NUFFT's kernel. For a `tolerance` `ε ≥`
+//! [`MIN_TOLERANCE`], the kernel is `w = ⌈log10(10/ε)⌉ + 1` cells wide (the adjoint's on
+//! the wider grid: [`kernel::Kernel::wide_adjoint_width_for`]), and the documented, tested
+//! guarantee (`tests/test_fast_sh.py`, and this module's tests) is
 //!
 //! * synthesis: `max_i |f̃_i − f_i| ≤ ε · ‖x‖₂ · √(k / 4π)` per component, where
 //!   `‖x‖₂ √(k/4π)` bounds `max |f|` over the sphere (Cauchy–Schwarz and the addition
@@ -20,7 +24,10 @@
 //! * adjoint: `max_j |c̃_j − c_j| ≤ ε · ‖v‖₁ · √(k / 4π)`, where `‖v‖₁ √(k/4π)` bounds
 //!   every `|Σ_i Y_j(θ_i, φ_i) v_i|` the same way.
 //!
-//! Measured errors are one to three digits below these bounds.
+//! Both are worst cases over the inputs, so they are tested on the error matrix `Ã − A`
+//! itself: its largest row norm (the worst unit `x`) and its largest entry (the worst
+//! unit-`‖v‖₁` values), each at least 2.5× under `ε·√(k/4π)`. Errors on random inputs
+//! are one to three digits lower still.
 
 pub mod kernel;
 pub mod nufft;
@@ -35,10 +42,12 @@ use crate::error::{Result, ShrsError};
 use crate::fit::Interrupt;
 use crate::{memory, parallel, sh};
 
-pub use kernel::MAX_WIDTH;
+pub use kernel::{Oversampling, MAX_WIDTH};
 
-/// The tightest tolerance the widest kernel reaches.
-pub const MIN_TOLERANCE: f64 = 1e-14;
+/// The tightest tolerance the bounds hold for. Below it the error no longer falls with
+/// the kernel's width: rounding in the Legendre rings and FFTs sets a floor, measured on
+/// the error matrix's rows at 3–4e-14 at degrees 40–120 and 7e-14 at degree 250.
+pub const MIN_TOLERANCE: f64 = 1e-13;
 
 /// The tolerance [`auto_synthesize`] and [`auto_adjoint`] use: tight enough that a fit's
 /// coefficients and residuals stay exact to 1e-9 relative (kernel width 15).
@@ -52,6 +61,13 @@ mod cost {
     pub const EXACT_PER_TERM: f64 = 0.6e-9;
     pub const FAST_PER_POINT: f64 = 250e-9;
     pub const FAST_PER_CUBE: f64 = 4e-9;
+    /// The spreading pass per multiply-add of a point's kernel
+    /// ([`super::kernel::Kernel::taps_per_point`]) and per cell of its grid (zeroing,
+    /// summing the threads' grids, FFTs), per component: their ratio decides the
+    /// adjoint's oversampling ([`super::adjoint_layout`]). Measured at degree 120 and
+    /// 200, 10,000 to 537,000 points.
+    pub const SPREAD_PER_TAP: f64 = 0.35e-9;
+    pub const SPREAD_PER_CELL: f64 = 16e-9;
 }
 
 /// The environment variable that forces the exact recurrence everywhere when set to `1`.
@@ -61,17 +77,19 @@ pub const EXACT_ENV: &str = "SHRS_EXACT_SH";
 pub struct Plan {
     lmax: usize,
     width: usize,
+    oversampling: Oversampling,
     torus: torus::Torus,
     nufft: nufft::Nufft,
 }
 
 impl Plan {
-    /// The plan for degree `lmax` and kernel `width`, reused across calls.
-    pub fn get(lmax: usize, width: usize) -> Arc<Plan> {
+    /// The plan for degree `lmax`, kernel `width` and grid `oversampling`, reused across
+    /// calls.
+    pub fn get(lmax: usize, width: usize, oversampling: Oversampling) -> Arc<Plan> {
         static CACHE: OnceLock<Mutex<Vec<Arc<Plan>>>> = OnceLock::new();
         let cache = CACHE.get_or_init(|| Mutex::new(Vec::new()));
         let mut plans = cache.lock().unwrap_or_else(|p| p.into_inner());
-        if let Some(index) = plans.iter().position(|p| p.lmax == lmax && p.width == width) {
+        if let Some(index) = plans.iter().position(|p| p.lmax == lmax && p.width == width && p.oversampling == oversampling) {
             let plan = plans.remove(index);
             plans.push(plan.clone());
             return plan;
@@ -80,10 +98,12 @@ impl Plan {
         let plan = Arc::new(Plan {
             lmax,
             width,
+            oversampling,
             torus: torus::Torus::new(lmax, &mut planner),
-            nufft: nufft::Nufft::new(lmax, width, &mut planner),
+            nufft: nufft::Nufft::new(lmax, width, oversampling, &mut planner),
         });
-        // A few degrees at once: a fit's own degree and twice it (the moments).
+        // A few at once: a fit's synthesis at its degree, its moments' spread at twice it,
+        // and the torus of its right-hand sides.
         if plans.len() >= 4 {
             plans.remove(0);
         }
@@ -98,21 +118,41 @@ pub fn width_for(tolerance: f64) -> Result<usize> {
         return Err(ShrsError::param(
             "tolerance",
             format!(
-                "{tolerance} is outside [{MIN_TOLERANCE:e}, 1): the kernel reaches no tighter than \
-                 {MIN_TOLERANCE:e}; pass 0 for the exact recurrence"
+                "{tolerance} is outside [{MIN_TOLERANCE:e}, 1): below {MIN_TOLERANCE:e} rounding, \
+                 not the kernel, sets the error; pass 0 for the exact recurrence"
             ),
         ));
     }
     Ok(kernel::Kernel::width_for(tolerance))
 }
 
-fn check_memory(plan: &Plan, n: usize, ncomp: usize, spread: bool) -> Result<()> {
+fn transform_bytes(lmax: usize, layout: &nufft::Layout, n: usize, ncomp: usize, spread: bool) -> u64 {
     let grids = if spread { parallel::num_threads() as u64 + 1 } else { 1 };
-    let side = (2 * plan.lmax + 1) as u64;
-    let bytes = grids * ncomp as u64 * plan.nufft.grid_bytes()
+    let side = (2 * lmax + 1) as u64;
+    grids * ncomp as u64 * 8 * layout.cells() as u64
         + 16 * side * side * ncomp as u64 * 3
-        + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3));
-    memory::check("the fast synthesis grids", bytes)
+        + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3))
+}
+
+fn check_memory(plan: &Plan, n: usize, ncomp: usize, spread: bool) -> Result<()> {
+    let layout = nufft::Layout::new(plan.lmax, plan.width, plan.oversampling);
+    memory::check("the fast synthesis grids", transform_bytes(plan.lmax, &layout, n, ncomp, spread))
+}
+
+/// The kernel width and oversampling of the adjoint at `n` points and degree `lmax` to
+/// `tolerance`: the four-times grid's narrower kernel ([`kernel::Kernel::wide_adjoint_width_for`])
+/// when the multiply-adds it saves at the points outweigh its larger grid by the cost
+/// model, and its grids fit the memory budget; else the twice-oversampled grid of the
+/// synthesis. Both meet the same bound.
+pub fn adjoint_layout(n: usize, lmax: usize, ncomp: usize, tolerance: f64) -> Result<(usize, Oversampling)> {
+    let narrow = (width_for(tolerance)?, Oversampling::Two);
+    let wide = (kernel::Kernel::wide_adjoint_width_for(tolerance), Oversampling::Four);
+    let seconds = |(width, oversampling): (usize, Oversampling)| {
+        n as f64 * kernel::Kernel::taps_per_point(width) as f64 * cost::SPREAD_PER_TAP
+            + nufft::Layout::new(lmax, width, oversampling).cells() as f64 * cost::SPREAD_PER_CELL
+    };
+    let fits = || memory::check("", transform_bytes(lmax, &nufft::Layout::new(lmax, wide.0, wide.1), n, ncomp, true)).is_ok();
+    Ok(if seconds(wide) < seconds(narrow) && fits() { wide } else { narrow })
 }
 
 fn check_shapes(what: &str, theta: &[f64], phi: &[f64], values: usize, per: usize, ncomp: usize) -> Result<()> {
@@ -134,7 +174,7 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
     if tolerance == 0.0 {
         return Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax));
     }
-    let plan = Plan::get(lmax, width_for(tolerance)?);
+    let plan = Plan::get(lmax, width_for(tolerance)?, Oversampling::Two);
     check_memory(&plan, theta.len(), ncomp, false)?;
     Ok(parallel::install(|| {
         // The points' sort and the grids are independent, and neither keeps every thread
@@ -166,8 +206,14 @@ pub fn adjoint(
     if tolerance == 0.0 {
         return crate::routes::batch::adjoint(theta, phi, values, ncomp, lmax, interrupt);
     }
-    let plan = Plan::get(lmax, width_for(tolerance)?);
-    check_memory(&plan, theta.len(), ncomp, true)?;
+    // The twice-oversampled grid keeps this the exact transpose of [`synthesize`], which
+    // an iterative solver built on the pair relies on.
+    adjoint_on(&Plan::get(lmax, width_for(tolerance)?, Oversampling::Two), theta, phi, values, ncomp, interrupt)
+}
+
+/// [`adjoint`] on a given plan.
+fn adjoint_on(plan: &Plan, theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, interrupt: Interrupt<'_>) -> Result<Vec<f64>> {
+    check_memory(plan, theta.len(), ncomp, true)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
@@ -206,9 +252,9 @@ pub fn adjoint_blocks(
     let (Some(top), true) = (blocks.iter().map(|b| b.2).max(), tolerance > 0.0) else {
         return blocks.iter().map(|&(values, ncomp, lmax)| adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt)).collect();
     };
-    let width = width_for(tolerance)?;
-    let plan = Plan::get(top, width);
     let total: usize = blocks.iter().map(|b| b.1).sum();
+    let (width, oversampling) = adjoint_layout(n, top, total, tolerance)?;
+    let plan = Plan::get(top, width, oversampling);
     check_memory(&plan, n, total, true)?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
@@ -233,6 +279,9 @@ pub fn adjoint_blocks(
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
+    // A lower block needs only its degree's torus: the synthesis's plan at that degree
+    // has it.
+    let own_width = width_for(tolerance)?;
     Ok(parallel::install(|| {
         let modes: Vec<_> = grids.par_iter().map(|g| plan.nufft.modes(g)).collect();
         let mut at = 0;
@@ -241,7 +290,11 @@ pub fn adjoint_blocks(
             .map(|&(_, ncomp, lmax)| {
                 let own: Vec<_> = modes[at..at + ncomp].iter().map(|m| crop_modes(m, top, lmax)).collect();
                 at += ncomp;
-                Plan::get(lmax, width).torus.adjoint(&own)
+                if lmax == top {
+                    plan.torus.adjoint(&own)
+                } else {
+                    Plan::get(lmax, own_width, Oversampling::Two).torus.adjoint(&own)
+                }
             })
             .collect()
     }))

@@ -3,7 +3,7 @@
 //! type 1 (points → modes, a scatter).
 //!
 //! The modes, divided by the kernel's Fourier transform, are placed on a grid oversampled
-//! twice in each direction and inverse-FFT'd; each point then sums `w × w` grid values
+//! two or four times in each direction ([`Oversampling`]) and inverse-FFT'd; each point then sums `w × w` grid values
 //! weighted by the spreading kernel ([`super::kernel`]). Because the modes of a real
 //! series are Hermitian (`g_{−p,−q} = conj g_pq`), the fine grid is real, so the gather
 //! and scatter run on real numbers. Only the rows covering `θ ∈ [0, π]` plus the kernel's
@@ -19,7 +19,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
-use super::kernel::Kernel;
+use super::kernel::{Kernel, Oversampling};
 use crate::parallel::{bucket_starts, SharedSlice};
 
 /// Points per parallel work item of the gather.
@@ -87,15 +87,42 @@ fn smooth_length(at_least: usize) -> usize {
     }
 }
 
-impl Nufft {
-    /// Plan for modes up to `lmax` with a kernel `width` cells wide.
-    pub fn new(lmax: usize, width: usize, planner: &mut FftPlanner<f64>) -> Self {
+/// The sizes of a plan's grid.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Layout {
+    /// FFT length in each dimension (the torus period in cells).
+    pub period: usize,
+    /// Rows of the padded grid actually formed.
+    pub rows: usize,
+    /// Its columns.
+    pub cols: usize,
+}
+
+impl Layout {
+    /// The grid for modes up to `lmax`, a kernel `width` cells wide and `oversampling`.
+    pub fn new(lmax: usize, width: usize, oversampling: Oversampling) -> Self {
         let side = 2 * lmax + 1;
-        let kernel = Kernel::new(width);
-        // Oversampling 2, and never fewer cells than twice the kernel, so the kernel's
-        // reach wraps the torus at most once.
-        let n1 = smooth_length((2 * side).max(2 * width + 2));
-        let n2 = n1;
+        // Never fewer cells than twice the kernel, so its reach wraps the torus at most once.
+        let period = smooth_length((oversampling.factor() * side).max(2 * width + 2));
+        // The rows covering θ ∈ [0, π] plus the kernel's reach; the columns wrap the whole
+        // period, with room for the reach plus its padding to whole SIMD vectors.
+        Layout { period, rows: period / 2 + width + 3, cols: period + width + 7 }
+    }
+
+    /// Cells of one padded grid.
+    pub fn cells(&self) -> usize {
+        self.rows * self.cols
+    }
+}
+
+impl Nufft {
+    /// Plan for modes up to `lmax` with a kernel `width` cells wide on a grid oversampled
+    /// `oversampling` times.
+    pub fn new(lmax: usize, width: usize, oversampling: Oversampling, planner: &mut FftPlanner<f64>) -> Self {
+        let side = 2 * lmax + 1;
+        let kernel = Kernel::new(width, oversampling);
+        let layout = Layout::new(lmax, width, oversampling);
+        let (n1, n2) = (layout.period, layout.period);
         let deconv = |n: usize| -> Vec<f64> {
             let h = 2.0 * PI / n as f64;
             let xi: Vec<f64> = (0..side).map(|i| (i as f64 - lmax as f64) * h).collect();
@@ -114,10 +141,9 @@ impl Nufft {
             fft2_forward: planner.plan_fft_forward(n2),
             fft2_inverse: planner.plan_fft_inverse(n2),
             row_lo: -half_w - 1,
-            rows: n1 / 2 + width + 3,
+            rows: layout.rows,
             col_lo: -half_w - 1,
-            // Room for the kernel's reach plus its padding to whole SIMD vectors.
-            cols: n2 + width + 7,
+            cols: layout.cols,
             kernel,
         }
     }
@@ -125,11 +151,6 @@ impl Nufft {
     /// Kernel width in cells.
     pub fn width(&self) -> usize {
         self.kernel.width()
-    }
-
-    /// Bytes of one padded real grid.
-    pub fn grid_bytes(&self) -> u64 {
-        (self.rows * self.cols * 8) as u64
     }
 
     fn side(&self) -> usize {
@@ -456,7 +477,7 @@ mod tests {
     #[test]
     fn the_point_sort_is_a_stable_tile_order_with_its_inverse() {
         let mut planner = FftPlanner::new();
-        let plan = Nufft::new(40, 12, &mut planner);
+        let plan = Nufft::new(40, 12, Oversampling::Two, &mut planner);
         // Enough points for many parallel parts, with out-of-range angles folded in.
         let n = 50_000;
         let theta: Vec<f64> = (0..n).map(|i| ((i * 7919) % 10007) as f64 / 10007.0 * 7.0 - 0.3).collect();
@@ -504,8 +525,10 @@ mod tests {
         let theta: Vec<f64> = (0..300).map(|i| PI * (i as f64 / 299.0)).collect();
         let phi: Vec<f64> = (0..300).map(|i| (i as f64 * 2.399).rem_euclid(2.0 * PI)).collect();
         let total: f64 = modes.iter().map(|v| v.norm()).sum();
-        for width in [4, 8, 12, 16] {
-            let plan = Nufft::new(lmax, width, &mut planner);
+        for (width, oversampling) in
+            [(4, Oversampling::Two), (8, Oversampling::Two), (12, Oversampling::Two), (16, Oversampling::Two), (12, Oversampling::Four)]
+        {
+            let plan = Nufft::new(lmax, width, oversampling, &mut planner);
             let points = plan.points(&theta, &phi);
             let got = plan.gather(&[plan.grid(&modes)], &points);
             let mut worst: f64 = 0.0;

@@ -91,7 +91,7 @@ fn zero_tolerance_is_the_exact_route_and_bad_tolerances_are_refused() {
     let x = random(16, 2);
     let exact = batch::synthesize(&theta, &phi, &x, 1, 3);
     assert_eq!(synthesize(&theta, &phi, &x, 1, 3, 0.0).unwrap(), exact);
-    for bad in [-1e-6, 1e-15, f64::NAN, 1.0, f64::INFINITY] {
+    for bad in [-1e-6, 1e-14, f64::NAN, 1.0, f64::INFINITY] {
         let error = synthesize(&theta, &phi, &x, 1, 3, bad).unwrap_err();
         assert!(error.to_string().contains("tolerance"), "{error}");
     }
@@ -137,4 +137,57 @@ fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence
     // Equal up to the order of the recurrence's parallel sums.
     let size: f64 = v.iter().map(|x| x.abs()).sum();
     assert!(got[0].iter().zip(&exact).all(|(a, b)| (a - b).abs() <= 1e-13 * size));
+}
+
+/// The largest entry and the largest row norm of the error matrix `Ã − A` at the
+/// directions, each over `√(k/4π)`, for the fast adjoint on `plan`. Row `i` of `Ãᵀ` is
+/// the adjoint of the unit vector `e_i`; the fast synthesis on the same plan is its exact
+/// transpose, so these rows are the synthesis's as well.
+fn error_matrix_extremes(theta: &[f64], phi: &[f64], plan: &Plan) -> (f64, f64) {
+    let (n, k) = (theta.len(), sh::num_coefficients(plan.lmax));
+    let (mut entry, mut row): (f64, f64) = (0.0, 0.0);
+    for i in 0..n {
+        let mut unit = vec![0.0; n];
+        unit[i] = 1.0;
+        let exact = batch::adjoint(theta, phi, &unit, 1, plan.lmax, &fit::never).unwrap();
+        let fast = adjoint_on(plan, theta, phi, &unit, 1, &fit::never).unwrap();
+        let errors = fast.iter().zip(&exact).map(|(a, b)| (a - b).abs());
+        entry = entry.max(errors.clone().fold(0.0, f64::max));
+        row = row.max(errors.map(|e| e * e).sum::<f64>().sqrt());
+    }
+    let scale = (k as f64 / (4.0 * PI)).sqrt();
+    (entry / scale, row / scale)
+}
+
+/// The bounds are worst cases over the inputs; random inputs sit one to three digits
+/// below them, so the error matrix itself is tested: its largest entry is the adjoint's
+/// worst case (unit `‖v‖₁`), its largest row norm the synthesis's (unit `‖x‖₂`).
+#[test]
+fn the_error_matrix_meets_both_bounds_with_margin_on_each_grid() {
+    let (theta, phi) = directions(60, 7);
+    for lmax in [40, 120] {
+        for tolerance in [1e-4, 1e-8, 1e-11, DEFAULT_TOLERANCE, MIN_TOLERANCE] {
+            let two = Plan::get(lmax, width_for(tolerance).unwrap(), Oversampling::Two);
+            let (entry, row) = error_matrix_extremes(&theta, &phi, &two);
+            eprintln!("lmax {lmax} tol {tolerance:e} two (w {}): entry {entry:.2e} row {row:.2e}", two.width);
+            assert!(2.5 * row <= tolerance, "lmax {lmax} tol {tolerance:e}: synthesis row error {row:e}");
+            let four = Plan::get(lmax, kernel::Kernel::wide_adjoint_width_for(tolerance), Oversampling::Four);
+            let (entry, _) = error_matrix_extremes(&theta, &phi, &four);
+            eprintln!("lmax {lmax} tol {tolerance:e} four (w {}): entry {entry:.2e}", four.width);
+            assert!(2.5 * entry <= tolerance, "lmax {lmax} tol {tolerance:e}: wide-grid adjoint entry error {entry:e}");
+        }
+    }
+}
+
+#[test]
+fn the_adjoint_spreads_onto_the_wider_grid_only_for_many_points() {
+    // At degree 120 the four-times grid holds about 500,000 cells.
+    let narrow = (width_for(DEFAULT_TOLERANCE).unwrap(), Oversampling::Two);
+    assert_eq!(adjoint_layout(10_000, 120, 2, DEFAULT_TOLERANCE).unwrap(), narrow);
+    assert_eq!(adjoint_layout(134_000, 120, 2, DEFAULT_TOLERANCE).unwrap(), narrow);
+    let wide = adjoint_layout(537_000, 120, 2, DEFAULT_TOLERANCE).unwrap();
+    assert_eq!(wide, (12, Oversampling::Four));
+    // Low degrees cross over at fewer points; nothing crosses below the grid's size.
+    assert_eq!(adjoint_layout(40_000, 40, 1, DEFAULT_TOLERANCE).unwrap().1, Oversampling::Four);
+    assert_eq!(adjoint_layout(1_000, 40, 1, DEFAULT_TOLERANCE).unwrap().1, Oversampling::Two);
 }

@@ -278,14 +278,12 @@ mod tests {
         assert!(diff < 1e-11, "{diff}");
     }
 
-    #[test]
-    fn moment_route_matches_the_reference_for_every_regulariser_and_weights() {
-        let lmax = 12;
-        let (theta, phi) = directions(900, 7);
-        let radii = radii(&theta, &phi);
-        let weights: Vec<f64> = (0..900).map(|i| if i % 50 == 0 { 0.0 } else { 0.2 + ((i * 7) % 5) as f64 }).collect();
+    /// The moment route against the normal equations, unweighted and weighted, for every
+    /// regulariser, to 1e-9 relative.
+    fn assert_moments_match_the_reference(theta: &[f64], phi: &[f64], weights: &[f64], lmax: usize) {
+        let radii = radii(theta, phi);
         for weighted in [false, true] {
-            let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: 1, weights: weighted.then_some(&weights[..]) };
+            let samples = Samples { theta, phi, values: &radii, ncomp: 1, weights: weighted.then_some(weights) };
             let reference = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
             let moments = assemble(&samples, lmax, &fit::never).unwrap();
             for (regulariser, nu) in [(Regulariser::None, 0.0), (Regulariser::Identity, 1e-2), (Regulariser::LaplaceBeltrami, 1e-5)] {
@@ -293,9 +291,17 @@ mod tests {
                 let want = reference.solve(&options).unwrap().coefficients;
                 let got = moments.solve(&options).unwrap().coefficients;
                 let diff = relative_difference(&got, &want);
-                assert!(diff < 1e-9, "{regulariser:?} weighted={weighted}: {diff}");
+                assert!(diff < 1e-9, "lmax {lmax} {regulariser:?} weighted={weighted}: {diff}");
             }
         }
+    }
+
+    #[test]
+    fn moment_route_matches_the_reference_for_every_regulariser_and_weights() {
+        let lmax = 12;
+        let (theta, phi) = directions(900, 7);
+        let weights: Vec<f64> = (0..900).map(|i| if i % 50 == 0 { 0.0 } else { 0.2 + ((i * 7) % 5) as f64 }).collect();
+        assert_moments_match_the_reference(&theta, &phi, &weights, lmax);
     }
 
     #[test]
@@ -308,5 +314,17 @@ mod tests {
         let want = primal(&samples, &options);
         let got = assemble(&samples, lmax, &fit::never).unwrap().solve(&options).unwrap().coefficients;
         assert!(relative_difference(&got, &want) < 1e-10);
+    }
+
+    #[test]
+    fn moments_spread_onto_the_wider_grid_give_the_reference_fit() {
+        use crate::fast_sh::{adjoint_layout, prefer_fast, Oversampling, DEFAULT_TOLERANCE};
+        // Both blocks take the fast route, and the spread the wider grid.
+        let (lmax, n) = (24, 40_000);
+        assert!(prefer_fast(n, lmax) && prefer_fast(n, 2 * lmax));
+        assert_eq!(adjoint_layout(n, 2 * lmax, 2, DEFAULT_TOLERANCE).unwrap().1, Oversampling::Four);
+        let (theta, phi) = directions(n, 19);
+        let weights: Vec<f64> = (0..n).map(|i| 0.3 + ((i * 11) % 7) as f64).collect();
+        assert_moments_match_the_reference(&theta, &phi, &weights, lmax);
     }
 }
