@@ -6,6 +6,11 @@
 //! lets Ctrl-C interrupt it between blocks, turns a panic into `shrs.InternalError` rather
 //! than letting it escape, and maps [`ShrsError`] onto the `shrs.errors` hierarchy.
 
+/// The extension's own allocator, so a fit's large temporary buffers are recycled the
+/// same way whatever glibc's malloc has adapted to in the host process.
+#[global_allocator]
+static ALLOCATOR: mimalloc::MiMalloc = mimalloc::MiMalloc;
+
 use std::panic::AssertUnwindSafe;
 
 use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray1, PyReadonlyArray2, PyUntypedArrayMethods};
