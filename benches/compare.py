@@ -28,6 +28,7 @@ MESHES = REPO.parent / "shared" / "meshes"
 
 import numpy as np  # noqa: E402
 import scipy.linalg  # noqa: E402
+import scipy.special  # noqa: E402
 
 import shrs  # noqa: E402
 
@@ -41,6 +42,9 @@ except ImportError:  # pragma: no cover
     pyshtools = None
 
 THREADS = 2
+# The scipy peer runs on the small cases only: a least-squares QR of the augmented
+# (n + k) × k system grows as (n + k)·k², minutes past the mannequin's size.
+SCIPY_PEER = "scipy sph_harm_y + lstsq (gelsy)"
 ROWS = []  # (case, data, method, seconds, note)
 TARGETS = []  # (case, data, target, measured, met)
 
@@ -107,6 +111,33 @@ def numpy_basis(theta, phi, lmax):
                 a[:, c + m] = cm * p1
                 a[:, c - m] = sm * p1
     return a
+
+
+def scipy_basis(theta, phi, lmax, chunk=2048):
+    """Real orthonormal SH (shrs' convention) from scipy's complex `sph_harm_y`: (n, k).
+
+    scipy includes the Condon–Shortley phase (−1)^m, which shrs leaves out."""
+    l = np.concatenate([np.full(2 * d + 1, d) for d in range(lmax + 1)])
+    m = np.concatenate([np.arange(-d, d + 1) for d in range(lmax + 1)])
+    scale = np.where(m == 0, 1.0, np.sqrt(2) * (-1.0) ** np.abs(m))
+    a = np.empty((len(theta), len(l)))
+    for start in range(0, len(theta), chunk):
+        rows = slice(start, start + chunk)
+        y = scipy.special.sph_harm_y(l[None, :], np.abs(m)[None, :], theta[rows, None], phi[rows, None])
+        a[rows] = scale * np.where(m < 0, y.imag, y.real)
+    return a
+
+
+def scipy_fit(theta, phi, radii, lmax, nu):
+    """scipy's least squares on the Tikhonov-augmented system [A; √(νR)] x = [b; 0]."""
+    a = scipy_basis(theta, phi, lmax)
+    root = np.sqrt(penalty(lmax, nu))
+    penalised = np.flatnonzero(root)
+    rows = np.zeros((len(penalised), a.shape[1]))
+    rows[np.arange(len(penalised)), penalised] = root[penalised]
+    system = np.vstack([a, rows])
+    rhs = np.concatenate([radii, np.zeros(len(penalised))])
+    return scipy.linalg.lstsq(system, rhs, lapack_driver="gelsy", check_finite=False)[0]
 
 
 def penalty(lmax, nu, regulariser="laplace-beltrami"):
@@ -281,7 +312,7 @@ def case_evaluate(quick):
     return theta, phi, x
 
 
-def fit_case(case, data, theta, phi, lmax, nu, numpy_peer=True, ducc_peer=True, quick=False):
+def fit_case(case, data, theta, phi, lmax, nu, numpy_peer=True, ducc_peer=True, scipy_peer=False):
     print(f"{case}: {data}", flush=True)
     points = points_of(theta, phi)
     t_shrs, result = median_time(lambda: shrs_fit(points, lmax, nu))
@@ -291,6 +322,8 @@ def fit_case(case, data, theta, phi, lmax, nu, numpy_peer=True, ducc_peer=True, 
     record(case, data, "shrs", t_shrs, note)
     if numpy_peer:
         out["numpy"] = checked(case, data, "numpy normal equations", lambda: numpy_fit(th, ph, radii, lmax, nu), result, th, ph, radii, lmax, 1e-9)
+    if scipy_peer:
+        out["scipy"] = checked(case, data, SCIPY_PEER, lambda: scipy_fit(th, ph, radii, lmax, nu), result, th, ph, radii, lmax, 1e-9)
     if ducc_peer and ducc0 is not None:
         def run():
             x, istop, iterations = ducc_fit(th, ph, radii, lmax)
@@ -305,7 +338,7 @@ def fit_case(case, data, theta, phi, lmax, nu, numpy_peer=True, ducc_peer=True, 
     return out, result
 
 
-def mesh_case(case, name, lmax, nu, pyshtools_peer=False, numpy_peer=True):
+def mesh_case(case, name, lmax, nu, pyshtools_peer=False, numpy_peer=True, scipy_peer=False):
     path = MESHES / name
     if not path.exists():
         print(f"{name} not found; skipped")
@@ -318,6 +351,8 @@ def mesh_case(case, name, lmax, nu, pyshtools_peer=False, numpy_peer=True):
     out = {"shrs": t_shrs}
     if numpy_peer:
         out["numpy"] = checked(case, name, "numpy normal equations", lambda: numpy_fit(th, ph, radii, lmax, nu), result, th, ph, radii, lmax, 1e-9)
+    if scipy_peer:
+        out["scipy"] = checked(case, name, SCIPY_PEER, lambda: scipy_fit(th, ph, radii, lmax, nu), result, th, ph, radii, lmax, 1e-9)
     if pyshtools_peer and pyshtools is not None:
         plain = shrs.fit(mesh, lmax, nu=0.0, regulariser="none", star_check="ignore")
         # Unregularised, this problem is ill-conditioned: pyshtools solves it by QR on A,
@@ -453,11 +488,14 @@ def main():
     mid, _ = fit_case("fit ν = 5e-5, lmax 100", "40,962 irregular directions", theta, phi, 100, 5e-5, numpy_peer=False)
     target("fit ν = 5e-5, lmax 100", "40,962 irregular", "≤ 3× ducc0's ν = 0 time", f"{ratio(mid['shrs'], mid.get('ducc0')):.1f}× ducc0", ratio(mid["shrs"], mid.get("ducc0")) <= 3)
 
+    theta, phi = irregular_directions(4)
+    fit_case("fit ν = 5e-5, lmax 30", "2,562 irregular directions", theta, phi, 30, 5e-5, scipy_peer=True)
+
     theta, phi = irregular_directions(5)
     square, _ = fit_case("fit ν = 5e-5, lmax 100, n ≈ k", "10,242 irregular directions", theta, phi, 100, 5e-5, ducc_peer=True)
     target("fit ν = 5e-5, lmax 100, n ≈ k", "10,242 irregular", "exact to 1e-9; ≥ 20× numpy", f"{ratio(square.get('numpy'), square['shrs']):.1f}× numpy", ratio(square.get("numpy"), square["shrs"]) >= 20)
 
-    man, _ = mesh_case("fit lmax 60, ν 5e-5", "vhacd__mannequin.off", 60, 5e-5, pyshtools_peer=True)
+    man, _ = mesh_case("fit lmax 60, ν 5e-5", "vhacd__mannequin.off", 60, 5e-5, pyshtools_peer=True, scipy_peer=True)
     if man:
         target("fit lmax 60, ν 5e-5", "mannequin (11,703)", "≥ 10× numpy", f"{ratio(man.get('numpy'), man['shrs']):.1f}×", ratio(man.get("numpy"), man["shrs"]) >= 10)
         target("fit lmax 60, ν 5e-5", "mannequin (11,703)", "≥ 50× pyshtools (ν = 0)", f"{ratio(man.get('pyshtools'), man['shrs']):.1f}×", ratio(man.get("pyshtools"), man["shrs"]) >= 50)
@@ -532,6 +570,9 @@ def write_report(path, where, vers, lines, seconds, quick):
         "Every peer ran in the same process on the same data; a time is printed only after that",
         "method's coefficients, msd and xsd matched shrs' (1e-9 relative for exact methods, 1e-7",
         "for ducc0's LSMR at ε = 1e-10). Times are medians of up to three runs, two threads.",
+        "scipy (`sph_harm_y` for the basis, `lstsq` on the augmented system `[A; √(νR)]`) runs",
+        "on the two small cases only: its basis costs about 1 µs a value at lmax 60 and its QR",
+        "(n + k)·k², minutes past the mannequin's size.",
         "",
         f"Machine: {where}. The machine is shared with other work, so absolute times are",
         "noisy; the ratios within one run are what the targets are about.",
