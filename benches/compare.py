@@ -544,13 +544,15 @@ def main():
     ]:
         # In turns, so a change in the machine's load hits both thread counts alike. A
         # resize builds a new pool, and its first call was measured about 10% slower
-        # (more for the short evaluation): one untimed call after each.
+        # (more for the short evaluation): one untimed call after each. Six rounds of
+        # three: with four of two, two runs on the same build gave the evaluation 1.75
+        # and 1.58, where separate processes measured 1.84–1.90.
         times = {1: [], 2: []}
-        for _ in range(4):
+        for _ in range(6):
             for threads in (1, 2):
                 shrs.set_num_threads(threads)
                 run()
-                times[threads].append(median_time(run, repeat=2)[0])
+                times[threads].append(median_time(run, repeat=3)[0])
         one, two = float(np.median(times[1])), float(np.median(times[2]))
         speedups[what] = one / two
         record("threads", what, "shrs 1 thread / 2 threads", two, f"1 thread {one:.3f} s; speed-up {one / two:.2f}")
