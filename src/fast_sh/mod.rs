@@ -50,7 +50,8 @@ pub use kernel::{Oversampling, MAX_WIDTH};
 pub const MIN_TOLERANCE: f64 = 1e-13;
 
 /// The tolerance [`auto_synthesize`] and [`auto_adjoint`] use: tight enough that a fit's
-/// coefficients and residuals stay exact to 1e-9 relative (kernel width 15).
+/// coefficients and residuals stay exact to 1e-9 relative (kernel width 15 on the
+/// twice-oversampled grid).
 pub const DEFAULT_TOLERANCE: f64 = 1e-13;
 
 /// The cost model that decides between the routes: seconds per point × coefficient of the
@@ -151,7 +152,7 @@ pub fn adjoint_layout(n: usize, lmax: usize, ncomp: usize, tolerance: f64) -> Re
         n as f64 * kernel::Kernel::taps_per_point(width) as f64 * cost::SPREAD_PER_TAP
             + nufft::Layout::new(lmax, width, oversampling).cells() as f64 * cost::SPREAD_PER_CELL
     };
-    let fits = || memory::check("", transform_bytes(lmax, &nufft::Layout::new(lmax, wide.0, wide.1), n, ncomp, true)).is_ok();
+    let fits = || transform_bytes(lmax, &nufft::Layout::new(lmax, wide.0, wide.1), n, ncomp, true) <= memory::budget().0;
     Ok(if seconds(wide) < seconds(narrow) && fits() { wide } else { narrow })
 }
 
@@ -238,6 +239,9 @@ fn adjoint_on(plan: &Plan, theta: &[f64], phi: &[f64], values: &[f64], ncomp: us
 /// points. Spreading both at once computes each point's kernel weights and the sort once;
 /// a lower-degree block then keeps only its own torus modes, which are the same exact
 /// sums the degree-`lmax_b` plan would approximate, to the same tolerance.
+///
+/// The spread may run on the four-times grid ([`adjoint_layout`]), so unlike [`adjoint`]
+/// this is not the exact transpose of [`synthesize`]; it meets the same bound.
 pub fn adjoint_blocks(
     theta: &[f64],
     phi: &[f64],
