@@ -127,17 +127,15 @@ pub fn width_for(tolerance: f64) -> Result<usize> {
     Ok(kernel::Kernel::width_for(tolerance))
 }
 
-fn transform_bytes(lmax: usize, layout: &nufft::Layout, n: usize, ncomp: usize, spread: bool) -> u64 {
+/// Bytes of one transform at degree `lmax` on grids of `cells` cells.
+fn transform_bytes(lmax: usize, cells: usize, n: usize, ncomp: usize, spread: bool) -> u64 {
     let grids = if spread { parallel::num_threads() as u64 + 1 } else { 1 };
     let side = (2 * lmax + 1) as u64;
-    grids * ncomp as u64 * 8 * layout.cells() as u64
-        + 16 * side * side * ncomp as u64 * 3
-        + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3))
+    grids * ncomp as u64 * 8 * cells as u64 + 16 * side * side * ncomp as u64 * 3 + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3))
 }
 
 fn check_memory(plan: &Plan, n: usize, ncomp: usize, spread: bool) -> Result<()> {
-    let layout = nufft::Layout::new(plan.lmax, plan.width, plan.oversampling);
-    memory::check("the fast synthesis grids", transform_bytes(plan.lmax, &layout, n, ncomp, spread))
+    memory::check("the fast synthesis grids", transform_bytes(plan.lmax, plan.nufft.cells(), n, ncomp, spread))
 }
 
 /// The kernel width and oversampling of the adjoint at `n` points and degree `lmax` to
@@ -148,12 +146,14 @@ fn check_memory(plan: &Plan, n: usize, ncomp: usize, spread: bool) -> Result<()>
 pub fn adjoint_layout(n: usize, lmax: usize, ncomp: usize, tolerance: f64) -> Result<(usize, Oversampling)> {
     let narrow = (width_for(tolerance)?, Oversampling::Two);
     let wide = (kernel::Kernel::wide_adjoint_width_for(tolerance), Oversampling::Four);
-    let seconds = |(width, oversampling): (usize, Oversampling)| {
-        n as f64 * kernel::Kernel::taps_per_point(width) as f64 * cost::SPREAD_PER_TAP
-            + nufft::Layout::new(lmax, width, oversampling).cells() as f64 * cost::SPREAD_PER_CELL
+    let cells = |(width, oversampling): (usize, Oversampling)| nufft::Layout::new(lmax, width, oversampling).cells();
+    let (narrow_cells, wide_cells) = (cells(narrow), cells(wide));
+    let seconds = |width: usize, cells: usize| {
+        n as f64 * kernel::Kernel::taps_per_point(width) as f64 * cost::SPREAD_PER_TAP + cells as f64 * cost::SPREAD_PER_CELL
     };
-    let fits = || transform_bytes(lmax, &nufft::Layout::new(lmax, wide.0, wide.1), n, ncomp, true) <= memory::budget().0;
-    Ok(if seconds(wide) < seconds(narrow) && fits() { wide } else { narrow })
+    let cheaper = seconds(wide.0, wide_cells) < seconds(narrow.0, narrow_cells);
+    let fits = || transform_bytes(lmax, wide_cells, n, ncomp, true) <= memory::budget().0;
+    Ok(if cheaper && fits() { wide } else { narrow })
 }
 
 fn check_shapes(what: &str, theta: &[f64], phi: &[f64], values: usize, per: usize, ncomp: usize) -> Result<()> {

@@ -3,8 +3,8 @@
 //! type 1 (points → modes, a scatter).
 //!
 //! The modes, divided by the kernel's Fourier transform, are placed on a grid oversampled
-//! two or four times in each direction ([`Oversampling`]) and inverse-FFT'd; each point then sums `w × w` grid values
-//! weighted by the spreading kernel ([`super::kernel`]). Because the modes of a real
+//! two or four times in each direction ([`Oversampling`]) and inverse-FFT'd; each point
+//! then sums `w × w` grid values weighted by the spreading kernel ([`super::kernel`]). Because the modes of a real
 //! series are Hermitian (`g_{−p,−q} = conj g_pq`), the fine grid is real, so the gather
 //! and scatter run on real numbers. Only the rows covering `θ ∈ [0, π]` plus the kernel's
 //! reach are ever formed: the points never leave the sphere's half of the torus.
@@ -153,6 +153,11 @@ impl Nufft {
         self.kernel.width()
     }
 
+    /// Cells of one padded grid.
+    pub fn cells(&self) -> usize {
+        self.rows * self.cols
+    }
+
     fn side(&self) -> usize {
         2 * self.lmax + 1
     }
@@ -232,7 +237,7 @@ impl Nufft {
                 self.fft1_inverse.process_with_scratch(out, scratch);
             },
         );
-        let mut grid = vec![0.0; self.rows * self.cols];
+        let mut grid = vec![0.0; self.cells()];
         grid.par_chunks_mut(self.cols).enumerate().for_each_init(
             || (vec![Complex64::new(0.0, 0.0); n2], vec![Complex64::new(0.0, 0.0); self.fft2_inverse.get_inplace_scratch_len()]),
             |(buffer, scratch), (r, out)| {
@@ -316,7 +321,7 @@ impl Nufft {
     pub fn spread(&self, values: &[f64], ncomp: usize, points: &Points) -> Vec<Vec<f64>> {
         let n = points.len();
         let parts = rayon::current_num_threads().max(1).min(n.div_ceil(CHUNK).max(1));
-        let size = self.rows * self.cols;
+        let size = self.cells();
         (0..parts)
             .into_par_iter()
             .map(|part| {

@@ -139,19 +139,30 @@ fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence
     assert!(got[0].iter().zip(&exact).all(|(a, b)| (a - b).abs() <= 1e-13 * size));
 }
 
+/// The rows of `A` at the directions (the exact adjoint of each unit vector `e_i`).
+fn exact_rows(theta: &[f64], phi: &[f64], lmax: usize) -> Vec<Vec<f64>> {
+    (0..theta.len())
+        .map(|i| {
+            let mut unit = vec![0.0; theta.len()];
+            unit[i] = 1.0;
+            batch::adjoint(theta, phi, &unit, 1, lmax, &fit::never).unwrap()
+        })
+        .collect()
+}
+
 /// The largest entry and the largest row norm of the error matrix `Ã − A` at the
-/// directions, each over `√(k/4π)`, for the fast adjoint on `plan`. Row `i` of `Ãᵀ` is
-/// the adjoint of the unit vector `e_i`; the fast synthesis on the same plan is its exact
-/// transpose, so these rows are the synthesis's as well.
-fn error_matrix_extremes(theta: &[f64], phi: &[f64], plan: &Plan) -> (f64, f64) {
+/// directions, each over `√(k/4π)`, for the fast adjoint on `plan` against the `exact`
+/// rows ([`exact_rows`]). Row `i` of `Ãᵀ` is the adjoint of the unit vector `e_i`; the
+/// fast synthesis on the same plan is its exact transpose, so these rows are the
+/// synthesis's as well.
+fn error_matrix_extremes(theta: &[f64], phi: &[f64], exact: &[Vec<f64>], plan: &Plan) -> (f64, f64) {
     let (n, k) = (theta.len(), sh::num_coefficients(plan.lmax));
     let (mut entry, mut row): (f64, f64) = (0.0, 0.0);
-    for i in 0..n {
+    for (i, exact) in exact.iter().enumerate() {
         let mut unit = vec![0.0; n];
         unit[i] = 1.0;
-        let exact = batch::adjoint(theta, phi, &unit, 1, plan.lmax, &fit::never).unwrap();
         let fast = adjoint_on(plan, theta, phi, &unit, 1, &fit::never).unwrap();
-        let errors = fast.iter().zip(&exact).map(|(a, b)| (a - b).abs());
+        let errors = fast.iter().zip(exact).map(|(a, b)| (a - b).abs());
         entry = entry.max(errors.clone().fold(0.0, f64::max));
         row = row.max(errors.map(|e| e * e).sum::<f64>().sqrt());
     }
@@ -166,13 +177,14 @@ fn error_matrix_extremes(theta: &[f64], phi: &[f64], plan: &Plan) -> (f64, f64) 
 fn the_error_matrix_meets_both_bounds_with_margin_on_each_grid() {
     let (theta, phi) = directions(60, 7);
     for lmax in [40, 120] {
+        let exact = exact_rows(&theta, &phi, lmax);
         for tolerance in [1e-4, 1e-8, 1e-11, DEFAULT_TOLERANCE, MIN_TOLERANCE] {
             let two = Plan::get(lmax, width_for(tolerance).unwrap(), Oversampling::Two);
-            let (entry, row) = error_matrix_extremes(&theta, &phi, &two);
+            let (entry, row) = error_matrix_extremes(&theta, &phi, &exact, &two);
             eprintln!("lmax {lmax} tol {tolerance:e} two (w {}): entry {entry:.2e} row {row:.2e}", two.width);
             assert!(2.5 * row <= tolerance, "lmax {lmax} tol {tolerance:e}: synthesis row error {row:e}");
             let four = Plan::get(lmax, kernel::Kernel::wide_adjoint_width_for(tolerance), Oversampling::Four);
-            let (entry, _) = error_matrix_extremes(&theta, &phi, &four);
+            let (entry, _) = error_matrix_extremes(&theta, &phi, &exact, &four);
             eprintln!("lmax {lmax} tol {tolerance:e} four (w {}): entry {entry:.2e}", four.width);
             assert!(2.5 * entry <= tolerance, "lmax {lmax} tol {tolerance:e}: wide-grid adjoint entry error {entry:e}");
         }
