@@ -113,12 +113,18 @@ def numpy_basis(theta, phi, lmax):
     return a
 
 
+def degrees_and_orders(lmax):
+    """The degree l and order m of every coefficient, in shrs' order j = l² + l + m."""
+    l = np.concatenate([np.full(2 * d + 1, d) for d in range(lmax + 1)])
+    m = np.concatenate([np.arange(-d, d + 1) for d in range(lmax + 1)])
+    return l, m
+
+
 def scipy_basis(theta, phi, lmax, chunk=2048):
     """Real orthonormal SH (shrs' convention) from scipy's complex `sph_harm_y`: (n, k).
 
     scipy includes the Condon–Shortley phase (−1)^m, which shrs leaves out."""
-    l = np.concatenate([np.full(2 * d + 1, d) for d in range(lmax + 1)])
-    m = np.concatenate([np.arange(-d, d + 1) for d in range(lmax + 1)])
+    l, m = degrees_and_orders(lmax)
     scale = np.where(m == 0, 1.0, np.sqrt(2) * (-1.0) ** np.abs(m))
     a = np.empty((len(theta), len(l)))
     for start in range(0, len(theta), chunk):
@@ -141,7 +147,7 @@ def scipy_fit(theta, phi, radii, lmax, nu):
 
 
 def penalty(lmax, nu, regulariser="laplace-beltrami"):
-    l = np.concatenate([np.full(2 * d + 1, d) for d in range(lmax + 1)]).astype(float)
+    l = degrees_and_orders(lmax)[0].astype(float)
     return nu * (l * (l + 1)) ** 2 if regulariser == "laplace-beltrami" else np.zeros_like(l)
 
 
