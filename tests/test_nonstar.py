@@ -318,15 +318,15 @@ def test_decimated_armadillo_beats_radial_at_lmax_40():
 
 def test_the_full_armadillo_is_mapped_coarse_to_fine_and_beats_radial_at_lmax_40():
     # 43,243 vertices, above `coarse_to_fine_above`: the area correction runs on the mesh
-    # collapsed to 5,000 vertices and that map is prolonged (docs/nonstar.md, "Cost").
-    # Measured at ν = 1e-3, fwd mean / rev p95 / crumpled %: 0.16 / 0.66 / 0.11, radial
-    # 0.41 / 3.36 / 6.80 (the full-size map gave 0.15 / 1.45 / 0.25). Mean |log| 0.46 and
-    # p5 0.18, against 1.08 and 0.0072 at full size.
+    # collapsed to 1,000 vertices, and that map is relaxed on the sphere at each level as it
+    # is prolonged (docs/nonstar.md, "Cost"). Measured at ν = 1e-3, fwd mean / rev p95 /
+    # crumpled %: 0.14 / 0.53 / 0.11, radial 0.41 / 3.36 / 6.80 (the full-size map gave
+    # 0.15 / 1.45 / 0.25). Mean |log| 0.32 and p5 0.39, against 1.08 and 0.0072 at full size.
     mesh = load("igltut__armadillo.obj")
     nu = 1e-3
     mapped = shrs.fit(mesh, LMAX, nu, method="spherical-map")
     info = mapped.spherical_map
-    assert info["coarse_vertices"] == 5000
+    assert info["coarse_vertices"] == 1000
     mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
     points = mapping.welded_points
     assert np.all(signed_face_areas(points, mapping.faces) > 0)
@@ -339,7 +339,7 @@ def test_the_full_armadillo_is_mapped_coarse_to_fine_and_beats_radial_at_lmax_40
     sphere = trimesh.Trimesh(points, mapping.faces, process=False).area_faces
     surface = trimesh.Trimesh(welded, mapping.faces, process=False).area_faces
     ratio = (sphere / sphere.sum()) / (surface / surface.sum())
-    assert np.mean(np.abs(np.log(ratio))) < 0.7 and np.percentile(ratio, 5) > 0.1
+    assert np.mean(np.abs(np.log(ratio))) < 0.45 and np.percentile(ratio, 5) > 0.25
     remesh = mapped.remesh(subdivisions=LEVEL)
     assert remesh.is_watertight and remesh.euler_number == 2
     with warnings.catch_warnings():
@@ -351,10 +351,10 @@ def test_the_full_armadillo_is_mapped_coarse_to_fine_and_beats_radial_at_lmax_40
 
 
 def test_a_mesh_too_small_to_coarsen_is_mapped_at_full_size():
-    mesh = load("common3d__spot.obj")
+    mesh = load("igltut__bumpy.off")
     default = shrs.spherical_map(mesh.vertices, mesh.faces)
-    # Asked to go coarse to fine, spot (2,930 welded vertices) cannot be halved to the
-    # 5,000-vertex coarse level, so it takes the full-size passes: the very same map.
+    # Asked to go coarse to fine, the bumpy sphere (1,250 vertices) cannot be halved to the
+    # 1,000-vertex coarse level, so it takes the full-size passes: the very same map.
     asked = shrs.spherical_map(mesh.vertices, mesh.faces, coarse_to_fine_above=0)
     assert default.coarse_vertices == asked.coarse_vertices == 0
     assert np.array_equal(default.points, asked.points)

@@ -10,9 +10,6 @@
 //! vertex back at the mean-value combination (Floater 2003) of the ring it had when it was
 //! removed, whose vertices are by then all placed.
 
-use std::cmp::Reverse;
-use std::collections::BinaryHeap;
-
 use glam::DVec3;
 
 /// The coarse mesh and what is needed to prolong a map of it.
@@ -28,6 +25,9 @@ pub(super) struct Hierarchy {
     start: Vec<usize>,
     ring: Vec<(u32, f64)>,
     fine_vertices: usize,
+    /// Intermediate levels, finest first: the collapses done when each was reached, and
+    /// its faces over fine indices.
+    levels: Vec<(usize, Vec<[u32; 3]>)>,
 }
 
 /// Smallest |cos| between a face's normal before and after a collapse that is allowed;
@@ -187,7 +187,7 @@ fn mean_value_weights(points: &[[f64; 3]], centre: u32, ring: &[u32]) -> Vec<f64
 
 /// Collapse the closed, consistently oriented manifold `faces` over `points` to about
 /// `target` vertices (fewer collapses if no more pass the checks), shortest edges first.
-pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) -> Hierarchy {
+pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize, levels: &[usize]) -> Hierarchy {
     let n = points.len();
     let mut around = vec![Vec::new(); n];
     for (f, face) in faces.iter().enumerate() {
@@ -195,31 +195,34 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) ->
     }
     let mut mesh = Mesh { points, faces: faces.to_vec(), alive: vec![true; faces.len()], around, mark: vec![0; n], stamp: 0 };
     let length = |a: u32, b: u32| (DVec3::from_array(points[a as usize]) - DVec3::from_array(points[b as usize])).length();
-    // Non-negative lengths order like their bit patterns.
-    let mut heap: BinaryHeap<Reverse<(u64, u32, u32)>> = BinaryHeap::with_capacity(3 * faces.len() / 2);
+    let mut queue = EdgeQueue::default();
     for face in faces {
         for k in 0..3 {
             let (a, b) = (face[k], face[(k + 1) % 3]);
             if a < b {
-                heap.push(Reverse((length(a, b).to_bits(), a, b)));
+                queue.push(length(a, b), a, b);
             }
         }
     }
     let mut vertex_alive = vec![true; n];
     let mut remaining = n;
     let (mut removed, mut start, mut ring) = (Vec::new(), vec![0usize], Vec::new());
-    // Each collapse queues every edge at the kept vertex again, so an edge can be queued
-    // many times over. Equal entries pop one after another with no change to the mesh in
-    // between, so only the first of them needs checking.
+    let mut snapshots = Vec::new();
     let mut last = None;
+    let mut sizes = levels.iter().copied().filter(|&l| l > target && l < n).collect::<Vec<_>>();
+    sizes.sort_unstable_by(|a, b| b.cmp(a));
+    let mut sizes = sizes.into_iter().peekable();
     while remaining > target.max(4) {
-        let Some(Reverse(entry)) = heap.pop() else { break };
+        let Some(entry) = queue.pop() else { break };
+        // Equal entries pop one after another with no change to the mesh in between.
         if last == Some(entry) {
             continue;
         }
         last = Some(entry);
-        let (_, a, b) = entry;
-        if !(vertex_alive[a as usize] && vertex_alive[b as usize]) {
+        let (key, a, b) = entry;
+        // Each collapse queues every edge at the kept vertex again; an entry whose length
+        // has changed since is stale, and the edge is queued under its new length too.
+        if !(vertex_alive[a as usize] && vertex_alive[b as usize]) || EdgeQueue::key(length(a, b)) != key {
             continue;
         }
         // Remove the endpoint with the smaller ring: its neighbours' new edges stay short.
@@ -239,7 +242,11 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) ->
         removed.push(v);
         ring.extend(cycle.iter().copied().zip(weights));
         start.push(ring.len());
-        mesh.for_each_neighbour(u, |w| heap.push(Reverse((length(u, w).to_bits(), u.min(w), u.max(w)))));
+        mesh.for_each_neighbour(u, |w| queue.push(length(u, w), u.min(w), u.max(w)));
+        if sizes.peek() == Some(&remaining) {
+            sizes.next();
+            snapshots.push((removed.len(), mesh.faces.iter().zip(&mesh.alive).filter(|(_, &a)| a).map(|(f, _)| *f).collect()));
+        }
     }
     let mut coarse_index = vec![u32::MAX; n];
     let mut fine_index = Vec::with_capacity(remaining);
@@ -258,6 +265,57 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize) ->
         start,
         ring,
         fine_vertices: n,
+        levels: snapshots,
+    }
+}
+
+/// Edges by length, shortest first, in buckets of about 0.8% relative width: the order of
+/// collapses only needs to be roughly shortest first, and a bucket queue costs O(1) per
+/// edge where a binary heap of the half-million entries cost a third of the coarsening.
+#[derive(Default)]
+struct EdgeQueue {
+    buckets: Vec<Vec<(u32, u32)>>,
+    /// Key of `buckets[0]`; lower keys grow the table downwards.
+    base: u32,
+    /// Lowest bucket that may be non-empty.
+    cursor: usize,
+}
+
+impl EdgeQueue {
+    /// Non-negative floats order like their bit patterns; dropping the low 45 bits keeps
+    /// the exponent and 7 mantissa bits.
+    fn key(length: f64) -> u32 {
+        (length.to_bits() >> 45) as u32
+    }
+
+    fn push(&mut self, length: f64, a: u32, b: u32) {
+        let key = Self::key(length);
+        if self.buckets.is_empty() {
+            self.base = key;
+        }
+        if key < self.base {
+            let grow = (self.base - key) as usize;
+            self.buckets.splice(0..0, (0..grow).map(|_| Vec::new()));
+            self.cursor += grow;
+            self.base = key;
+        }
+        let slot = (key - self.base) as usize;
+        if slot >= self.buckets.len() {
+            self.buckets.resize_with(slot + 1, Vec::new);
+        }
+        self.buckets[slot].push((a, b));
+        self.cursor = self.cursor.min(slot);
+    }
+
+    /// The key and endpoints of a shortest queued edge.
+    fn pop(&mut self) -> Option<(u32, u32, u32)> {
+        while self.cursor < self.buckets.len() {
+            if let Some((a, b)) = self.buckets[self.cursor].pop() {
+                return Some((self.base + self.cursor as u32, a, b));
+            }
+            self.cursor += 1;
+        }
+        None
     }
 }
 
@@ -297,7 +355,8 @@ impl Hierarchy {
     /// vertex inside its kernel tiles the same polygon and no face folds; only an empty
     /// kernel (a ring too distorted by the coarse map) can leave flips, which the caller
     /// counts.
-    pub(super) fn prolong_on_sphere(&self, coarse: &[[f64; 3]]) -> Vec<[f64; 3]> {
+    pub(super) fn prolong_on_sphere(&self, coarse: &[[f64; 3]], mut at_level: impl FnMut(&mut [[f64; 3]], &[[u32; 3]])) -> Vec<[f64; 3]> {
+        let mut next = self.levels.len();
         let mut fine = vec![[0.0; 3]; self.fine_vertices];
         for (c, &f) in self.fine_index.iter().enumerate() {
             fine[f as usize] = coarse[c];
@@ -318,6 +377,10 @@ impl Hierarchy {
                 super::link_kernel(guess, &link).unwrap_or(guess)
             };
             fine[self.removed[i] as usize] = chosen.to_array();
+            while next > 0 && self.levels[next - 1].0 == i {
+                at_level(&mut fine, &self.levels[next - 1].1);
+                next -= 1;
+            }
         }
         fine
     }
@@ -338,7 +401,7 @@ mod tests {
     #[test]
     fn the_coarse_mesh_is_a_closed_genus_zero_manifold_of_the_target_size() {
         let (points, faces) = ellipsoid(4);
-        let h = coarsen(&points, &faces, 300);
+        let h = coarsen(&points, &faces, 300, &[]);
         assert_eq!(h.points.len(), 300);
         assert_eq!(h.removed(), points.len() - 300);
         // `close` refuses anything but one closed, consistently oriented genus-0 surface.
@@ -354,11 +417,71 @@ mod tests {
     }
 
     #[test]
+    fn the_edge_queue_pops_every_edge_once_shortest_bucket_first() {
+        let mut queue = EdgeQueue::default();
+        let lengths: Vec<f64> =
+            (0..2000).map(|i| 1e-3 * (1.0 + ((i * 7919) % 1000) as f64) * if i % 3 == 0 { 1e-2 } else { 1.0 }).collect();
+        for (i, &l) in lengths.iter().enumerate().take(1000) {
+            queue.push(l, i as u32, 0);
+        }
+        let mut popped = Vec::new();
+        // Pushes between pops may go below the cursor; the queue must move back for them.
+        for (i, &l) in lengths.iter().enumerate().skip(1000) {
+            popped.push(queue.pop().unwrap());
+            queue.push(l, i as u32, 0);
+        }
+        while let Some(entry) = queue.pop() {
+            popped.push(entry);
+        }
+        let mut seen: Vec<u32> = popped.iter().map(|e| e.1).collect();
+        seen.sort_unstable();
+        assert_eq!(seen, (0..2000).collect::<Vec<u32>>());
+        for &(key, i, _) in &popped {
+            assert_eq!(key, EdgeQueue::key(lengths[i as usize]));
+        }
+        // Once all pushes are done, what is left comes out in key order.
+        let tail: Vec<u32> = popped[1000..].iter().map(|e| e.0).collect();
+        assert!(tail.windows(2).all(|w| w[0] <= w[1]));
+        // A bucket is under 1% wide: keys order lengths to that resolution.
+        assert_eq!(EdgeQueue::key(1.0), EdgeQueue::key(1.0 + 1.0 / 256.0));
+        assert!(EdgeQueue::key(1.0) < EdgeQueue::key(1.0 + 1.0 / 64.0));
+    }
+
+    #[test]
+    fn every_level_is_a_closed_genus_zero_mesh_of_its_size_and_prolongation_visits_them_coarse_to_fine() {
+        let (points, faces) = ellipsoid(5);
+        let levels = [900, 2700, 8100];
+        let h = coarsen(&points, &faces, 300, &levels);
+        assert_eq!(h.levels.len(), 3);
+        for ((collapses, level_faces), size) in h.levels.iter().zip([8100, 2700, 900]) {
+            assert_eq!(*collapses, points.len() - size);
+            let mut used: Vec<u32> = level_faces.iter().flatten().copied().collect();
+            used.sort_unstable();
+            used.dedup();
+            assert_eq!(used.len(), size);
+            // Over fine indices, with the unused vertices left out of the check.
+            let mut index = vec![u32::MAX; points.len()];
+            used.iter().enumerate().for_each(|(i, &v)| index[v as usize] = i as u32);
+            let renumbered: Vec<[u32; 3]> = level_faces.iter().map(|f| f.map(|v| index[v as usize])).collect();
+            let closed = topology::close(&renumbered, size).unwrap();
+            assert_eq!(closed.holes, 0);
+        }
+        let mut visited = Vec::new();
+        let fine = h.prolong_on_sphere(&h.points, |partial, level_faces| {
+            // Every vertex of the level is placed by the time it is visited.
+            assert!(level_faces.iter().flatten().all(|&v| DVec3::from_array(partial[v as usize]).length() > 0.5));
+            visited.push(level_faces.len());
+        });
+        assert_eq!(visited, vec![2 * 900 - 4, 2 * 2700 - 4, 2 * 8100 - 4]);
+        assert_eq!(fine.len(), points.len());
+    }
+
+    #[test]
     fn prolonging_the_identity_of_a_sphere_mesh_gives_its_vertices_back_unfolded() {
         let sphere = icosphere(4).unwrap();
-        let h = coarsen(&sphere.vertices, &sphere.faces, 200);
+        let h = coarsen(&sphere.vertices, &sphere.faces, 200, &[]);
         assert!(h.removed() > 2000);
-        let fine = h.prolong_on_sphere(&h.points);
+        let fine = h.prolong_on_sphere(&h.points, |_, _| {});
         let edge = (DVec3::from_array(sphere.vertices[sphere.faces[0][0] as usize])
             - DVec3::from_array(sphere.vertices[sphere.faces[0][1] as usize]))
         .length();
@@ -377,7 +500,7 @@ mod tests {
         // On a planar mesh mean-value coordinates have linear precision, so prolonging the
         // coarse vertices' images under an affine map gives every fine vertex's image.
         let (points, faces) = ellipsoid(3);
-        let h = coarsen(&points, &faces, 100);
+        let h = coarsen(&points, &faces, 100, &[]);
         let affine = |p: [f64; 3]| [1.5 * p[0] - 0.3 * p[1] + 2.0, 0.2 * p[0] + 0.9 * p[1] - 1.0, 0.0];
         let coarse: Vec<[f64; 3]> = h.points.iter().map(|&p| affine(p)).collect();
         let fine = h.prolong(&coarse);
@@ -410,7 +533,7 @@ mod tests {
             tris.push([rim[k], rim[(k + 1) % rim.len()], apex]);
         }
         topology::close(&tris, flat.len()).unwrap();
-        let h = coarsen(&flat, &tris, 60);
+        let h = coarsen(&flat, &tris, 60, &[]);
         assert!(h.removed() > 60);
         // The apex's edges are the longest, so it stays; its NaN marks rings that touch it.
         assert!(h.fine_index.contains(&apex));

@@ -35,6 +35,7 @@
 mod cholesky;
 mod coarsen;
 pub mod locate;
+mod relax;
 pub mod topology;
 
 use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
@@ -85,7 +86,13 @@ impl Default for MapOptions {
 /// Default of [`MapOptions::coarse_to_fine_above`].
 pub const COARSE_TO_FINE_ABOVE: usize = 20_000;
 /// Vertices of the coarse level of a coarse-to-fine map.
-pub const COARSE_VERTICES: usize = 5_000;
+pub const COARSE_VERTICES: usize = 1_000;
+/// Each intermediate level of the coarse-to-fine map has this many times the vertices of
+/// the one below it.
+const LEVEL_RATIO: usize = 3;
+/// Relaxation sweeps of the coarse level's map, and at each intermediate level.
+const COARSE_SWEEPS: usize = 30;
+const LEVEL_SWEEPS: usize = 5;
 
 impl MapOptions {
     fn validate(&self) -> Result<()> {
@@ -563,16 +570,15 @@ struct CoarseStart {
     vertices: usize,
 }
 
-/// Map the mesh collapsed to [`COARSE_VERTICES`] with the full schedule, prolong that map
-/// to every vertex, and untangle it on the sphere.
+/// Map the mesh collapsed to [`COARSE_VERTICES`] by the reweighting passes, relax that map, and prolong it level by level to every
+/// vertex, relaxing at each intermediate level; then untangle it on the sphere.
 ///
 /// A fresh full-size pass cannot start from the prolonged map: the cotangent-weight map of
 /// a sphere mesh with a small pinned cut drifts by a large Möbius dilation (the strength of
 /// the cut's pole is where the discretisation is worst) and loses most of the area
-/// balance, which is why each restarted pass first loses ground. The prolonged map itself
-/// is already balanced, so it is kept as it is, once no face is flipped. `None` (map at
-/// full size) if the collapses cannot get near the coarse size or the untangling leaves a
-/// flipped face.
+/// balance, which is why each restarted pass first loses ground. The relaxation works on
+/// the sphere instead and cannot fold a face. `None` (map at full size) if the collapses
+/// cannot get near the coarse size or the untangling leaves a flipped face.
 fn coarse_start(
     welded: &[[f64; 3]],
     faces: &[[u32; 3]],
@@ -580,7 +586,9 @@ fn coarse_start(
     interrupt: Interrupt<'_>,
     vertex_faces: &(Vec<u32>, Vec<u32>),
 ) -> Result<Option<CoarseStart>> {
-    let hierarchy = coarsen::coarsen(welded, faces, COARSE_VERTICES);
+    let levels: Vec<usize> =
+        std::iter::successors(Some(COARSE_VERTICES * LEVEL_RATIO), |&l| Some(l * LEVEL_RATIO)).take_while(|&l| l < welded.len()).collect();
+    let hierarchy = coarsen::coarsen(welded, faces, COARSE_VERTICES, &levels);
     if hierarchy.points.len() * 2 > welded.len() {
         return Ok(None);
     }
@@ -588,6 +596,9 @@ fn coarse_start(
     // failure only costs the speed-up.
     let Ok(closed) = topology::close(&hierarchy.faces, hierarchy.points.len()) else { return Ok(None) };
     let identity: Vec<u32> = (0..hierarchy.points.len() as u32).collect();
+    // The full schedule: with 20 steps instead of 150 the armadillo's map took 0.25 s
+    // instead of 0.33 s, but the bunny's (forced coarse to fine) came out with 15% of its
+    // remesh's faces crumpled, against 0.07%.
     let coarse_options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, ..*options };
     // The coarse level's solves are not refined: on the armadillo, igea, the zipper bunny
     // and the bumpy cube the coarse maps came out the same without refinement (mean |log|
@@ -597,7 +608,14 @@ fn coarse_start(
     if map.flipped > 0 {
         return Ok(None);
     }
-    let mut sphere = hierarchy.prolong_on_sphere(&map.welded_points);
+    // `max_iterations = 0` asks for the near-conformal map: no area correction at all.
+    let (coarse_sweeps, level_sweeps) = if options.max_iterations == 0 { (0, 0) } else { (COARSE_SWEEPS, LEVEL_SWEEPS) };
+    let mut coarse = map.welded_points;
+    relax::relax(&mut coarse, &hierarchy.points, &hierarchy.faces, coarse_sweeps);
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
+    let mut sphere = hierarchy.prolong_on_sphere(&coarse, |fine, level_faces| relax::relax(fine, welded, level_faces, level_sweeps));
     if sphere.iter().any(|p| !(DVec3::from_array(*p).length_squared() > 0.5)) {
         return Ok(None);
     }
@@ -1048,32 +1066,38 @@ mod tests {
     fn the_coarse_level_map_is_the_same_without_refinement() {
         let sphere = icosphere(5).unwrap();
         let points: Vec<[f64; 3]> = sphere.vertices.iter().map(|v| [3.0 * v[0], v[1], 0.5 * v[2]]).collect();
-        let hierarchy = coarsen::coarsen(&points, &sphere.faces, COARSE_VERTICES);
-        // 40 steps keep the test short and still span a restart.
-        let options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, max_iterations: 40, ..MapOptions::default() };
-        let map = |rounds: usize| {
-            let closed = topology::close(&hierarchy.faces, hierarchy.points.len()).unwrap();
-            let identity = (0..hierarchy.points.len() as u32).collect();
-            map_closed(&hierarchy.points, closed, identity, &options, rounds, &never).unwrap()
-        };
-        let (plain, refined) = (map(0), map(REFINEMENT_ROUNDS));
-        assert_eq!((plain.iterations, plain.best_iteration, plain.passes), (refined.iterations, refined.best_iteration, refined.passes));
-        assert_eq!(plain.flipped, 0);
-        assert!(
-            (plain.distortion.mean_abs_log - refined.distortion.mean_abs_log).abs() < 1e-6,
-            "{:?} {:?}",
-            plain.distortion,
-            refined.distortion
-        );
-        let gap = plain
-            .welded_points
-            .iter()
-            .zip(&refined.welded_points)
-            .map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length())
-            .fold(0.0, f64::max);
-        // Rounding differences only: the unrefined solves agree to about 1e-8.
-        assert!(gap < 1e-6, "{gap}");
-        assert!(plain.passes > 1, "{}", plain.passes);
+        // The coarse level's size, and a larger one; 40 steps keep the test short and span
+        // a restart on the larger.
+        for (size, steps) in [(COARSE_VERTICES, 40), (5000, 40)] {
+            let hierarchy = coarsen::coarsen(&points, &sphere.faces, size, &[]);
+            let options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, max_iterations: steps, ..MapOptions::default() };
+            let map = |rounds: usize| {
+                let closed = topology::close(&hierarchy.faces, hierarchy.points.len()).unwrap();
+                let identity = (0..hierarchy.points.len() as u32).collect();
+                map_closed(&hierarchy.points, closed, identity, &options, rounds, &never).unwrap()
+            };
+            let (plain, refined) = (map(0), map(REFINEMENT_ROUNDS));
+            assert_eq!(
+                (plain.iterations, plain.best_iteration, plain.passes),
+                (refined.iterations, refined.best_iteration, refined.passes)
+            );
+            assert_eq!(plain.flipped, 0);
+            assert!(
+                (plain.distortion.mean_abs_log - refined.distortion.mean_abs_log).abs() < 1e-6,
+                "{:?} {:?}",
+                plain.distortion,
+                refined.distortion
+            );
+            let gap = plain
+                .welded_points
+                .iter()
+                .zip(&refined.welded_points)
+                .map(|(a, b)| (DVec3::from_array(*a) - DVec3::from_array(*b)).length())
+                .fold(0.0, f64::max);
+            // Rounding differences only: the unrefined solves agree to about 1e-8.
+            assert!(gap < 1e-6, "{size}: {gap}");
+            assert!(size == COARSE_VERTICES || plain.passes > 1, "{}", plain.passes);
+        }
     }
 
     #[test]

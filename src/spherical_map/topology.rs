@@ -97,26 +97,35 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
         }
     }
     let closed = Closed { faces: out, original_faces, holes };
-    check_sphere(&closed, n_vertices)?;
+    // Without fillers the half-edges are the ones just counted.
+    let half_edges = if holes == 0 { half_edges } else { half_edge_counts(&closed.faces)? };
+    check_sphere(&closed, &half_edges, n_vertices)?;
     Ok(closed)
 }
 
-/// The directed edges of a mesh, each at most once, as a sorted list of `a << 32 | b`:
-/// a sort and binary searches cost a tenth of a hash map's inserts and look-ups on the
-/// armadillo's 260k half-edges.
-struct HalfEdges(Vec<u64>);
+/// The directed edges of a mesh, each at most once, bucketed by tail vertex (heads
+/// sorted within a bucket), so iteration runs in `(tail, head)` order and a look-up scans
+/// a vertex's few out-edges. On the armadillo's 260k half-edges that is several times
+/// faster than sorting them and binary searches.
+struct HalfEdges {
+    start: Vec<u32>,
+    heads: Vec<u32>,
+}
 
 impl HalfEdges {
-    fn key(a: u32, b: u32) -> u64 {
-        (a as u64) << 32 | b as u64
+    fn out_of(&self, a: u32) -> &[u32] {
+        match (self.start.get(a as usize), self.start.get(a as usize + 1)) {
+            (Some(&s), Some(&e)) => &self.heads[s as usize..e as usize],
+            _ => &[],
+        }
     }
 
     fn contains(&self, a: u32, b: u32) -> bool {
-        self.0.binary_search(&Self::key(a, b)).is_ok()
+        self.out_of(a).contains(&b)
     }
 
     fn iter(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.0.iter().map(|&k| ((k >> 32) as u32, k as u32))
+        (0..self.start.len().saturating_sub(1) as u32).flat_map(move |a| self.out_of(a).iter().map(move |&b| (a, b)))
     }
 
     /// Directed edges with no twin: the boundary.
@@ -125,17 +134,40 @@ impl HalfEdges {
     }
 
     fn len(&self) -> usize {
-        self.0.len()
+        self.heads.len()
     }
 }
 
 fn half_edge_counts(faces: &[[u32; 3]]) -> Result<HalfEdges> {
-    let mut keys: Vec<u64> = faces.iter().flat_map(|f| (0..3).map(move |k| HalfEdges::key(f[k], f[(k + 1) % 3]))).collect();
-    keys.sort_unstable();
-    if keys.windows(2).any(|w| w[0] == w[1]) {
+    let n = faces.iter().flatten().max().map_or(0, |&m| m as usize + 1);
+    let mut start = vec![0u32; n + 1];
+    for f in faces {
+        for &a in f {
+            start[a as usize + 1] += 1;
+        }
+    }
+    for v in 0..n {
+        start[v + 1] += start[v];
+    }
+    let mut fill = start.clone();
+    let mut heads = vec![0u32; start[n] as usize];
+    for f in faces {
+        for k in 0..3 {
+            let a = f[k] as usize;
+            heads[fill[a] as usize] = f[(k + 1) % 3];
+            fill[a] += 1;
+        }
+    }
+    let mut repeated = false;
+    for v in 0..n {
+        let bucket = &mut heads[start[v] as usize..start[v + 1] as usize];
+        bucket.sort_unstable();
+        repeated |= bucket.windows(2).any(|w| w[0] == w[1]);
+    }
+    if repeated {
         return Err(first_repeated_half_edge(faces));
     }
-    Ok(HalfEdges(keys))
+    Ok(HalfEdges { start, heads })
 }
 
 /// The error for the first half-edge, in face order, that a second face repeats.
@@ -157,8 +189,7 @@ fn first_repeated_half_edge(faces: &[[u32; 3]]) -> ShrsError {
     ShrsError::Internal("a repeated half-edge was found and then not found".into())
 }
 
-fn check_sphere(closed: &Closed, n_vertices: usize) -> Result<()> {
-    let half_edges = half_edge_counts(&closed.faces)?;
+fn check_sphere(closed: &Closed, half_edges: &HalfEdges, n_vertices: usize) -> Result<()> {
     if let Some((a, b)) = half_edges.unpaired().next() {
         return Err(ShrsError::NonManifoldMesh {
             vertex_a: a as usize,
