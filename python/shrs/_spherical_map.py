@@ -131,8 +131,10 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
         the mapped vertices at the origin (skipped if it would fold a triangle).
     coarse_to_fine_above : int or None, default 20000
         Meshes with more (welded) vertices are mapped coarse to fine: the area correction
-        runs on the mesh collapsed to 8,000 vertices, then a few steps at full size start
-        from that map. Much faster on large meshes; ``None`` maps at full size only.
+        runs on the mesh collapsed to 1,000 vertices, and that map is prolonged to the full
+        mesh level by level (3,000, 9,000, ... vertices), each level relaxed on the sphere
+        without folding a face (docs/nonstar.md, step 7). Much faster on large meshes, and
+        on the large meshes measured also less distorted; ``None`` maps at full size only.
 
     Returns
     -------

@@ -28,6 +28,11 @@
 //!
 //! Each step is one sparse Cholesky solve (faer) with two right-hand sides; the symbolic
 //! factorisation is computed once per pass.
+//!
+//! Meshes above [`MapOptions::coarse_to_fine_above`] vertices run steps 1–4 on the mesh
+//! collapsed to [`COARSE_VERTICES`] (`coarsen`), and the map is prolonged back through
+//! levels three times larger each, relaxed at every level by flip-free local moves on the
+//! sphere (`relax`).
 
 // `!(x > 0.0)` is deliberate throughout: NaN must count as degenerate.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
@@ -66,7 +71,8 @@ pub struct MapOptions {
     pub mobius: bool,
     /// Meshes with more (welded) vertices than this are mapped coarse to fine: the passes
     /// run on the mesh collapsed to [`COARSE_VERTICES`], and that map is prolonged to the
-    /// full mesh (`docs/nonstar.md`, step 7). `usize::MAX` maps every mesh at full size.
+    /// full mesh and relaxed level by level (`docs/nonstar.md`, step 7). `usize::MAX` maps
+    /// every mesh at full size.
     pub coarse_to_fine_above: usize,
 }
 
