@@ -30,7 +30,7 @@ mesh = trimesh.load(sys.argv[3], process=False)
 start = time.perf_counter()
 extra = {}
 if what.startswith("map"):
-    m = shrs.spherical_map(mesh.vertices, mesh.faces, coarse_to_fine_above=None if what == "map-full" else 20000)
+    m = shrs.spherical_map(mesh.vertices, mesh.faces, coarse_to_fine_above=None if what == "map-full" else 2000)
     extra = {"flipped": m.flipped, "mean_abs_log": m.distortion["mean_abs_log"], "coarse": m.coarse_vertices}
 elif what.startswith("radial"):
     shrs.fit(mesh, int(what[6:]), 1e-3, method="radial", star_check="ignore")

@@ -59,10 +59,12 @@ def test_map_of_real_meshes_has_no_flipped_triangles(name):
     assert mapping.distortion["mean_abs_log"] < 0.5 * mapping.conformal_distortion["mean_abs_log"]
 
 
-# Measured: mean |log| 0.050 / 0.134 / 0.679 and p5 0.83 / 0.70 / 0.37 (docs/nonstar.md);
-# before the restarted passes and the kernel untangling, cheburashka stalled at 3.05 / 0.003.
-@pytest.mark.parametrize("name, mean_abs_log, p5", [("common3d__spot.obj", 0.1, 0.7), ("igltut__bunny.off", 0.25, 0.5),
-                                                    ("common3d__cheburashka.obj", 1.0, 0.2)])
+# Measured, coarse to fine and relaxed: mean |log| 0.129 / 0.121 / 0.215 and p5 0.75 / 0.66 /
+# 0.62 (docs/nonstar.md). Mapped at full size they were 0.050 / 0.134 / 0.679 and p5 0.83 /
+# 0.70 / 0.37; before the restarted passes and the kernel untangling, cheburashka stalled
+# at 3.05 / 0.003.
+@pytest.mark.parametrize("name, mean_abs_log, p5", [("common3d__spot.obj", 0.16, 0.65), ("igltut__bunny.off", 0.16, 0.55),
+                                                    ("common3d__cheburashka.obj", 0.3, 0.5)])
 def test_area_correction_leaves_little_distortion(name, mean_abs_log, p5):
     mesh = load(name)
     mapping = shrs.spherical_map(mesh.vertices, mesh.faces)

@@ -107,7 +107,7 @@ def _panic_for_test() -> None: ...
 def spherical_map(
     vertices: _F2, faces: _I2, max_iterations: int = 150, stiffness_exponent: float = 0.3,
     boundary_scale: float = 0.25, passes: int = 10, mobius: bool = True,
-    coarse_to_fine_above: int = 20000,
+    coarse_to_fine_above: int = 2000,
 ) -> Dict[str, Any]: ...
 
 # (p5, p95, mean |log|) of per-face sphere-area share over mesh-area share.

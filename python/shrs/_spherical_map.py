@@ -115,7 +115,7 @@ class SphericalMap:
 
 
 def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 150,
-                  mobius: bool = True, coarse_to_fine_above: Optional[int] = 20000) -> SphericalMap:
+                  mobius: bool = True, coarse_to_fine_above: Optional[int] = 2000) -> SphericalMap:
     """Map a genus-0 mesh (holes allowed) bijectively onto the unit sphere with balanced area.
 
     Parameters
@@ -129,7 +129,7 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
     mobius : bool, default True
         Finish with a Möbius normalisation that puts the area-weighted centre of mass of
         the mapped vertices at the origin (skipped if it would fold a triangle).
-    coarse_to_fine_above : int or None, default 20000
+    coarse_to_fine_above : int or None, default 2000
         Meshes with more (welded) vertices are mapped coarse to fine: the area correction
         runs on the mesh collapsed to 1,000 vertices, and that map is prolonged to the full
         mesh level by level (3,000, 9,000, ... vertices), each level relaxed on the sphere

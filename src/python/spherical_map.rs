@@ -27,11 +27,11 @@ fn faces_out<'py>(py: Python<'py>, faces: &[[u32; 3]]) -> PyResult<Bound<'py, Py
 }
 
 // The signature below needs a literal default for its text signature (stubtest reads it).
-const _: () = assert!(map::COARSE_TO_FINE_ABOVE == 20_000);
+const _: () = assert!(map::COARSE_TO_FINE_ABOVE == 2_000);
 
 /// Bijective area-balanced map of a genus-0 mesh onto the unit sphere; returns a dict.
 #[pyfunction]
-#[pyo3(signature = (vertices, faces, max_iterations=150, stiffness_exponent=0.3, boundary_scale=0.25, passes=10, mobius=true, coarse_to_fine_above=20_000))]
+#[pyo3(signature = (vertices, faces, max_iterations=150, stiffness_exponent=0.3, boundary_scale=0.25, passes=10, mobius=true, coarse_to_fine_above=2_000))]
 fn spherical_map<'py>(
     py: Python<'py>,
     vertices: PyReadonlyArray2<'py, f64>,

@@ -90,7 +90,7 @@ impl Default for MapOptions {
 }
 
 /// Default of [`MapOptions::coarse_to_fine_above`].
-pub const COARSE_TO_FINE_ABOVE: usize = 20_000;
+pub const COARSE_TO_FINE_ABOVE: usize = 2 * COARSE_VERTICES;
 /// Vertices of the coarse level of a coarse-to-fine map.
 pub const COARSE_VERTICES: usize = 1_000;
 /// Each intermediate level of the coarse-to-fine map has this many times the vertices of
@@ -99,6 +99,9 @@ const LEVEL_RATIO: usize = 3;
 /// Relaxation sweeps of the coarse level's map, and at each intermediate level.
 const COARSE_SWEEPS: usize = 30;
 const LEVEL_SWEEPS: usize = 5;
+/// Sweeps at full size: as many as this many vertex visits allow, at most `MAX_FINE_SWEEPS`.
+const FINE_SWEEP_VISITS: usize = 40_000;
+const MAX_FINE_SWEEPS: usize = 30;
 
 impl MapOptions {
     fn validate(&self) -> Result<()> {
@@ -631,6 +634,8 @@ fn coarse_start(
     if flips > 0 {
         return Ok(None);
     }
+    let fine_sweeps = if level_sweeps == 0 { 0 } else { (FINE_SWEEP_VISITS / welded.len()).min(MAX_FINE_SWEEPS) };
+    relax::relax(&mut sphere, welded, faces, fine_sweeps);
     Ok(Some(CoarseStart {
         sphere,
         conformal_distortion: map.conformal_distortion,
@@ -1061,8 +1066,9 @@ mod tests {
         assert_eq!(flipped_faces(&map.welded_points, &map.faces), 0);
         assert!(map.points.iter().all(|p| (DVec3::from_array(*p).length() - 1.0).abs() < 1e-12));
         assert!(map.distortion.mean_abs_log < 0.2, "{:?}", map.distortion);
-        // Below the threshold (the default) the same mesh is mapped at full size.
-        let full = spherical_map(&points, &sphere.faces, &MapOptions::default(), &never).unwrap();
+        // With the threshold above its size the same mesh is mapped at full size.
+        let options = MapOptions { coarse_to_fine_above: points.len(), ..MapOptions::default() };
+        let full = spherical_map(&points, &sphere.faces, &options, &never).unwrap();
         assert_eq!(full.coarse_vertices, 0);
     }
 
