@@ -276,13 +276,14 @@ def test_targets_on_spot_and_bunny(comparisons, name):
 @pytest.mark.slow
 @pytest.mark.parametrize("nu", [1e-4, 1e-3])
 def test_cheburashka_beats_radial_at_lmax_40(comparisons, nu):
-    # Measured rev p95 / crumpled %: at 1e-4 map 0.62 / 2.29 vs radial 3.58 / 3.40; at 1e-3
-    # (the ν chosen for it, docs/nonstar.md) 0.94 / 0.67 vs 3.72 / 2.13.
+    # Measured rev p95 / crumpled %: at 1e-4 map 0.34 / 0.25 vs radial 3.58 / 3.40; at 1e-3
+    # 0.59 / 0.05 vs 3.72 / 2.13 (docs/nonstar.md). The full-size map, before coarse to fine
+    # with relaxation, had 0.62 / 2.29 and 0.94 / 0.67.
     mapped, remesh, radial, ours = comparisons("common3d__cheburashka.obj", nu)
     assert mapped.spherical_map["flipped"] == 0
     assert remesh.is_watertight and remesh.euler_number == 2
-    assert ours["rev_p95"] < 0.5 * radial["rev_p95"]
-    assert ours["crumpled"] < radial["crumpled"]
+    assert ours["rev_p95"] < 0.2 * radial["rev_p95"]
+    assert ours["crumpled"] < 0.25 * radial["crumpled"]
 
 
 def decimated_armadillo() -> trimesh.Trimesh:
@@ -302,7 +303,8 @@ def decimated_armadillo() -> trimesh.Trimesh:
 
 def test_decimated_armadillo_beats_radial_at_lmax_40():
     # ν = 3e-4 minimises the map's rev p95 + crumpled over {1e-5, 1e-4, 3e-4, 1e-3} on this
-    # mesh (docs/nonstar.md). Measured rev p95 / crumpled %: map 0.72 / 0.57, radial 3.31 / 7.10.
+    # mesh (docs/nonstar.md). Measured rev p95 / crumpled %: map 0.56 / 0.39, radial 3.31 / 7.09
+    # (the full-size map had 0.72 / 0.57).
     mesh = decimated_armadillo()
     nu = 3e-4
     with warnings.catch_warnings():
@@ -313,9 +315,9 @@ def test_decimated_armadillo_beats_radial_at_lmax_40():
     remesh = mapped.remesh(subdivisions=LEVEL)
     assert remesh.is_watertight and remesh.euler_number == 2
     ours = two_way(mesh, remesh)
-    assert ours["rev_p95"] < 0.5 * radial["rev_p95"]
-    assert ours["crumpled"] < 0.5 * radial["crumpled"]
-    assert ours["fwd_mean"] < radial["fwd_mean"]
+    assert ours["rev_p95"] < 0.3 * radial["rev_p95"]
+    assert ours["crumpled"] < 0.2 * radial["crumpled"]
+    assert ours["fwd_mean"] < 0.5 * radial["fwd_mean"]
 
 
 def test_the_full_armadillo_is_mapped_coarse_to_fine_and_beats_radial_at_lmax_40():
