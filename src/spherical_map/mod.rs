@@ -579,8 +579,9 @@ struct CoarseStart {
     vertices: usize,
 }
 
-/// Map the mesh collapsed to [`COARSE_VERTICES`] by the reweighting passes, relax that map, and prolong it level by level to every
-/// vertex, relaxing at each intermediate level; then untangle it on the sphere.
+/// Map the mesh collapsed to [`COARSE_VERTICES`] by the reweighting passes, relax that
+/// map, and prolong it level by level to every vertex, relaxing at each intermediate
+/// level; then untangle it on the sphere and relax it at full size.
 ///
 /// A fresh full-size pass cannot start from the prolonged map: the cotangent-weight map of
 /// a sphere mesh with a small pinned cut drifts by a large Möbius dilation (the strength of
@@ -634,6 +635,9 @@ fn coarse_start(
     if flips > 0 {
         return Ok(None);
     }
+    // A mesh of fewer than `LEVEL_RATIO · COARSE_VERTICES` vertices has no intermediate
+    // level, so only these sweeps even out its prolonged map (spot: mean |log| 0.28 without,
+    // 0.137 with its 13); on the armadillo one sweep cost 25 ms and changed no remesh figure.
     let fine_sweeps = if level_sweeps == 0 { 0 } else { (FINE_SWEEP_VISITS / welded.len()).min(MAX_FINE_SWEEPS) };
     relax::relax(&mut sphere, welded, faces, fine_sweeps);
     Ok(Some(CoarseStart {

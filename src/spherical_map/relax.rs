@@ -41,7 +41,7 @@ const CONVERGED: f64 = 1e-9;
 const MIN_TARGET: f64 = 1e-3;
 
 /// Colour classes of the vertex graph (greedy, in vertex order): no two neighbours share a class.
-pub(super) fn colour_classes(n: usize, faces: &[[u32; 3]], vertex_faces: &(Vec<u32>, Vec<u32>)) -> Vec<Vec<u32>> {
+fn colour_classes(n: usize, faces: &[[u32; 3]], vertex_faces: &(Vec<u32>, Vec<u32>)) -> Vec<Vec<u32>> {
     let (start, around) = vertex_faces;
     let mut colour = vec![u32::MAX; n];
     let mut taken: Vec<bool> = Vec::new();
@@ -77,34 +77,16 @@ pub(super) fn relax(sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32;
     if sweeps == 0 || faces.is_empty() {
         return;
     }
-    let n = sphere.len();
-    let vertex_faces = super::locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
-    let classes = colour_classes(n, faces, &vertex_faces);
-    let mesh_areas = super::face_areas(points, faces);
-    let cotangents = mesh_cotangents(points, faces);
-    sweep(sphere, faces, &vertex_faces, &classes, &mesh_areas, &cotangents, sweeps);
-}
-
-fn sweep(
-    sphere: &mut [[f64; 3]],
-    faces: &[[u32; 3]],
-    vertex_faces: &(Vec<u32>, Vec<u32>),
-    classes: &[Vec<u32>],
-    mesh_areas: &[f64],
-    cotangents: &[[f64; 3]],
-    sweeps: usize,
-) {
-    let mesh_total: f64 = mesh_areas.iter().sum();
-    let scale = 4.0 * std::f64::consts::PI / mesh_total;
-    let floor = MIN_TARGET * mesh_total / faces.len() as f64;
+    let level = Level::new(sphere.len(), points, faces);
+    let classes = colour_classes(sphere.len(), faces, &level.vertex_faces);
     for _ in 0..sweeps {
-        for class in classes {
+        for class in &classes {
             if class.len() < PARALLEL_ABOVE {
                 // Members of a class are not neighbours, so updating in place gives the
                 // same positions as the parallel path.
                 let mut fan = Vec::with_capacity(16);
                 for &v in class {
-                    if let Some(p) = improve(sphere, faces, vertex_faces, mesh_areas, cotangents, scale, floor, &mut fan, v as usize) {
+                    if let Some(p) = level.improve(sphere, &mut fan, v as usize) {
                         sphere[v as usize] = p;
                     }
                 }
@@ -112,11 +94,8 @@ fn sweep(
             }
             let moved: Vec<(u32, [f64; 3])> = class
                 .par_iter()
-                .map_init(
-                    || Vec::with_capacity(16),
-                    |fan, &v| improve(sphere, faces, vertex_faces, mesh_areas, cotangents, scale, floor, fan, v as usize).map(|p| (v, p)),
-                )
-                .filter_map(|m| m)
+                .map_init(|| Vec::with_capacity(16), |fan, &v| level.improve(sphere, fan, v as usize).map(|p| (v, p)))
+                .flatten()
                 .collect();
             for (v, p) in moved {
                 sphere[v as usize] = p;
@@ -125,11 +104,141 @@ fn sweep(
     }
 }
 
+/// What a sweep needs of one level of the mesh.
+struct Level<'a> {
+    faces: &'a [[u32; 3]],
+    vertex_faces: (Vec<u32>, Vec<u32>),
+    mesh_areas: Vec<f64>,
+    cotangents: Vec<[f64; 3]>,
+    /// Sphere area per unit of mesh area.
+    scale: f64,
+    /// Smallest mesh area a target is computed from.
+    floor: f64,
+}
+
+impl<'a> Level<'a> {
+    fn new(n: usize, points: &[[f64; 3]], faces: &'a [[u32; 3]]) -> Level<'a> {
+        let vertex_faces =
+            super::locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+        let mesh_areas = super::face_areas(points, faces);
+        let mesh_total: f64 = mesh_areas.iter().sum();
+        Level {
+            faces,
+            vertex_faces,
+            cotangents: mesh_cotangents(points, faces),
+            scale: 4.0 * std::f64::consts::PI / mesh_total,
+            floor: MIN_TARGET * mesh_total / faces.len() as f64,
+            mesh_areas,
+        }
+    }
+
+    /// The new position of vertex `v`, or `None` if it stays; `fan` is scratch space.
+    fn improve(&self, sphere: &[[f64; 3]], fan: &mut Vec<Term>, v: usize) -> Option<[f64; 3]> {
+        let faces = self.faces;
+        let (start, around) = &self.vertex_faces;
+        let ring = &around[start[v] as usize..start[v + 1] as usize];
+        let x = DVec3::from_array(sphere[v]);
+        let (e1, e2) = x.any_orthonormal_pair();
+        // Counter-clockwise seen from outside must stay positive in the plane.
+        let e2 = if e1.cross(e2).dot(x) > 0.0 { e2 } else { -e2 };
+        fan.clear();
+        for &g in ring {
+            let face = faces[g as usize];
+            let k = face.iter().position(|&w| w as usize == v)?;
+            let (pb, pc) = (DVec3::from_array(sphere[face[(k + 1) % 3] as usize]), DVec3::from_array(sphere[face[(k + 2) % 3] as usize]));
+            let (hb, hc) = (pb.dot(x), pc.dot(x));
+            if !(hb > MIN_HEIGHT && hc > MIN_HEIGHT) {
+                return None;
+            }
+            let qb = DVec2::new(pb.dot(e1), pb.dot(e2)) / hb;
+            let qc = DVec2::new(pc.dot(e1), pc.dot(e2)) / hc;
+            let a0 = 0.5 * qb.perp_dot(qc);
+            if !(a0 > 0.0) {
+                return None;
+            }
+            let d = qc - qb;
+            // The gnomonic projection magnifies area by sec³ of the angle from the tangent
+            // point; taken at the triangle's centroid. (A per-face ratio to the chord area
+            // would not do: a sliver along a great circle has chord area but none on the sphere.)
+            let centroid = (qb + qc) / 3.0;
+            let lift = 1.0 + centroid.length_squared();
+            let magnification = lift * lift.sqrt();
+            // A sliver of the mesh would pull its triangle down to where rounding folds it.
+            let target = self.scale * self.mesh_areas[g as usize].max(self.floor) * magnification;
+            let c = self.cotangents[g as usize];
+            let mut cot = [c[k], c[(k + 1) % 3], c[(k + 2) % 3]];
+            // Convex in `y` only while the two angles at `b` and `c` sum to less than π.
+            if !(cot[1] + cot[2] > 0.0) {
+                cot = [0.0; 3];
+            }
+            fan.push(Term { a0, slope: 0.5 * DVec2::new(-d.y, d.x), target, qb, qc, cot });
+        }
+        let fan = &fan[..];
+        // The projection's orientation is exact only in exact arithmetic: check the moved
+        // triangles as `flipped_faces` does, in each face's own corner order.
+        let unfolded = |p: DVec3| {
+            ring.iter().all(|&g| {
+                let [a, b, c] = faces[g as usize].map(|w| if w as usize == v { p } else { DVec3::from_array(sphere[w as usize]) });
+                a.dot(b.cross(c)) > 0.0
+            })
+        };
+        let energy = |y: DVec2| -> f64 { fan.iter().map(|t| t.energy(y, CONFORMAL_WEIGHT)).sum() };
+        let mut y = DVec2::ZERO;
+        let mut current = energy(y);
+        for _ in 0..NEWTON_STEPS {
+            let (mut grad, mut h) = (DVec2::ZERO, [0.0f64; 3]);
+            for term in fan {
+                let (g, hh) = term.derivatives(y, CONFORMAL_WEIGHT);
+                grad += g;
+                h.iter_mut().zip(hh).for_each(|(a, b)| *a += b);
+            }
+            let det = h[0] * h[2] - h[1] * h[1];
+            if !(det > 0.0 && h[0] > 0.0) {
+                break;
+            }
+            let step = -DVec2::new(h[2] * grad.x - h[1] * grad.y, h[0] * grad.y - h[1] * grad.x) / det * OVER_RELAXATION;
+            // The Newton decrement: what a full step would gain, to second order. Below
+            // rounding of the energy there is nothing to gain.
+            if -grad.dot(step) < CONVERGED * current {
+                break;
+            }
+            // The largest step that keeps every area positive, with a margin.
+            let mut reach: f64 = 1.0;
+            for term in fan {
+                let slope = term.slope.dot(step);
+                if slope < 0.0 {
+                    reach = reach.min(0.9 * term.area(y) / -slope);
+                }
+            }
+            let mut t = reach;
+            let mut accepted = false;
+            for _ in 0..8 {
+                let candidate = energy(y + t * step);
+                if candidate < current {
+                    y += t * step;
+                    current = candidate;
+                    accepted = true;
+                    break;
+                }
+                t *= 0.5;
+            }
+            if !accepted {
+                break;
+            }
+        }
+        if y == DVec2::ZERO {
+            return None;
+        }
+        let p = (x + y.x * e1 + y.y * e2).normalize();
+        unfolded(p).then(|| p.to_array())
+    }
+}
+
 /// One fan triangle `(v, b, c)` in the tangent plane at `v`, as a function of the moved
 /// position `y` of `v`: its area `a0 + slope·y`, its target area, the fixed corners, and
 /// the mesh triangle's cotangents at `v`, `b` and `c` (for the conformal term).
 #[derive(Clone, Copy)]
-pub(super) struct Term {
+struct Term {
     a0: f64,
     slope: DVec2,
     target: f64,
@@ -183,120 +292,9 @@ impl Term {
     }
 }
 
-/// The new position of vertex `v`, or `None` if it stays.
-#[allow(clippy::too_many_arguments)]
-fn improve(
-    sphere: &[[f64; 3]],
-    faces: &[[u32; 3]],
-    vertex_faces: &(Vec<u32>, Vec<u32>),
-    mesh_areas: &[f64],
-    cotangents: &[[f64; 3]],
-    scale: f64,
-    floor: f64,
-    fan: &mut Vec<Term>,
-    v: usize,
-) -> Option<[f64; 3]> {
-    let (start, around) = vertex_faces;
-    let ring = &around[start[v] as usize..start[v + 1] as usize];
-    let x = DVec3::from_array(sphere[v]);
-    let (e1, e2) = x.any_orthonormal_pair();
-    // Counter-clockwise seen from outside must stay positive in the plane.
-    let e2 = if e1.cross(e2).dot(x) > 0.0 { e2 } else { -e2 };
-    fan.clear();
-    for &g in ring {
-        let face = faces[g as usize];
-        let k = face.iter().position(|&w| w as usize == v)?;
-        let (pb, pc) = (DVec3::from_array(sphere[face[(k + 1) % 3] as usize]), DVec3::from_array(sphere[face[(k + 2) % 3] as usize]));
-        let (hb, hc) = (pb.dot(x), pc.dot(x));
-        if !(hb > MIN_HEIGHT && hc > MIN_HEIGHT) {
-            return None;
-        }
-        let qb = DVec2::new(pb.dot(e1), pb.dot(e2)) / hb;
-        let qc = DVec2::new(pc.dot(e1), pc.dot(e2)) / hc;
-        let a0 = 0.5 * qb.perp_dot(qc);
-        if !(a0 > 0.0) {
-            return None;
-        }
-        let d = qc - qb;
-        // The gnomonic projection magnifies area by sec³ of the angle from the tangent
-        // point; taken at the triangle's centroid. (A per-face ratio to the chord area
-        // would not do: a sliver along a great circle has chord area but none on the sphere.)
-        let centroid = (qb + qc) / 3.0;
-        let lift = 1.0 + centroid.length_squared();
-        let magnification = lift * lift.sqrt();
-        // A sliver of the mesh would pull its triangle down to where rounding folds it.
-        let target = scale * mesh_areas[g as usize].max(floor) * magnification;
-        let c = cotangents[g as usize];
-        let mut cot = [c[k], c[(k + 1) % 3], c[(k + 2) % 3]];
-        // Convex in `y` only while the two angles at `b` and `c` sum to less than π.
-        if !(cot[1] + cot[2] > 0.0) {
-            cot = [0.0; 3];
-        }
-        fan.push(Term { a0, slope: 0.5 * DVec2::new(-d.y, d.x), target, qb, qc, cot });
-    }
-    let fan = &fan[..];
-    // The projection's orientation is exact only in exact arithmetic: check the moved
-    // triangles as `flipped_faces` does, in each face's own corner order.
-    let unfolded = |p: DVec3| {
-        ring.iter().all(|&g| {
-            let [a, b, c] = faces[g as usize].map(|w| if w as usize == v { p } else { DVec3::from_array(sphere[w as usize]) });
-            a.dot(b.cross(c)) > 0.0
-        })
-    };
-    let energy = |y: DVec2| -> f64 { fan.iter().map(|t| t.energy(y, CONFORMAL_WEIGHT)).sum() };
-    let mut y = DVec2::ZERO;
-    let mut current = energy(y);
-    for _ in 0..NEWTON_STEPS {
-        let (mut grad, mut h) = (DVec2::ZERO, [0.0f64; 3]);
-        for term in fan {
-            let (g, hh) = term.derivatives(y, CONFORMAL_WEIGHT);
-            grad += g;
-            h.iter_mut().zip(hh).for_each(|(a, b)| *a += b);
-        }
-        let det = h[0] * h[2] - h[1] * h[1];
-        if !(det > 0.0 && h[0] > 0.0) {
-            break;
-        }
-        let step = -DVec2::new(h[2] * grad.x - h[1] * grad.y, h[0] * grad.y - h[1] * grad.x) / det * OVER_RELAXATION;
-        // The Newton decrement: what a full step would gain, to second order. Below
-        // rounding of the energy there is nothing to gain.
-        if -grad.dot(step) < CONVERGED * current {
-            break;
-        }
-        // The largest step that keeps every area positive, with a margin.
-        let mut reach: f64 = 1.0;
-        for term in fan {
-            let slope = term.slope.dot(step);
-            if slope < 0.0 {
-                reach = reach.min(0.9 * term.area(y) / -slope);
-            }
-        }
-        let mut t = reach;
-        let mut accepted = false;
-        for _ in 0..8 {
-            let candidate = energy(y + t * step);
-            if candidate < current {
-                y += t * step;
-                current = candidate;
-                accepted = true;
-                break;
-            }
-            t *= 0.5;
-        }
-        if !accepted {
-            break;
-        }
-    }
-    if y == DVec2::ZERO {
-        return None;
-    }
-    let p = (x + y.x * e1 + y.y * e2).normalize();
-    unfolded(p).then(|| p.to_array())
-}
-
 /// Per face, the cotangents of its mesh angles at its three corners, clamped so slivers
 /// stay finite.
-pub(super) fn mesh_cotangents(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
+fn mesh_cotangents(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
     faces
         .par_iter()
         .map(|f| {
