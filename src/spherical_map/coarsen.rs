@@ -219,10 +219,11 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize, le
             continue;
         }
         last = Some(entry);
-        let (key, a, b) = entry;
-        // Each collapse queues every edge at the kept vertex again; an entry whose length
-        // has changed since is stale, and the edge is queued under its new length too.
-        if !(vertex_alive[a as usize] && vertex_alive[b as usize]) || EdgeQueue::key(length(a, b)) != key {
+        // Each collapse queues every edge at the kept vertex again (a neighbour's change can
+        // let a refused edge pass), so an edge can be queued many times; vertices never
+        // move, so every entry of an edge has the same length.
+        let (_, a, b) = entry;
+        if !(vertex_alive[a as usize] && vertex_alive[b as usize]) {
             continue;
         }
         // Remove the endpoint with the smaller ring: its neighbours' new edges stay short.

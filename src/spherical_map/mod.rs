@@ -434,6 +434,7 @@ fn cut_face(points: &[[f64; 3]], faces: &[[u32; 3]], candidates: usize, areas: &
 pub fn spherical_map(points: &[[f64; 3]], faces: &[[u32; 3]], options: &MapOptions, interrupt: Interrupt<'_>) -> Result<SphericalMap> {
     options.validate()?;
     geometry::validate_points(points, "mesh")?;
+    topology::check_indices(faces, points.len())?;
     let (welded, vertex_map) = topology::weld(points);
     let welded_faces: Vec<[u32; 3]> = faces.iter().map(|f| f.map(|v| vertex_map[v as usize])).collect();
     let closed = topology::close(&welded_faces, welded.len())?;
@@ -1192,6 +1193,19 @@ mod tests {
                 assert!((g[c].value() - e[c]).abs() <= 1e-9 * (1.0 + e[c].abs()), "{} vs {}", g[c].value(), e[c]);
             }
         }
+    }
+
+    #[test]
+    fn a_face_past_the_last_vertex_is_an_error_not_a_panic() {
+        let sphere = icosphere(1).unwrap();
+        let mut faces = sphere.faces.clone();
+        faces[7][1] = sphere.vertices.len() as u32 + 5;
+        let err = spherical_map(&sphere.vertices, &faces, &MapOptions::default(), &never).unwrap_err();
+        assert_eq!(
+            err,
+            ShrsError::FaceIndexOutOfRange { face: 7, vertex: sphere.vertices.len() as i64 + 5, n_vertices: sphere.vertices.len() }
+        );
+        assert!(matches!(topology::close(&faces, sphere.vertices.len()), Err(ShrsError::FaceIndexOutOfRange { face: 7, .. })));
     }
 
     #[test]

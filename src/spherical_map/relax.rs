@@ -3,19 +3,20 @@
 //! Each vertex in turn moves to where its fan's spherical triangles best match their
 //! share of the mesh's area, with its neighbours held still. In the gnomonic projection
 //! onto the tangent plane at the vertex, great circles are lines and every fan triangle's
-//! orientation is the orientation of its projection, whose area is affine in the vertex's
-//! position. So the fan's energy `Σ (a/τ + τ/a)` (τ each triangle's target area) is a
-//! convex function of the position on the open kernel of the link polygon, infinite on its
-//! edges: a damped Newton step that keeps every area positive cannot fold a triangle, and
-//! it lowers the distortion wherever the neighbours allow. Vertices are visited colour
+//! orientation is the orientation of its projection, whose area `a` is affine in the
+//! vertex's position. So the fan's energy `Σ a/τ + τ/a + w·MIPS` (τ each triangle's target
+//! area; MIPS its conformal distortion against the mesh triangle, a quadratic over `a`) is
+//! a convex function of the position on the open kernel of the link polygon, infinite on
+//! its edges: a damped Newton step that keeps every area positive cannot fold a triangle,
+//! and it lowers the distortion wherever the neighbours allow. Vertices are visited colour
 //! class by colour class, so no two neighbours move at once and each class is updated in
 //! parallel.
 
 use glam::{DVec2, DVec3};
 use rayon::prelude::*;
 
-/// Newton steps per vertex per sweep: the neighbours move again on the next sweep, so a
-/// second step on the same fan bought less than another sweep (armadillo, measured).
+/// Newton steps per vertex per sweep: the neighbours move again on the next sweep, and two
+/// steps per visit gave about the same map for 1.5× the time (armadillo, measured).
 const NEWTON_STEPS: usize = 1;
 /// Weight of the conformal (MIPS) term against the area term. Area alone leaves slivers:
 /// on the armadillo at weight 0 the remesh had 0.44% crumpled faces, against 0.11% at 0.3;
