@@ -19,11 +19,11 @@ pub fn validate_points(points: &[[f64; 3]], what: &'static str) -> Result<()> {
 
 /// Check that every face refers to an existing vertex. The error names the first bad
 /// face, whatever the thread count.
-pub fn check_faces(faces: &[[i64; 3]], n_vertices: usize) -> Result<()> {
-    let bad = |vertex: i64| vertex < 0 || vertex as u64 >= n_vertices as u64;
+pub fn check_faces<I: VertexIndex + Into<i64>>(faces: &[[I; 3]], n_vertices: usize) -> Result<()> {
+    let bad = |vertex: I| vertex.at() >= n_vertices;
     if let Some(face) = first_index(faces, |f| f.iter().any(|&v| bad(v))) {
         let vertex = *faces[face].iter().find(|&&v| bad(v)).expect("the face has a bad index");
-        return Err(ShrsError::FaceIndexOutOfRange { face, vertex, n_vertices });
+        return Err(ShrsError::FaceIndexOutOfRange { face, vertex: vertex.into(), n_vertices });
     }
     Ok(())
 }

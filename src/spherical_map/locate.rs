@@ -20,8 +20,7 @@ impl<'a> Locator<'a> {
         let cells = (((points.len() as f64).sqrt() / 2.0).ceil() as usize).clamp(4, 256);
         let cell_of = |p: &[f64; 3]| Self::cell(cells, DVec3::from_array(*p));
         let (cell_start, cell_vertices) = csr(cells * cells * cells, points.iter().enumerate().map(|(i, p)| (cell_of(p), i as u32)));
-        let (vertex_start, vertex_faces) =
-            csr(points.len(), faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+        let (vertex_start, vertex_faces) = vertex_faces(points.len(), faces);
         Locator { points, faces, cells, cell_start, cell_vertices, vertex_start, vertex_faces }
     }
 
@@ -75,6 +74,11 @@ impl<'a> Locator<'a> {
     pub fn locate_all(&self, queries: &[[f64; 3]]) -> Vec<u32> {
         queries.par_iter().map(|q| self.locate(*q)).collect()
     }
+}
+
+/// Per vertex, the faces around it (CSR: `faces[start[v]..start[v + 1]]`).
+pub(crate) fn vertex_faces(n_vertices: usize, faces: &[[u32; 3]]) -> (Vec<u32>, Vec<u32>) {
+    csr(n_vertices, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))))
 }
 
 pub(crate) fn csr(rows: usize, entries: impl Iterator<Item = (usize, u32)> + Clone) -> (Vec<u32>, Vec<u32>) {

@@ -434,7 +434,7 @@ fn cut_face(points: &[[f64; 3]], faces: &[[u32; 3]], candidates: usize, areas: &
 pub fn spherical_map(points: &[[f64; 3]], faces: &[[u32; 3]], options: &MapOptions, interrupt: Interrupt<'_>) -> Result<SphericalMap> {
     options.validate()?;
     geometry::validate_points(points, "mesh")?;
-    topology::check_indices(faces, points.len())?;
+    geometry::check_faces(faces, points.len())?;
     let (welded, vertex_map) = topology::weld(points);
     let welded_faces: Vec<[u32; 3]> = faces.iter().map(|f| f.map(|v| vertex_map[v as usize])).collect();
     let closed = topology::close(&welded_faces, welded.len())?;
@@ -461,7 +461,7 @@ fn map_closed(
     // Degenerate faces still need a share of the sphere, or their ratios are undefined.
     let floor = 1e-9 * total / nf as f64;
     let mesh_areas: Vec<f64> = raw_areas.iter().map(|&a| a.max(floor)).collect();
-    let vertex_faces = locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+    let vertex_faces = locate::vertex_faces(n, faces);
 
     // Each pass re-solves from the previous pass's sphere as its geometry, so its weights
     // start near 1 again: one pass alone would need weights spanning more orders of

@@ -119,8 +119,7 @@ struct Level<'a> {
 
 impl<'a> Level<'a> {
     fn new(n: usize, points: &[[f64; 3]], faces: &'a [[u32; 3]]) -> Level<'a> {
-        let vertex_faces =
-            super::locate::csr(n, faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))));
+        let vertex_faces = super::locate::vertex_faces(n, faces);
         let mesh_areas = super::face_areas(points, faces);
         let mesh_total: f64 = mesh_areas.iter().sum();
         Level {
@@ -300,11 +299,7 @@ fn mesh_cotangents(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<[f64; 3]> {
         .par_iter()
         .map(|f| {
             let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
-            let cot = |p: DVec3, q: DVec3, r: DVec3| {
-                let (u, w) = (q - p, r - p);
-                (u.dot(w) / u.cross(w).length().max(f64::MIN_POSITIVE)).clamp(-MAX_COT, MAX_COT)
-            };
-            [cot(a, b, c), cot(b, c, a), cot(c, a, b)]
+            [super::cot(a, b, c), super::cot(b, c, a), super::cot(c, a, b)].map(|t| t.clamp(-MAX_COT, MAX_COT))
         })
         .collect()
 }
@@ -347,10 +342,7 @@ mod tests {
     fn colour_classes_cover_every_vertex_once_and_never_hold_two_neighbours() {
         let mesh = icosphere(3).unwrap();
         let n = mesh.vertices.len();
-        let vertex_faces = crate::spherical_map::locate::csr(
-            n,
-            mesh.faces.iter().enumerate().flat_map(|(f, t)| t.iter().map(move |&v| (v as usize, f as u32))),
-        );
+        let vertex_faces = crate::spherical_map::locate::vertex_faces(n, &mesh.faces);
         let classes = colour_classes(n, &mesh.faces, &vertex_faces);
         let mut class_of = vec![usize::MAX; n];
         for (c, class) in classes.iter().enumerate() {

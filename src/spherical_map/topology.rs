@@ -26,15 +26,6 @@ pub fn weld(points: &[[f64; 3]]) -> (Vec<[f64; 3]>, Vec<u32>) {
     (welded, map)
 }
 
-/// Every face's vertices exist: the error names the first face that refers past the end.
-pub fn check_indices(faces: &[[u32; 3]], n_vertices: usize) -> Result<()> {
-    let bad = faces.iter().enumerate().find_map(|(face, f)| f.iter().find(|&&v| v as usize >= n_vertices).map(|&v| (face, v)));
-    match bad {
-        Some((face, vertex)) => Err(ShrsError::FaceIndexOutOfRange { face, vertex: i64::from(vertex), n_vertices }),
-        None => Ok(()),
-    }
-}
-
 /// A closed triangle mesh made from an input mesh and the fans that cap its holes.
 #[derive(Debug, Clone)]
 pub struct Closed {
@@ -57,7 +48,7 @@ impl Closed {
 /// vertex (no new vertices), and check the result is a closed, consistently oriented,
 /// connected genus-0 surface over all `n_vertices` vertices.
 pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
-    check_indices(faces, n_vertices)?;
+    crate::geometry::check_faces(faces, n_vertices)?;
     let mut out: Vec<[u32; 3]> = faces.iter().copied().filter(|f| f[0] != f[1] && f[1] != f[2] && f[2] != f[0]).collect();
     if out.is_empty() {
         return Err(ShrsError::EmptyInput { what: "mesh's face list (the spherical map needs triangles)" });
