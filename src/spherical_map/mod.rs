@@ -43,7 +43,7 @@ pub mod locate;
 mod relax;
 pub mod topology;
 
-use faer::sparse::{Pair, SparseColMat, SymbolicSparseColMat};
+use faer::sparse::{Pair, SparseColMatRef, SymbolicSparseColMat};
 use faer::Mat;
 use glam::DVec3;
 use rayon::prelude::*;
@@ -880,7 +880,7 @@ fn planar_pass(
         })
         .collect();
 
-    // The sparsity pattern, in the order `fill_values` produces values.
+    // The sparsity pattern, in the order each step adds its values.
     let mut pairs: Vec<Pair<usize, usize>> = Vec::with_capacity(9 * nf);
     for (f, face) in faces.iter().enumerate() {
         if f == cut {
@@ -900,10 +900,19 @@ fn planar_pass(
         }
     }
     let solver_error = |what: &str| ShrsError::Internal(format!("sparse solve of the spherical map failed: {what}"));
-    let (symbolic, argsort) = SymbolicSparseColMat::try_new_from_indices(nu, nu, &pairs).map_err(|e| solver_error(&format!("{e:?}")))?;
+    let (symbolic, _) = SymbolicSparseColMat::try_new_from_indices(nu, nu, &pairs).map_err(|e| solver_error(&format!("{e:?}")))?;
     let mut factor = cholesky::Cholesky::new(symbolic.as_ref(), 2)?;
-
-    let mut values = Vec::with_capacity(pairs.len());
+    // Where each entry of `pairs` lands among the matrix's stored values, so a step adds
+    // its weights in place instead of having them sorted into the pattern.
+    let (col_ptr, row_idx) = (symbolic.col_ptr(), symbolic.row_idx());
+    let slots = pairs
+        .iter()
+        .map(|pair| {
+            let rows = &row_idx[col_ptr[pair.col]..col_ptr[pair.col + 1]];
+            rows.binary_search(&pair.row).map(|at| col_ptr[pair.col] + at).map_err(|_| solver_error("an entry outside its own pattern"))
+        })
+        .collect::<Result<Vec<usize>>>()?;
+    let mut values = vec![0.0; row_idx.len()];
     let mut rhs = Mat::<f64>::zeros(nu, 2);
     let mut plane = vec![[0.0f64; 2]; n];
     for (slot, &v) in boundary.iter().enumerate() {
@@ -923,8 +932,14 @@ fn planar_pass(
         if interrupt() {
             return Err(ShrsError::Interrupted);
         }
-        values.clear();
+        values.fill(0.0);
         rhs.fill(0.0);
+        let mut slot = slots.iter();
+        let mut add = |w: f64| {
+            if let Some(&at) = slot.next() {
+                values[at] += w;
+            }
+        };
         for (f, face) in faces.iter().enumerate() {
             if f == cut {
                 continue;
@@ -934,26 +949,26 @@ fn planar_pass(
                 let (va, vb) = (face[(k + 1) % 3], face[(k + 2) % 3]);
                 let (a, b) = (unknown[va as usize], unknown[vb as usize]);
                 if a != FIXED {
-                    values.push(w);
+                    add(w);
                     if b == FIXED {
                         rhs[(a as usize, 0)] += w * plane[vb as usize][0];
                         rhs[(a as usize, 1)] += w * plane[vb as usize][1];
                     }
                 }
                 if b != FIXED {
-                    values.push(w);
+                    add(w);
                     if a == FIXED {
                         rhs[(b as usize, 0)] += w * plane[va as usize][0];
                         rhs[(b as usize, 1)] += w * plane[va as usize][1];
                     }
                 }
                 if a != FIXED && b != FIXED {
-                    values.push(-w);
+                    add(-w);
                 }
             }
         }
-        let matrix = SparseColMat::new_from_argsort(symbolic.clone(), &argsort, &values).map_err(|e| solver_error(&format!("{e:?}")))?;
-        factor.factor(matrix.as_ref())?;
+        let matrix = SparseColMatRef::new(symbolic.as_ref(), &values);
+        factor.factor(matrix)?;
         factor.solve(rhs.as_mut());
         let store = |plane: &mut Vec<[f64; 2]>, x: &Mat<f64>, add: bool| {
             for v in 0..n {

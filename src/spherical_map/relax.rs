@@ -78,74 +78,123 @@ pub(super) fn relax(sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32;
     if sweeps == 0 || faces.is_empty() {
         return;
     }
-    let level = Level::new(sphere.len(), points, faces);
-    let classes = colour_classes(sphere.len(), faces, &level.vertex_faces);
+    let vertex_faces = super::locate::vertex_faces(sphere.len(), faces);
+    let classes = colour_classes(sphere.len(), faces, &vertex_faces);
+    let level = Level::new(points, faces, &vertex_faces, &classes);
+    drop(vertex_faces);
+    // The level's positions in visiting order, so a class reads its own in one run.
+    let mut local: Vec<[f64; 3]> = level.order.iter().map(|&v| sphere[v as usize]).collect();
     for _ in 0..sweeps {
+        let mut first = 0;
         for class in &classes {
+            let visits = first..first + class.len();
+            first = visits.end;
             if class.len() < PARALLEL_ABOVE {
                 // Members of a class are not neighbours, so updating in place gives the
                 // same positions as the parallel path.
                 let mut fan = Vec::with_capacity(16);
-                for &v in class {
-                    if let Some(p) = level.improve(sphere, &mut fan, v as usize) {
-                        sphere[v as usize] = p;
+                for at in visits {
+                    if let Some(p) = level.improve(&local, &mut fan, at) {
+                        local[at] = p;
                     }
                 }
                 continue;
             }
-            let moved: Vec<(u32, [f64; 3])> = class
-                .par_iter()
-                .map_init(|| Vec::with_capacity(16), |fan, &v| level.improve(sphere, fan, v as usize).map(|p| (v, p)))
+            let moved: Vec<(usize, [f64; 3])> = visits
+                .into_par_iter()
+                .map_init(|| Vec::with_capacity(16), |fan, at| level.improve(&local, fan, at).map(|p| (at, p)))
                 .flatten()
                 .collect();
-            for (v, p) in moved {
-                sphere[v as usize] = p;
+            for (at, p) in moved {
+                local[at] = p;
             }
         }
     }
+    for (&v, p) in level.order.iter().zip(local) {
+        sphere[v as usize] = p;
+    }
 }
 
-/// What a sweep needs of one level of the mesh.
-struct Level<'a> {
-    faces: &'a [[u32; 3]],
-    vertex_faces: (Vec<u32>, Vec<u32>),
-    mesh_areas: Vec<f64>,
-    cotangents: Vec<[f64; 3]>,
-    /// Sphere area per unit of mesh area.
-    scale: f64,
-    /// Smallest mesh area a target is computed from.
-    floor: f64,
+/// What a sweep needs of one level of the mesh, in the order the sweep visits its vertices
+/// (colour class by colour class): the vertex, and its corners of the level's faces.
+/// Laid out so, a sweep reads the table front to back instead of a scattered seventh of it
+/// per class; on the armadillo's 27,000-vertex level, one thread, its five sweeps went from
+/// 93 to 86 ms.
+struct Level {
+    order: Vec<u32>,
+    start: Vec<u32>,
+    corners: Vec<Corner>,
 }
 
-impl<'a> Level<'a> {
-    fn new(n: usize, points: &[[f64; 3]], faces: &'a [[u32; 3]]) -> Level<'a> {
-        let vertex_faces = super::locate::vertex_faces(n, faces);
+/// A face seen from one of its corners `v`: the other two corners counter-clockwise, and
+/// what the energy needs of the mesh triangle. Gathered once per level so a visit reads
+/// its fan in one run instead of through the faces, areas and cotangents by face index.
+#[derive(Clone, Copy)]
+struct Corner {
+    b: u32,
+    c: u32,
+    /// `v`'s place in the face, so the orientation check can run in the face's own order.
+    place: u8,
+    /// The target spherical area before the gnomonic magnification.
+    target: f64,
+    /// The mesh triangle's cotangents at `v`, `b` and `c`; zero where the conformal term
+    /// would not be convex (the angles at `b` and `c` sum to π or more).
+    cot: [f64; 3],
+}
+
+impl Level {
+    fn new(points: &[[f64; 3]], faces: &[[u32; 3]], vertex_faces: &(Vec<u32>, Vec<u32>), classes: &[Vec<u32>]) -> Level {
         let mesh_areas = super::face_areas(points, faces);
         let mesh_total: f64 = mesh_areas.iter().sum();
-        Level {
-            faces,
-            vertex_faces,
-            cotangents: mesh_cotangents(points, faces),
-            scale: 4.0 * std::f64::consts::PI / mesh_total,
-            floor: MIN_TARGET * mesh_total / faces.len() as f64,
-            mesh_areas,
+        let scale = 4.0 * std::f64::consts::PI / mesh_total;
+        // A sliver of the mesh would pull its triangle down to where rounding folds it.
+        let floor = MIN_TARGET * mesh_total / faces.len() as f64;
+        let cotangents = mesh_cotangents(points, faces);
+        let (start, around) = vertex_faces;
+        let order: Vec<u32> = classes.concat();
+        let mut position = vec![u32::MAX; start.len() - 1];
+        for (at, &v) in order.iter().enumerate() {
+            position[v as usize] = at as u32;
         }
+        let position = &position;
+        let mut fan_start = Vec::with_capacity(order.len() + 1);
+        fan_start.push(0u32);
+        for &v in &order {
+            fan_start.push(fan_start.last().copied().unwrap_or(0) + start[v as usize + 1] - start[v as usize]);
+        }
+        let (mesh_areas, cotangents) = (&mesh_areas, &cotangents);
+        let corners = order
+            .par_iter()
+            .flat_map_iter(|&v| {
+                around[start[v as usize] as usize..start[v as usize + 1] as usize].iter().map(move |&g| {
+                    let face = faces[g as usize];
+                    let k = face.iter().position(|&w| w == v).expect("a vertex's faces contain it");
+                    let c = cotangents[g as usize];
+                    let cot = [c[k], c[(k + 1) % 3], c[(k + 2) % 3]];
+                    Corner {
+                        b: position[face[(k + 1) % 3] as usize],
+                        c: position[face[(k + 2) % 3] as usize],
+                        place: k as u8,
+                        target: scale * mesh_areas[g as usize].max(floor),
+                        cot: if cot[1] + cot[2] > 0.0 { cot } else { [0.0; 3] },
+                    }
+                })
+            })
+            .collect();
+        Level { order, start: fan_start, corners }
     }
 
-    /// The new position of vertex `v`, or `None` if it stays; `fan` is scratch space.
-    fn improve(&self, sphere: &[[f64; 3]], fan: &mut Vec<Term>, v: usize) -> Option<[f64; 3]> {
-        let faces = self.faces;
-        let (start, around) = &self.vertex_faces;
-        let ring = &around[start[v] as usize..start[v + 1] as usize];
-        let x = DVec3::from_array(sphere[v]);
+    /// The new position of the vertex visited `at`-th, or `None` if it stays; `fan` is
+    /// scratch space.
+    fn improve(&self, sphere: &[[f64; 3]], fan: &mut Vec<Term>, at: usize) -> Option<[f64; 3]> {
+        let corners = &self.corners[self.start[at] as usize..self.start[at + 1] as usize];
+        let x = DVec3::from_array(sphere[at]);
         let (e1, e2) = x.any_orthonormal_pair();
         // Counter-clockwise seen from outside must stay positive in the plane.
         let e2 = if e1.cross(e2).dot(x) > 0.0 { e2 } else { -e2 };
         fan.clear();
-        for &g in ring {
-            let face = faces[g as usize];
-            let k = face.iter().position(|&w| w as usize == v)?;
-            let (pb, pc) = (DVec3::from_array(sphere[face[(k + 1) % 3] as usize]), DVec3::from_array(sphere[face[(k + 2) % 3] as usize]));
+        for corner in corners {
+            let (pb, pc) = (DVec3::from_array(sphere[corner.b as usize]), DVec3::from_array(sphere[corner.c as usize]));
             let (hb, hc) = (pb.dot(x), pc.dot(x));
             if !(hb > MIN_HEIGHT && hc > MIN_HEIGHT) {
                 return None;
@@ -163,23 +212,20 @@ impl<'a> Level<'a> {
             let centroid = (qb + qc) / 3.0;
             let lift = 1.0 + centroid.length_squared();
             let magnification = lift * lift.sqrt();
-            // A sliver of the mesh would pull its triangle down to where rounding folds it.
-            let target = self.scale * self.mesh_areas[g as usize].max(self.floor) * magnification;
-            let c = self.cotangents[g as usize];
-            let mut cot = [c[k], c[(k + 1) % 3], c[(k + 2) % 3]];
-            // Convex in `y` only while the two angles at `b` and `c` sum to less than π.
-            if !(cot[1] + cot[2] > 0.0) {
-                cot = [0.0; 3];
-            }
-            fan.push(Term { a0, slope: 0.5 * DVec2::new(-d.y, d.x), target, qb, qc, cot });
+            fan.push(Term { a0, slope: 0.5 * DVec2::new(-d.y, d.x), target: corner.target * magnification, qb, qc, cot: corner.cot });
         }
         let fan = &fan[..];
         // The projection's orientation is exact only in exact arithmetic: check the moved
         // triangles as `flipped_faces` does, in each face's own corner order.
         let unfolded = |p: DVec3| {
-            ring.iter().all(|&g| {
-                let [a, b, c] = faces[g as usize].map(|w| if w as usize == v { p } else { DVec3::from_array(sphere[w as usize]) });
-                a.dot(b.cross(c)) > 0.0
+            corners.iter().all(|corner| {
+                let (b, c) = (DVec3::from_array(sphere[corner.b as usize]), DVec3::from_array(sphere[corner.c as usize]));
+                let det = match corner.place {
+                    0 => p.dot(b.cross(c)),
+                    1 => c.dot(p.cross(b)),
+                    _ => b.dot(c.cross(p)),
+                };
+                det > 0.0
             })
         };
         let energy = |y: DVec2| -> f64 { fan.iter().map(|t| t.energy(y, CONFORMAL_WEIGHT)).sum() };
