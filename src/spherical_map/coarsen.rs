@@ -327,6 +327,11 @@ impl Hierarchy {
         self.removed.len()
     }
 
+    /// Faces of the intermediate levels (over fine indices), finest first.
+    pub(super) fn level_faces(&self) -> impl Iterator<Item = &[[u32; 3]]> {
+        self.levels.iter().map(|(_, faces)| faces.as_slice())
+    }
+
     /// The mean-value combination of split `i`'s ring over the values `fine`.
     fn combine(&self, i: usize, fine: &[[f64; 3]]) -> DVec3 {
         let entries = &self.ring[self.start[i]..self.start[i + 1]];

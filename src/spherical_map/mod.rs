@@ -214,13 +214,18 @@ fn orientations(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<f64> {
         .collect()
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
+/// The `q`-quantile of `values` with linear interpolation, as read from the sorted values;
+/// by selection, since a full sort of a large mesh's ratios cost more than the rest of the
+/// distortion figures.
+fn percentile(values: &mut [f64], q: f64) -> f64 {
+    if values.is_empty() {
         return f64::NAN;
     }
-    let position = q * (sorted.len() - 1) as f64;
+    let position = q * (values.len() - 1) as f64;
     let (lo, hi) = (position.floor() as usize, position.ceil() as usize);
-    sorted[lo] + (sorted[hi] - sorted[lo]) * (position - lo as f64)
+    let (_, &mut low, above) = values.select_nth_unstable_by(lo, f64::total_cmp);
+    let high = if hi == lo { low } else { above.iter().copied().min_by(f64::total_cmp).unwrap_or(low) };
+    low + (high - low) * (position - lo as f64)
 }
 
 /// Per-face ratio of sphere-area share to mesh-area share, over the faces `keep` selects.
@@ -234,9 +239,8 @@ fn mean_abs_log(ratios: &[f64]) -> f64 {
 }
 
 fn summarise(ratios: &[f64]) -> AreaDistortion {
-    let mut sorted: Vec<f64> = ratios.to_vec();
-    sorted.sort_unstable_by(|a, b| a.total_cmp(b));
-    AreaDistortion { p5: percentile(&sorted, 0.05), p95: percentile(&sorted, 0.95), mean_abs_log: mean_abs_log(ratios) }
+    let mut scratch: Vec<f64> = ratios.to_vec();
+    AreaDistortion { p5: percentile(&mut scratch, 0.05), p95: percentile(&mut scratch, 0.95), mean_abs_log: mean_abs_log(ratios) }
 }
 
 /// Area distortion of a map `sphere` (unit vectors) of a mesh `points` with `faces`.
@@ -611,22 +615,49 @@ fn coarse_start(
     // instead of 0.33 s, but the bunny's (forced coarse to fine) came out with 15% of its
     // remesh's faces crumpled, against 0.07%.
     let coarse_options = MapOptions { mobius: false, coarse_to_fine_above: usize::MAX, ..*options };
+    // `max_iterations = 0` asks for the near-conformal map: no area correction at all.
+    let (coarse_sweeps, level_sweeps) = if options.max_iterations == 0 { (0, 0) } else { (COARSE_SWEEPS, LEVEL_SWEEPS) };
+    // A mesh of fewer than `LEVEL_RATIO · COARSE_VERTICES` vertices has no intermediate
+    // level, so only these sweeps even out its prolonged map (spot: mean |log| 0.28 without,
+    // 0.137 with its 13); on the armadillo one sweep cost 25 ms and changed no remesh figure.
+    let fine_sweeps = if level_sweeps == 0 { 0 } else { (FINE_SWEEP_VISITS / welded.len()).min(MAX_FINE_SWEEPS) };
+    // The coarse map runs on one core (its solves are too small to split), so the other
+    // prepares every level's relaxation meanwhile.
+    let prepare = || {
+        let mut meshes: Vec<(&[[f64; 3]], &[[u32; 3]])> = Vec::new();
+        if coarse_sweeps > 0 {
+            meshes.push((&hierarchy.points, &hierarchy.faces));
+        }
+        if level_sweeps > 0 {
+            meshes.extend(hierarchy.level_faces().map(|level| (welded, level)));
+        }
+        if fine_sweeps > 0 {
+            meshes.push((welded, faces));
+        }
+        meshes.into_par_iter().map(|(points, faces)| relax::Relaxation::new(points.len(), points, faces)).collect::<Vec<_>>()
+    };
     // The coarse level's solves are not refined: on the armadillo, igea, the zipper bunny
     // and the bumpy cube the coarse maps came out the same without refinement (mean |log|
     // to four digits, same steps and best iterate), and refinement was about a fifth of
     // each step's time.
-    let map = map_closed(&hierarchy.points, closed, identity, &coarse_options, 0, interrupt)?;
+    let (map, relaxations) = rayon::join(|| map_closed(&hierarchy.points, closed, identity, &coarse_options, 0, interrupt), prepare);
+    let map = map?;
     if map.flipped > 0 {
         return Ok(None);
     }
-    // `max_iterations = 0` asks for the near-conformal map: no area correction at all.
-    let (coarse_sweeps, level_sweeps) = if options.max_iterations == 0 { (0, 0) } else { (COARSE_SWEEPS, LEVEL_SWEEPS) };
+    let relax = |sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32; 3]], sweeps: usize| match relaxations
+        .iter()
+        .find(|r| std::ptr::eq(r.faces, faces))
+    {
+        Some(prepared) => prepared.run(sphere, sweeps),
+        None => relax::relax(sphere, points, faces, sweeps),
+    };
     let mut coarse = map.welded_points;
-    relax::relax(&mut coarse, &hierarchy.points, &hierarchy.faces, coarse_sweeps);
+    relax(&mut coarse, &hierarchy.points, &hierarchy.faces, coarse_sweeps);
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let mut sphere = hierarchy.prolong_on_sphere(&coarse, |fine, level_faces| relax::relax(fine, welded, level_faces, level_sweeps));
+    let mut sphere = hierarchy.prolong_on_sphere(&coarse, |fine, level_faces| relax(fine, welded, level_faces, level_sweeps));
     if sphere.iter().any(|p| !(DVec3::from_array(*p).length_squared() > 0.5)) {
         return Ok(None);
     }
@@ -636,11 +667,7 @@ fn coarse_start(
     if flips > 0 {
         return Ok(None);
     }
-    // A mesh of fewer than `LEVEL_RATIO · COARSE_VERTICES` vertices has no intermediate
-    // level, so only these sweeps even out its prolonged map (spot: mean |log| 0.28 without,
-    // 0.137 with its 13); on the armadillo one sweep cost 25 ms and changed no remesh figure.
-    let fine_sweeps = if level_sweeps == 0 { 0 } else { (FINE_SWEEP_VISITS / welded.len()).min(MAX_FINE_SWEEPS) };
-    relax::relax(&mut sphere, welded, faces, fine_sweeps);
+    relax(&mut sphere, welded, faces, fine_sweeps);
     Ok(Some(CoarseStart {
         sphere,
         conformal_distortion: map.conformal_distortion,
@@ -999,8 +1026,7 @@ fn planar_pass(
         let flips = untangle(&mut sphere, faces, cut, vertex_faces);
         let sphere_areas: Vec<f64> = face_areas(&sphere, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect();
         let ratios = area_ratios(&sphere_areas, mesh_areas, keep);
-        // Only the mean steers the steps; the percentiles (a sort per step) are reported
-        // for the start alone.
+        // Only the mean steers the steps; the percentiles are reported for the start alone.
         let stats = if step == 0 {
             summarise(&ratios)
         } else {
@@ -1063,6 +1089,29 @@ mod tests {
     use super::*;
     use crate::fit::never;
     use crate::sphere::icosphere;
+
+    /// Against the definition: linear interpolation between neighbours in the sorted list
+    /// (numpy's default), including ties, both ends and a single value.
+    #[test]
+    fn percentiles_by_selection_match_the_sorted_definition() {
+        let mut state = 12345u64;
+        let mut next = || {
+            state = state.wrapping_mul(6364136223846793005).wrapping_add(1442695040888963407);
+            (state >> 11) as f64 / (1u64 << 53) as f64
+        };
+        for len in [1usize, 2, 3, 20, 101, 1000] {
+            let values: Vec<f64> = (0..len).map(|i| if i % 7 == 3 { 0.5 } else { next() }).collect();
+            let mut sorted = values.clone();
+            sorted.sort_unstable_by(f64::total_cmp);
+            for q in [0.0, 0.05, 0.5, 0.95, 1.0] {
+                let position = q * (len - 1) as f64;
+                let (lo, hi) = (position.floor() as usize, position.ceil() as usize);
+                let want = sorted[lo] + (sorted[hi] - sorted[lo]) * (position - lo as f64);
+                assert_eq!(percentile(&mut values.clone(), q), want, "len {len} q {q}");
+            }
+        }
+        assert!(percentile(&mut [], 0.5).is_nan());
+    }
 
     #[test]
     fn an_ellipsoid_maps_without_flips_and_nearly_evenly() {

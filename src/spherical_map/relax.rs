@@ -78,40 +78,66 @@ pub(super) fn relax(sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32;
     if sweeps == 0 || faces.is_empty() {
         return;
     }
-    let vertex_faces = super::locate::vertex_faces(sphere.len(), faces);
-    let classes = colour_classes(sphere.len(), faces, &vertex_faces);
-    let level = Level::new(points, faces, &vertex_faces, &classes);
-    drop(vertex_faces);
-    // The level's positions in visiting order, so a class reads its own in one run.
-    let mut local: Vec<[f64; 3]> = level.order.iter().map(|&v| sphere[v as usize]).collect();
-    for _ in 0..sweeps {
-        let mut first = 0;
-        for class in &classes {
-            let visits = first..first + class.len();
-            first = visits.end;
-            if class.len() < PARALLEL_ABOVE {
-                // Members of a class are not neighbours, so updating in place gives the
-                // same positions as the parallel path.
-                let mut fan = Vec::with_capacity(16);
-                for at in visits {
-                    if let Some(p) = level.improve(&local, &mut fan, at) {
-                        local[at] = p;
+    Relaxation::new(sphere.len(), points, faces).run(sphere, sweeps);
+}
+
+/// A level's relaxation, prepared from the mesh alone, so it can be built while something
+/// else (the coarse map) still computes the positions it will move.
+pub(super) struct Relaxation<'a> {
+    /// The faces it was built for.
+    pub faces: &'a [[u32; 3]],
+    level: Level,
+    /// Visits `class_ends[c - 1]..class_ends[c]` of `level.order` are colour class `c`.
+    class_ends: Vec<usize>,
+}
+
+impl<'a> Relaxation<'a> {
+    /// For a map of `n` points, of which the mesh `points`, `faces` may use only some.
+    pub(super) fn new(n: usize, points: &[[f64; 3]], faces: &'a [[u32; 3]]) -> Relaxation<'a> {
+        let vertex_faces = super::locate::vertex_faces(n, faces);
+        let classes = colour_classes(n, faces, &vertex_faces);
+        let level = Level::new(points, faces, &vertex_faces, &classes);
+        let class_ends = classes.iter().scan(0, |end, class| {
+            *end += class.len();
+            Some(*end)
+        });
+        Relaxation { faces, class_ends: class_ends.collect(), level }
+    }
+
+    /// `sweeps` rounds over the map `sphere`, which must be flip-free on these faces.
+    pub(super) fn run(&self, sphere: &mut [[f64; 3]], sweeps: usize) {
+        let level = &self.level;
+        // The level's positions in visiting order, so a class reads its own in one run.
+        let mut local: Vec<[f64; 3]> = level.order.iter().map(|&v| sphere[v as usize]).collect();
+        for _ in 0..sweeps {
+            let mut first = 0;
+            for &end in &self.class_ends {
+                let visits = first..end;
+                first = end;
+                if visits.len() < PARALLEL_ABOVE {
+                    // Members of a class are not neighbours, so updating in place gives the
+                    // same positions as the parallel path.
+                    let mut fan = Vec::with_capacity(16);
+                    for at in visits {
+                        if let Some(p) = level.improve(&local, &mut fan, at) {
+                            local[at] = p;
+                        }
                     }
+                    continue;
                 }
-                continue;
-            }
-            let moved: Vec<(usize, [f64; 3])> = visits
-                .into_par_iter()
-                .map_init(|| Vec::with_capacity(16), |fan, at| level.improve(&local, fan, at).map(|p| (at, p)))
-                .flatten()
-                .collect();
-            for (at, p) in moved {
-                local[at] = p;
+                let moved: Vec<(usize, [f64; 3])> = visits
+                    .into_par_iter()
+                    .map_init(|| Vec::with_capacity(16), |fan, at| level.improve(&local, fan, at).map(|p| (at, p)))
+                    .flatten()
+                    .collect();
+                for (at, p) in moved {
+                    local[at] = p;
+                }
             }
         }
-    }
-    for (&v, p) in level.order.iter().zip(local) {
-        sphere[v as usize] = p;
+        for (&v, p) in level.order.iter().zip(local) {
+            sphere[v as usize] = p;
+        }
     }
 }
 
