@@ -41,10 +41,15 @@ struct Mesh<'a> {
     points: &'a [[f64; 3]],
     faces: Vec<[u32; 3]>,
     alive: Vec<bool>,
-    around: Vec<Vec<u32>>,
+    around: Fans,
     /// Per vertex, the last `stamp` that marked it: set membership without allocation.
     mark: Vec<u32>,
     stamp: u32,
+    /// Scratch for `ordered_ring`, reused so a collapse allocates nothing.
+    fan: Vec<(u32, u32)>,
+    cycle: Vec<u32>,
+    /// Scratch for `collapse`.
+    taken: Vec<u32>,
 }
 
 impl Mesh<'_> {
@@ -55,7 +60,7 @@ impl Mesh<'_> {
     /// Call `visit` once for each neighbour of `v`.
     fn for_each_neighbour(&mut self, v: u32, mut visit: impl FnMut(u32)) {
         self.stamp += 1;
-        for &f in &self.around[v as usize] {
+        for &f in self.around.of(v) {
             for w in self.faces[f as usize] {
                 if w != v && self.mark[w as usize] != self.stamp {
                     self.mark[w as usize] = self.stamp;
@@ -65,40 +70,48 @@ impl Mesh<'_> {
         }
     }
 
-    /// The ring of `v` in cyclic order (counter-clockwise seen from outside), if it is one cycle.
-    fn ordered_ring(&self, v: u32) -> Option<Vec<u32>> {
-        let around = &self.around[v as usize];
-        let next = |a: u32| {
-            around.iter().find_map(|&f| {
-                let face = self.faces[f as usize];
-                let k = face.iter().position(|&w| w == v)?;
-                (face[(k + 1) % 3] == a).then_some(face[(k + 2) % 3])
-            })
-        };
-        let first = self.faces[*around.first()? as usize].into_iter().find(|&w| w != v)?;
-        let mut ring = vec![first];
+    /// Put the ring of `v` in cyclic order (counter-clockwise seen from outside) into
+    /// `cycle`; false if it is not one cycle.
+    fn ordered_ring(&mut self, v: u32) -> bool {
+        let around = self.around.of(v);
+        self.cycle.clear();
+        let Some(&f0) = around.first() else { return false };
+        // Each face's (after v, before v) pair, in the order of `around`, so the first
+        // face leading on from a ring vertex is found without revisiting the faces.
+        self.fan.clear();
+        for &f in around {
+            let face = self.faces[f as usize];
+            if let Some(k) = face.iter().position(|&w| w == v) {
+                self.fan.push((face[(k + 1) % 3], face[(k + 2) % 3]));
+            }
+        }
+        let Some(first) = self.faces[f0 as usize].into_iter().find(|&w| w != v) else { return false };
+        self.cycle.push(first);
         let mut at = first;
         loop {
-            at = next(at)?;
+            let Some(&(_, b)) = self.fan.iter().find(|e| e.0 == at) else { return false };
+            at = b;
             if at == first {
                 break;
             }
-            if ring.len() > around.len() {
-                return None;
+            if self.cycle.len() > around.len() {
+                return false;
             }
-            ring.push(at);
+            self.cycle.push(at);
         }
-        (ring.len() == around.len()).then_some(ring)
+        self.cycle.len() == around.len()
     }
 
-    /// Whether removing `v` into `u` keeps a closed manifold and an unfolded surface.
-    fn can_collapse(&mut self, v: u32, u: u32) -> bool {
+    /// Whether removing either endpoint of `v`–`u` into the other keeps a closed manifold:
+    /// the checks are symmetric in the two, so a refused direction need not retry them.
+    /// Returns the two faces on the edge.
+    fn topology_allows(&mut self, v: u32, u: u32) -> Option<[u32; 2]> {
         let (mut shared, mut opposite, mut count) = ([0u32; 2], [u32::MAX; 2], 0);
-        for &f in &self.around[v as usize] {
+        for &f in self.around.of(v) {
             let face = self.faces[f as usize];
             if face.contains(&u) {
                 if count == 2 {
-                    return false;
+                    return None;
                 }
                 shared[count] = f;
                 opposite[count] = face.into_iter().find(|&w| w != u && w != v).unwrap_or(u);
@@ -106,19 +119,19 @@ impl Mesh<'_> {
             }
         }
         if count != 2 || opposite[0] == opposite[1] {
-            return false;
+            return None;
         }
         // Each opposite vertex loses a neighbour; below three it would be a fold.
-        let degree = |w: u32| self.around[w as usize].len();
+        let degree = |w: u32| self.around.of(w).len();
         if degree(opposite[0]) <= 3 || degree(opposite[1]) <= 3 || degree(u) + degree(v) < 7 {
-            return false;
+            return None;
         }
         // Link condition: the only common neighbours are the two opposite vertices.
         self.for_each_neighbour(u, |_| {});
         let of_u = self.stamp;
         let mut common = 0;
         self.stamp += 1;
-        for &f in &self.around[v as usize] {
+        for &f in self.around.of(v) {
             for w in self.faces[f as usize] {
                 if w != v && w != u && self.mark[w as usize] == of_u {
                     self.mark[w as usize] = self.stamp;
@@ -126,11 +139,13 @@ impl Mesh<'_> {
                 }
             }
         }
-        if common != 2 {
-            return false;
-        }
+        (common == 2).then_some(shared)
+    }
+
+    /// Whether moving `v` onto `u` leaves the surface unfolded and its new faces well shaped.
+    fn geometry_allows(&self, v: u32, u: u32, shared: [u32; 2]) -> bool {
         let pu = self.p(u);
-        self.around[v as usize].iter().filter(|f| !shared.contains(f)).all(|&f| {
+        self.around.of(v).iter().filter(|f| !shared.contains(f)).all(|&f| {
             let face = self.faces[f as usize];
             let [a, b, c] = face.map(|w| self.p(w));
             let before = (b - a).cross(c - a);
@@ -143,45 +158,120 @@ impl Mesh<'_> {
     }
 
     fn collapse(&mut self, v: u32, u: u32) {
-        let faces_v = std::mem::take(&mut self.around[v as usize]);
-        for f in faces_v {
+        let mut faces_v = std::mem::take(&mut self.taken);
+        faces_v.clear();
+        faces_v.extend_from_slice(self.around.of(v));
+        self.around.clear(v);
+        for &f in &faces_v {
             let face = &mut self.faces[f as usize];
             if face.contains(&u) {
                 self.alive[f as usize] = false;
                 for w in *face {
-                    if w != v {
-                        self.around[w as usize].retain(|&g| g != f);
-                    }
+                    self.around.remove(w, f);
                 }
             } else {
                 face.iter_mut().filter(|w| **w == v).for_each(|w| *w = u);
-                self.around[u as usize].push(f);
+                self.around.push(u, f);
             }
         }
+        self.taken = faces_v;
     }
 }
 
-/// Mean-value weights of `centre` over its cyclic `ring` (Floater 2003), from 3-D angles;
-/// positive whenever every angle between consecutive ring vertices is below π.
-fn mean_value_weights(points: &[[f64; 3]], centre: u32, ring: &[u32]) -> Vec<f64> {
+/// Per vertex, the faces around it, all in one buffer: a separately allocated list per
+/// vertex cost an allocation and a free each and scattered the lists over the heap.
+struct Fans {
+    /// Per vertex, where its list starts in `data`, its length and its room.
+    slot: Vec<(usize, u32, u32)>,
+    data: Vec<u32>,
+}
+
+impl Fans {
+    /// Lists with room for `degree[v]` faces each, laid out in vertex order.
+    fn new(degree: &[u32]) -> Fans {
+        let mut start = 0;
+        let slot = degree
+            .iter()
+            .map(|&d| {
+                start += d as usize;
+                (start - d as usize, 0, d)
+            })
+            .collect();
+        Fans { slot, data: vec![0; start] }
+    }
+
+    fn of(&self, v: u32) -> &[u32] {
+        let (start, len, _) = self.slot[v as usize];
+        &self.data[start..start + len as usize]
+    }
+
+    fn push(&mut self, v: u32, f: u32) {
+        let (mut start, len, mut room) = self.slot[v as usize];
+        if len == room {
+            // Move to the end with twice the room; the old space is not reused.
+            let moved = self.data.len();
+            room = (2 * room).max(4);
+            self.data.extend_from_within(start..start + len as usize);
+            self.data.resize(moved + room as usize, 0);
+            start = moved;
+        }
+        self.data[start + len as usize] = f;
+        self.slot[v as usize] = (start, len + 1, room);
+    }
+
+    /// Remove `f` from `v`'s list, keeping the order of the rest. A face is listed once.
+    fn remove(&mut self, v: u32, f: u32) {
+        let (start, len, room) = self.slot[v as usize];
+        let list = &mut self.data[start..start + len as usize];
+        if let Some(i) = list.iter().position(|&g| g == f) {
+            list.copy_within(i + 1.., i);
+            self.slot[v as usize] = (start, len - 1, room);
+        }
+    }
+
+    fn clear(&mut self, v: u32) {
+        self.slot[v as usize].1 = 0;
+    }
+}
+
+/// Append the mean-value weights of `centre` over its cyclic `cycle` (Floater 2003), from
+/// 3-D angles, to `ring`; positive whenever every angle between consecutive ring vertices
+/// is below π, and all 1 otherwise. `d` and `lengths` are scratch.
+fn push_mean_value_weights(
+    points: &[[f64; 3]],
+    centre: u32,
+    cycle: &[u32],
+    (d, lengths): (&mut Vec<DVec3>, &mut Vec<f64>),
+    ring: &mut Vec<(u32, f64)>,
+) {
     let c = DVec3::from_array(points[centre as usize]);
-    let d: Vec<DVec3> = ring.iter().map(|&w| DVec3::from_array(points[w as usize]) - c).collect();
+    d.clear();
+    d.extend(cycle.iter().map(|&w| DVec3::from_array(points[w as usize]) - c));
     let m = d.len();
-    let half_tan = |a: DVec3, b: DVec3| {
+    if m == 0 {
+        return;
+    }
+    // Consecutive entries share a half-angle and every angle uses two lengths, so each
+    // is computed once (the same operations on the same values, so the same floats).
+    lengths.clear();
+    lengths.extend(d.iter().map(|a| a.length()));
+    let half_tan = |i: usize, j: usize| {
         // tan(α/2) = |a×b| / (|a||b| + a·b)
-        let denominator = a.length() * b.length() + a.dot(b);
-        a.cross(b).length() / denominator.max(f64::MIN_POSITIVE)
+        let denominator = lengths[i] * lengths[j] + d[i].dot(d[j]);
+        d[i].cross(d[j]).length() / denominator.max(f64::MIN_POSITIVE)
     };
-    let weights: Vec<f64> = (0..m)
-        .map(|i| {
-            let (prev, next) = (d[(i + m - 1) % m], d[(i + 1) % m]);
-            (half_tan(prev, d[i]) + half_tan(d[i], next)) / d[i].length().max(f64::MIN_POSITIVE)
-        })
-        .collect();
-    if weights.iter().all(|w| w.is_finite() && *w > 0.0) {
-        weights
-    } else {
-        vec![1.0; m]
+    let from = ring.len();
+    let mut positive = true;
+    let mut before = half_tan(m - 1, 0);
+    for i in 0..m {
+        let after = half_tan(i, (i + 1) % m);
+        let weight = (before + after) / lengths[i].max(f64::MIN_POSITIVE);
+        before = after;
+        positive &= weight.is_finite() && weight > 0.0;
+        ring.push((cycle[i], weight));
+    }
+    if !positive {
+        ring[from..].iter_mut().for_each(|e| e.1 = 1.0);
     }
 }
 
@@ -189,11 +279,23 @@ fn mean_value_weights(points: &[[f64; 3]], centre: u32, ring: &[u32]) -> Vec<f64
 /// `target` vertices (fewer collapses if no more pass the checks), shortest edges first.
 pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize, levels: &[usize]) -> Hierarchy {
     let n = points.len();
-    let mut around = vec![Vec::new(); n];
+    let mut degree = vec![0u32; n];
+    faces.iter().flatten().for_each(|&v| degree[v as usize] += 1);
+    let mut around = Fans::new(&degree);
     for (f, face) in faces.iter().enumerate() {
-        face.iter().for_each(|&v| around[v as usize].push(f as u32));
+        face.iter().for_each(|&v| around.push(v, f as u32));
     }
-    let mut mesh = Mesh { points, faces: faces.to_vec(), alive: vec![true; faces.len()], around, mark: vec![0; n], stamp: 0 };
+    let mut mesh = Mesh {
+        points,
+        faces: faces.to_vec(),
+        alive: vec![true; faces.len()],
+        around,
+        mark: vec![0; n],
+        stamp: 0,
+        fan: Vec::new(),
+        cycle: Vec::new(),
+        taken: Vec::new(),
+    };
     let length = |a: u32, b: u32| (DVec3::from_array(points[a as usize]) - DVec3::from_array(points[b as usize])).length();
     let mut queue = EdgeQueue::default();
     for face in faces {
@@ -208,6 +310,7 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize, le
     let mut remaining = n;
     let (mut removed, mut start, mut ring) = (Vec::new(), vec![0usize], Vec::new());
     let mut snapshots = Vec::new();
+    let (mut offsets, mut lengths) = (Vec::new(), Vec::new());
     let mut last = None;
     let mut sizes = levels.iter().copied().filter(|&l| l > target && l < n).collect::<Vec<_>>();
     sizes.sort_unstable_by(|a, b| b.cmp(a));
@@ -227,21 +330,23 @@ pub(super) fn coarsen(points: &[[f64; 3]], faces: &[[u32; 3]], target: usize, le
             continue;
         }
         // Remove the endpoint with the smaller ring: its neighbours' new edges stay short.
-        let (v, u) = if mesh.around[a as usize].len() <= mesh.around[b as usize].len() { (a, b) } else { (b, a) };
-        let (v, u) = if mesh.can_collapse(v, u) {
+        let (v, u) = if mesh.around.of(a).len() <= mesh.around.of(b).len() { (a, b) } else { (b, a) };
+        let Some(shared) = mesh.topology_allows(v, u) else { continue };
+        let (v, u) = if mesh.geometry_allows(v, u, shared) {
             (v, u)
-        } else if mesh.can_collapse(u, v) {
+        } else if mesh.geometry_allows(u, v, shared) {
             (u, v)
         } else {
             continue;
         };
-        let Some(cycle) = mesh.ordered_ring(v) else { continue };
-        let weights = mean_value_weights(points, v, &cycle);
+        if !mesh.ordered_ring(v) {
+            continue;
+        }
+        push_mean_value_weights(points, v, &mesh.cycle, (&mut offsets, &mut lengths), &mut ring);
         mesh.collapse(v, u);
         vertex_alive[v as usize] = false;
         remaining -= 1;
         removed.push(v);
-        ring.extend(cycle.iter().copied().zip(weights));
         start.push(ring.len());
         mesh.for_each_neighbour(u, |w| queue.push(length(u, w), u.min(w), u.max(w)));
         if sizes.peek() == Some(&remaining) {

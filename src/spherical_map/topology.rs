@@ -57,7 +57,8 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     let half_edges = half_edge_counts(&out)?;
     // A boundary half-edge has no twin; its loop continues from its head.
     let mut next: HashMap<u32, u32> = HashMap::new();
-    for (a, b) in half_edges.unpaired() {
+    let boundary = if half_edges.is_closed() { None } else { Some(half_edges.unpaired()) };
+    for (a, b) in boundary.into_iter().flatten() {
         if next.insert(a, b).is_some() {
             return Err(ShrsError::NonManifoldMesh {
                 vertex_a: a as usize,
@@ -100,7 +101,8 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     let closed = Closed { faces: out, original_faces, holes };
     // Without fillers the half-edges are the ones just counted.
     let half_edges = if holes == 0 { half_edges } else { half_edge_counts(&closed.faces)? };
-    check_sphere(&closed, &half_edges, n_vertices)?;
+    // Without fillers the boundary was just found empty; with them it must be looked for again.
+    check_sphere(&closed, &half_edges, n_vertices, holes > 0)?;
     Ok(closed)
 }
 
@@ -125,13 +127,28 @@ impl HalfEdges {
         self.out_of(a).contains(&b)
     }
 
-    fn iter(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        (0..self.start.len().saturating_sub(1) as u32).flat_map(move |a| self.out_of(a).iter().map(move |&b| (a, b)))
-    }
-
     /// Directed edges with no twin: the boundary.
     fn unpaired(&self) -> impl Iterator<Item = (u32, u32)> + '_ {
-        self.iter().filter(|&(a, b)| !self.contains(b, a))
+        // One pass over `heads` with the tail tracked alongside: a flattened iterator of
+        // per-vertex slices cost over half of `close` on a closed mesh.
+        let mut tail = 0;
+        self.heads.iter().enumerate().filter_map(move |(i, &b)| {
+            while self.start[tail + 1] as usize <= i {
+                tail += 1;
+            }
+            let a = tail as u32;
+            (!self.contains(b, a)).then_some((a, b))
+        })
+    }
+
+    /// Whether every directed edge has its twin. Edges are unique, so it is enough that
+    /// every edge running up the vertex order has one: half the look-ups of the boundary.
+    fn is_closed(&self) -> bool {
+        let mut paired = 0;
+        for a in 0..self.start.len().saturating_sub(1) as u32 {
+            paired += self.out_of(a).iter().filter(|&&b| b > a && self.contains(b, a)).count();
+        }
+        2 * paired == self.len()
     }
 
     fn len(&self) -> usize {
@@ -161,9 +178,18 @@ fn half_edge_counts(faces: &[[u32; 3]]) -> Result<HalfEdges> {
     }
     let mut repeated = false;
     for v in 0..n {
+        // Insertion sort: buckets hold a handful of heads, where the library sort's set-up
+        // costs more than the sorting.
         let bucket = &mut heads[start[v] as usize..start[v + 1] as usize];
-        bucket.sort_unstable();
-        repeated |= bucket.windows(2).any(|w| w[0] == w[1]);
+        for i in 1..bucket.len() {
+            let (x, mut j) = (bucket[i], i);
+            while j > 0 && bucket[j - 1] > x {
+                bucket[j] = bucket[j - 1];
+                j -= 1;
+            }
+            bucket[j] = x;
+            repeated |= j > 0 && bucket[j - 1] == x;
+        }
     }
     if repeated {
         return Err(first_repeated_half_edge(faces));
@@ -190,8 +216,9 @@ fn first_repeated_half_edge(faces: &[[u32; 3]]) -> ShrsError {
     ShrsError::Internal("a repeated half-edge was found and then not found".into())
 }
 
-fn check_sphere(closed: &Closed, half_edges: &HalfEdges, n_vertices: usize) -> Result<()> {
-    if let Some((a, b)) = half_edges.unpaired().next() {
+fn check_sphere(closed: &Closed, half_edges: &HalfEdges, n_vertices: usize, may_be_open: bool) -> Result<()> {
+    let open = if may_be_open { half_edges.unpaired().next() } else { None };
+    if let Some((a, b)) = open {
         return Err(ShrsError::NonManifoldMesh {
             vertex_a: a as usize,
             vertex_b: b as usize,
@@ -199,26 +226,28 @@ fn check_sphere(closed: &Closed, half_edges: &HalfEdges, n_vertices: usize) -> R
             reason: "capping the holes left this edge open (a hole's fan overlaps the mesh)",
         });
     }
+    // Every half-edge has its twin here, so the out-edges are the whole vertex graph and a
+    // flood fill over them finds the components (union-find over the faces cost a quarter
+    // of `close`); a vertex is used if it has an out-edge.
     let mut used = vec![false; n_vertices];
-    let mut parent: Vec<u32> = (0..n_vertices as u32).collect();
-    fn root(parent: &mut [u32], mut v: u32) -> u32 {
-        while parent[v as usize] != v {
-            parent[v as usize] = parent[parent[v as usize] as usize];
-            v = parent[v as usize];
+    let (mut vertices, mut components, mut stack) = (0usize, 0usize, Vec::new());
+    for seed in 0..half_edges.start.len().saturating_sub(1) as u32 {
+        if used[seed as usize] || half_edges.out_of(seed).is_empty() {
+            continue;
         }
-        v
+        components += 1;
+        used[seed as usize] = true;
+        stack.push(seed);
+        while let Some(v) = stack.pop() {
+            vertices += 1;
+            for &w in half_edges.out_of(v) {
+                if !used[w as usize] {
+                    used[w as usize] = true;
+                    stack.push(w);
+                }
+            }
+        }
     }
-    for f in &closed.faces {
-        for &v in f {
-            used[v as usize] = true;
-        }
-        for k in 1..3 {
-            let (a, b) = (root(&mut parent, f[0]), root(&mut parent, f[k]));
-            parent[a as usize] = b;
-        }
-    }
-    let vertices = used.iter().filter(|&&u| u).count();
-    let components = (0..n_vertices as u32).filter(|&v| used[v as usize] && root(&mut parent, v) == v).count();
     let edges = half_edges.len() / 2;
     let euler = vertices as i64 - edges as i64 + closed.faces.len() as i64;
     if components != 1 || euler != 2 {
@@ -253,6 +282,7 @@ mod tests {
         // The four faces around vertex 4; their outer edges run 0 → 2 → 1 → 3 → 0.
         assert_eq!(boundary, vec![(0, 2), (1, 3), (2, 1), (3, 0)]);
         assert!(half_edges.contains(2, 4) && half_edges.contains(4, 2) && !half_edges.contains(2, 0));
+        assert!(!half_edges.is_closed() && half_edge_counts(&OCTAHEDRON).unwrap().is_closed());
     }
 
     #[test]
