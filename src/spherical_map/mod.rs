@@ -191,10 +191,15 @@ impl Compensated {
     }
 }
 
+/// Per-element passes over fewer items than this stay on one thread: in the coarse map's
+/// steps (2,000 faces) waking the other thread for each pass cost more than it saved.
+const SERIAL_BELOW: usize = 8192;
+
 /// Triangle areas.
 fn face_areas(points: &[[f64; 3]], faces: &[[u32; 3]]) -> Vec<f64> {
     faces
         .par_iter()
+        .with_min_len(SERIAL_BELOW)
         .map(|f| {
             let [a, b, c] = f.map(|i| DVec3::from_array(points[i as usize]));
             0.5 * (b - a).cross(c - a).length()
@@ -231,7 +236,11 @@ fn percentile(values: &mut [f64], q: f64) -> f64 {
 /// Per-face ratio of sphere-area share to mesh-area share, over the faces `keep` selects.
 fn area_ratios(sphere_areas: &[f64], mesh_areas: &[f64], keep: impl Fn(usize) -> bool + Sync) -> Vec<f64> {
     let (s, m) = (0..sphere_areas.len()).filter(|&f| keep(f)).fold((0.0, 0.0), |(s, m), f| (s + sphere_areas[f], m + mesh_areas[f]));
-    (0..sphere_areas.len()).into_par_iter().map(|f| if keep(f) { (sphere_areas[f] / s) / (mesh_areas[f] / m) } else { 1.0 }).collect()
+    (0..sphere_areas.len())
+        .into_par_iter()
+        .with_min_len(SERIAL_BELOW)
+        .map(|f| if keep(f) { (sphere_areas[f] / s) / (mesh_areas[f] / m) } else { 1.0 })
+        .collect()
 }
 
 fn mean_abs_log(ratios: &[f64]) -> f64 {
@@ -1022,7 +1031,7 @@ fn planar_pass(
         if let Some(v) = plane.iter().position(|q| !(q[0].is_finite() && q[1].is_finite())) {
             return Err(ShrsError::NonFiniteResult { what: "spherical map", index: v });
         }
-        let mut sphere: Vec<[f64; 3]> = plane.par_iter().map(|q| from_plane(q[0], q[1])).collect();
+        let mut sphere: Vec<[f64; 3]> = plane.par_iter().with_min_len(SERIAL_BELOW).map(|q| from_plane(q[0], q[1])).collect();
         let flips = untangle(&mut sphere, faces, cut, vertex_faces);
         let sphere_areas: Vec<f64> = face_areas(&sphere, faces).into_iter().map(|a| a.max(f64::MIN_POSITIVE)).collect();
         let ratios = area_ratios(&sphere_areas, mesh_areas, keep);
@@ -1072,7 +1081,7 @@ fn planar_pass(
         }
         // Weak springs where the sphere gives too little area; the clamp keeps one step
         // from overshooting, and the renormalisation keeps the weights near 1.
-        weights.par_chunks_mut(3).zip(last_ratios.par_iter()).for_each(|(w, r)| {
+        weights.par_chunks_mut(3).zip(last_ratios.par_iter()).with_min_len(SERIAL_BELOW).for_each(|(w, r)| {
             let factor = r.powf(exponent).clamp(0.1, 10.0);
             w.iter_mut().for_each(|x| *x *= factor);
         });
