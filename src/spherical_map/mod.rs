@@ -654,7 +654,9 @@ fn coarse_start(
     if map.flipped > 0 {
         return Ok(None);
     }
-    let relax = |sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32; 3]], sweeps: usize| match relaxations
+    // Every level with sweeps to run was prepared; the fallback is for the others, and
+    // returns at once.
+    let relax_level = |sphere: &mut [[f64; 3]], points: &[[f64; 3]], faces: &[[u32; 3]], sweeps: usize| match relaxations
         .iter()
         .find(|r| std::ptr::eq(r.faces, faces))
     {
@@ -662,11 +664,11 @@ fn coarse_start(
         None => relax::relax(sphere, points, faces, sweeps),
     };
     let mut coarse = map.welded_points;
-    relax(&mut coarse, &hierarchy.points, &hierarchy.faces, coarse_sweeps);
+    relax_level(&mut coarse, &hierarchy.points, &hierarchy.faces, coarse_sweeps);
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let mut sphere = hierarchy.prolong_on_sphere(&coarse, |fine, level_faces| relax(fine, welded, level_faces, level_sweeps));
+    let mut sphere = hierarchy.prolong_on_sphere(&coarse, |fine, level_faces| relax_level(fine, welded, level_faces, level_sweeps));
     if sphere.iter().any(|p| !(DVec3::from_array(*p).length_squared() > 0.5)) {
         return Ok(None);
     }
@@ -676,7 +678,7 @@ fn coarse_start(
     if flips > 0 {
         return Ok(None);
     }
-    relax(&mut sphere, welded, faces, fine_sweeps);
+    relax_level(&mut sphere, welded, faces, fine_sweeps);
     Ok(Some(CoarseStart {
         sphere,
         conformal_distortion: map.conformal_distortion,
