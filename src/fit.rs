@@ -475,9 +475,13 @@ pub struct IterativeInfo {
     /// Worst column's final preconditioned relative residual `‖r‖_M⁻¹ / ‖b‖_M⁻¹`,
     /// recomputed from scratch.
     pub relative_residual: f64,
-    /// Estimated condition number of the preconditioned system (Lanczos/Ritz values); its
-    /// product with `relative_residual` bounds the relative error.
+    /// Largest estimated condition number of the preconditioned system over the columns
+    /// (Lanczos/Ritz values).
     pub condition: f64,
+    /// The bound on the relative error that convergence certified: the worst column's
+    /// relative residual times its own condition estimate. At most
+    /// `relative_residual · condition`, and smaller when different columns hold the two.
+    pub error_bound: f64,
     /// The preconditioner's name.
     pub preconditioner: &'static str,
     /// Why the answer came from the dense solve instead, if it did.

@@ -78,7 +78,11 @@ def test_pcg_matches_numpy_normal_equations(n, nu, regulariser, weighted, ncomp)
     # dense low-degree block.
     assert info["fallback"] == "" and info["preconditioner"] == "low-degree-dense after jacobi"
     assert info["iterations"] >= 2
-    assert info["error_bound"] == pytest.approx(info["relative_residual"] * info["condition"])
+    # The certified bound is per component: the worst component's own residual × condition,
+    # at most the product of the worst residual and the worst condition.
+    assert info["error_bound"] <= info["relative_residual"] * info["condition"] * (1 + 1e-12)
+    if ncomp == 1:
+        assert info["error_bound"] == pytest.approx(info["relative_residual"] * info["condition"])
     assert info["error_bound"] <= 1e-10 and info["condition"] >= 1.0
     # The reported residual is real: the answer's own residual, checked here in numpy,
     # is of the size it reports (unpreconditioned, so within the preconditioner's scale).

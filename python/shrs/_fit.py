@@ -233,7 +233,8 @@ class SHFit:
     solver_info : dict
         For the ``"pcg"`` route: ``iterations``, ``relative_residual`` (preconditioned,
         recomputed at the end), ``condition`` (estimated condition number of the
-        preconditioned system), ``error_bound`` (their product, a bound on the relative
+        preconditioned system; both the worst over the components), ``error_bound`` (the
+        worst component's own product of the two, the certified bound on the relative
         error), ``preconditioner`` and ``fallback`` (why the dense solve was used instead,
         or ``""``). Empty for the direct routes.
     method : str

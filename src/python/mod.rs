@@ -216,7 +216,7 @@ pub(crate) fn fit_result<'py>(
         info.set_item("iterations", it.iterations)?;
         info.set_item("relative_residual", it.relative_residual)?;
         info.set_item("condition", it.condition)?;
-        info.set_item("error_bound", it.relative_residual * it.condition)?;
+        info.set_item("error_bound", it.error_bound)?;
         info.set_item("preconditioner", it.preconditioner)?;
         info.set_item("fallback", it.fallback.clone().unwrap_or_default())?;
     }

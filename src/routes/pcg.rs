@@ -681,6 +681,9 @@ struct Outcome {
     /// Worst column's recomputed preconditioned relative residual.
     relative_residual: f64,
     condition: f64,
+    /// The worst column's product of the two: what convergence certifies. The product of
+    /// the two maxima above can exceed it when different columns hold them.
+    error_bound: f64,
     /// `None` when certified; else why not.
     failure: Option<String>,
     /// The probe judged Jacobi too slow: `x` is where CG got to.
@@ -829,6 +832,7 @@ fn conjugate_gradients(
                     iterations,
                     relative_residual: relative.iter().cloned().fold(0.0, f64::max),
                     condition: condition.iter().cloned().fold(1.0, f64::max),
+                    error_bound: worst_bound(&relative, &condition),
                     failure: None,
                     handover: true,
                 });
@@ -891,9 +895,15 @@ fn conjugate_gradients(
         iterations,
         relative_residual: relative.iter().cloned().fold(0.0, f64::max),
         condition: condition.iter().cloned().fold(1.0, f64::max),
+        error_bound: worst_bound(&relative, &condition),
         failure,
         handover: false,
     })
+}
+
+/// The largest `relative · condition` over the columns.
+fn worst_bound(relative: &[f64], condition: &[f64]) -> f64 {
+    relative.iter().zip(condition).map(|(r, c)| r * c).fold(0.0, f64::max)
 }
 
 /// Solve by CG from the samples' moments (see the module docs).
@@ -955,6 +965,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
                 iterations: 0,
                 relative_residual: f64::NAN,
                 condition: f64::NAN,
+                error_bound: f64::NAN,
                 preconditioner: used,
                 fallback: Some("a preconditioner block was not positive definite".into()),
             };
@@ -966,6 +977,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         iterations: outcome.iterations,
         relative_residual: outcome.relative_residual,
         condition: outcome.condition,
+        error_bound: outcome.error_bound,
         preconditioner: used,
         fallback: None,
     };
@@ -1131,7 +1143,8 @@ mod tests {
                         assert!(diff < 1e-9, "{regulariser:?} weighted={weighted} ncomp={ncomp} {preconditioner:?}: {diff} ({info:?})");
                         // Below degree 24 the low-degree block is the whole matrix: one step.
                         let steps = if preconditioner == Preconditioner::LowDegreeDense { 1 } else { 2 };
-                        assert!(info.iterations >= steps && info.relative_residual * info.condition <= ERROR_TARGET, "{info:?}");
+                        assert!(info.iterations >= steps && info.error_bound <= ERROR_TARGET, "{info:?}");
+                        assert!(info.error_bound <= info.relative_residual * info.condition, "{info:?}");
                         assert!(info.fallback.is_none());
                     }
                 }
