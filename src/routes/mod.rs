@@ -136,9 +136,42 @@ mod cost {
     /// iterations in 0.38 s) on 2 threads, measured quiet. The earlier 1e-8, measured
     /// under load, sent the bunny at lmax 100 to the kernel form, which took 0.80 s.
     pub const CG_ITERATION: f64 = 5.0e-9;
-    /// Iterations the dispatcher assumes: 10–30 on jittered icospheres, 150–170 on the
-    /// mannequin and bunny meshes, measured (ν = 5e-5).
+    /// Iterations assumed where the measured model below does not apply (no penalty, or
+    /// Γ = I): 10–30 on jittered icospheres, 150–170 on the mannequin and bunny meshes
+    /// (Laplace–Beltrami, ν = 5e-5).
     pub const CG_ITERATIONS: f64 = 150.0;
+    /// With the Laplace–Beltrami penalty, iterations ≈ `CG_ITERATIONS_AT_1E3 · (1e-3/ν)^CG_ITERATIONS_EXPONENT`,
+    /// at least `CG_MIN_ITERATIONS`: the geometric mean of the counts measured on spot,
+    /// the bunny and the armadillo, radially and over their spherical maps, at lmax 40
+    /// and 60 (`docs/performance.md`, *Which route*): 29 at ν = 1e-2, 44 at 1e-3, 94 at
+    /// 1e-4 and 237 at 1e-5, each within about 3× on every mesh.
+    pub const CG_ITERATIONS_AT_1E3: f64 = 44.0;
+    pub const CG_ITERATIONS_EXPONENT: f64 = 0.37;
+    pub const CG_MIN_ITERATIONS: f64 = 25.0;
+    /// Each component after the first adds this share of an iteration's cost: the
+    /// operator's Legendre rings and point weights are shared, only the per-component
+    /// transforms repeat. Measured 1.5–2.3× for 3 components against 1.
+    pub const CG_EXTRA_COMPONENT: f64 = 0.5;
+    /// One-thread seconds of an iteration that do not grow with `(lmax + 1)³`: at lmax 40
+    /// an iteration measured 0.5 ms on 2 threads where the cubic term alone predicts 0.17
+    /// (not broken down further).
+    pub const CG_ITERATION_FLOOR: f64 = 0.7e-3;
+}
+
+/// The CG iterations the dispatcher expects for `options` and one iteration's one-thread
+/// seconds for `ncomp` components. The measured model (iterations falling with ν, an
+/// iteration's floor, shared work across components) holds for the Laplace–Beltrami
+/// penalty it was measured with; other problems keep the earlier, cubic-only model.
+fn cg_model(options: &FitOptions, ncomp: usize) -> (f64, f64) {
+    let cube = (options.lmax as f64 + 1.0).powi(3) * cost::CG_ITERATION;
+    if options.regulariser == Regulariser::LaplaceBeltrami && options.nu > 0.0 {
+        let iterations = (cost::CG_ITERATIONS_AT_1E3 * (1e-3 / options.nu).powf(cost::CG_ITERATIONS_EXPONENT))
+            .clamp(cost::CG_MIN_ITERATIONS, pcg::DEFAULT_MAX_ITERATIONS as f64);
+        let components = 1.0 + cost::CG_EXTRA_COMPONENT * (ncomp.max(1) - 1) as f64;
+        (iterations, components * (cost::CG_ITERATION_FLOOR + cube))
+    } else {
+        (cost::CG_ITERATIONS, ncomp as f64 * cube)
+    }
 }
 
 /// Estimated seconds of `route` for `n` weighted points, degree `lmax`, `ncomp`
@@ -165,7 +198,10 @@ pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: us
                 + 2.0 * l * k2 * cost::BASIS
                 + 2.0 * l.min(24.0).powi(5) * cost::SMALL_GEMM
                 + ((l.min(24.0) + 1.0).powi(6) / 3.0) * cost::CHOLESKY
-                + cost::CG_ITERATIONS * c * (l + 1.0).powi(3) * cost::CG_ITERATION)
+                + {
+                    let (iterations, per_iteration) = cg_model(options, ncomp);
+                    iterations * per_iteration
+                })
                 / t
         }
         Route::KernelForm => {
@@ -246,9 +282,10 @@ fn cg_budget(n: usize, options: &FitOptions, ncomp: usize) -> usize {
     let threads = parallel::num_threads();
     let direct = estimated_seconds(Route::GramFromMoments, n, options, ncomp, threads).unwrap_or(0.0);
     let cg = estimated_seconds(Route::ConjugateGradient, n, options, ncomp, threads).unwrap_or(0.0);
-    let per_iteration = ncomp as f64 * (options.lmax as f64 + 1.0).powi(3) * cost::CG_ITERATION / threads.max(1) as f64;
-    let fixed = cg - cost::CG_ITERATIONS * per_iteration;
-    ((direct - fixed) / per_iteration).max(2.0 * cost::CG_ITERATIONS).min(usize::MAX as f64) as usize
+    let (expected, per_iteration) = cg_model(options, ncomp);
+    let per_iteration = per_iteration / threads.max(1) as f64;
+    let fixed = cg - expected * per_iteration;
+    ((direct - fixed) / per_iteration).max(2.0 * expected).min(usize::MAX as f64) as usize
 }
 
 /// The coefficients by `route` (which must apply).
@@ -441,6 +478,22 @@ mod tests {
         // n ≈ k with a penalty at lmax 100: CG, not the n³ kernel form.
         let square = FitOptions { lmax: 100, ..options };
         assert_eq!(choose(10_242, &square, 1), Route::ConjugateGradient);
+    }
+
+    #[test]
+    fn the_dispatcher_follows_the_measured_penalty_and_component_costs() {
+        // Measured on this machine (docs/performance.md, "Which route"), 2 threads.
+        let lb = |lmax, nu| FitOptions { lmax, nu, regulariser: Regulariser::LaplaceBeltrami };
+        // The armadillo's Cartesian fit (43,243 points, 3 components) at lmax 40, ν = 1e-3:
+        // CG 41 iterations, 40.9 ms; the moment solve 61.3 ms.
+        assert_eq!(choose(43_243, &lb(40, 1e-3), 3), Route::ConjugateGradient);
+        // The bunny's (3,485 points) at ν = 1e-2: CG 13.0 ms against 56.4 ms.
+        assert_eq!(choose(3485, &lb(40, 1e-2), 3), Route::ConjugateGradient);
+        // Spot's radial fit (3,225 points) at ν = 1e-5: CG needs 375 iterations (191 ms),
+        // the moment solve takes 56.5 ms.
+        assert_eq!(choose(3225, &lb(40, 1e-5), 1), Route::GramFromMoments);
+        // At lmax 60 the moment assembly's lmax⁵ loses to CG at ν = 1e-3 (83 ms against 370 ms).
+        assert_eq!(choose(43_243, &lb(60, 1e-3), 3), Route::ConjugateGradient);
     }
 
     #[test]
