@@ -235,6 +235,39 @@ def test_holes_are_capped_filled_and_marked():
     assert np.median(distance[filled]) > 5 * np.median(distance[~filled])
 
 
+def _in_spherical_triangles(points, triangles, directions):
+    """Brute force: which directions lie in any of the spherical triangles (and how close
+    each is to a triangle's edge), as an independent reference for the Rust locator."""
+    a, b, c = (points[triangles[:, i]] for i in range(3))
+    sides = [directions @ np.cross(p, q).T for p, q in ((a, b), (b, c), (c, a))]
+    inside = (sides[0] >= 0) & (sides[1] >= 0) & (sides[2] >= 0) & (directions @ (a + b + c).T > 0)
+    margin = np.min([np.abs(side).min(axis=1) for side in sides], axis=0)
+    return inside.any(axis=1), margin
+
+
+@pytest.mark.parametrize("name,lmax,subdivisions", [("tutte__mannequin.obj", 20, 4), ("derived__bumpy-cube_hole.obj", 30, 5)])
+def test_every_remesh_vertex_over_a_hole_is_marked_filled(name, lmax, subdivisions):
+    # A hole's fan is capped from one of its own vertices, so its triangles are slivers
+    # that reach far across the hole on the sphere; directions deep inside them are far
+    # from all their corners. Those must be marked too (half of them were not, before the
+    # locator walked across edges).
+    mesh = load(name)
+    result = shrs.fit(mesh, lmax, 1e-4, method="spherical-map")
+    out = result.remesh(subdivisions=subdivisions)
+    filled = out.vertex_attributes["filled"].astype(bool)
+    vertices = shrs.icosphere(subdivisions)[0]
+    directions = vertices / np.linalg.norm(vertices, axis=1)[:, None]
+    fans = result.map_faces[int(result.map_original_faces):]
+    want, margin = _in_spherical_triangles(result.map_points, fans, directions)
+    decided = margin > 1e-12  # on a fan's edge either answer is right
+    assert filled.sum() > 100
+    np.testing.assert_array_equal(filled[decided], want[decided])
+    # So no unmarked vertex is fill: all of them lie on the open surface (up to the fit's
+    # error), where before the fix unmarked ones stood up to 17% of the diagonal off it.
+    _, distance, _ = trimesh.proximity.closest_point(mesh, out.vertices)
+    assert distance[~filled].max() < 0.015 * np.linalg.norm(mesh.extents)
+
+
 def test_inpaint_with_the_map_is_watertight():
     out = shrs.inpaint(load("tutte__mannequin.obj"), 16, 1e-4, method="spherical-map", subdivisions=3)
     assert out.is_watertight and out.euler_number == 2
