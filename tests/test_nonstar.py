@@ -186,6 +186,26 @@ def test_auto_picks_radial_for_a_star_shaped_mesh_and_the_map_otherwise():
         shrs.fit(load("igltut__bumpy.off"), 4, 1e-4, method="cartesian")
 
 
+def test_inconsistent_winding_is_not_mistaken_for_folds():
+    # A sphere with ten faces wound the wrong way: "faces away from the centre" reads the
+    # winding, so those faces looked like folds; the rays say the sphere is star-shaped.
+    sphere = trimesh.creation.icosphere(3, radius=2.0)
+    sphere.faces[:10] = sphere.faces[:10, ::-1]
+    with warnings.catch_warnings(record=True) as caught:
+        warnings.simplefilter("always")
+        result = shrs.fit(sphere, 8, 1e-4)
+    assert not [w for w in caught if issubclass(w.category, shrs.StarShapeWarning)]
+    assert any("winding is inconsistent" in str(w.message) for w in caught if issubclass(w.category, shrs.MeshQualityWarning))
+    assert result.msd < 1e-12 * 2.0  # the radius 2 is one constant term: fitted exactly
+    auto = shrs.fit(sphere, 8, 1e-4, method="auto")
+    assert auto.method == "radial" and "winding is inconsistent" in auto.method_reason
+    # A mesh that really folds still warns, and says the winding inflates its first figure.
+    spot = load("common3d__spot.obj")
+    spot.faces[:20] = spot.faces[:20, ::-1]
+    with pytest.warns(shrs.StarShapeWarning, match="winding is also inconsistent"):
+        shrs.fit(spot, 4, 1e-4, method="radial")
+
+
 def test_save_and_load_round_trip_a_cartesian_fit(tmp_path):
     result = shrs.fit(load("common3d__spot.obj"), 10, 1e-4, method="spherical-map")
     path = result.save(tmp_path / "spot")

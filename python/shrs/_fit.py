@@ -17,6 +17,7 @@ from ._io import PathLike, atomic_path, load
 from ._defects import warn_defect_counts, warn_mesh_defects
 from .errors import (
     MeshError,
+    MeshQualityWarning,
     NotStarShapedError,
     ParameterError,
     SolveError,
@@ -701,12 +702,16 @@ def fit(
     if method != "radial":
         from ._spherical_map import choose_method
 
-        fold_area = float("nan")
+        fold_area, crossing = float("nan"), None
         if faces is not None and method == "auto":
             centre_point = _centre(centre, vertices, faces)
             auto_folds = _core.radial_folds(vertices, faces, centre_point)
             fold_area = auto_folds[1]
-        method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE)
+            if fold_area > STAR_TOLERANCE and winding_conflicts(faces):
+                from ._quality import _star_arrays
+
+                crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
+        method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, crossing)
         if method == "spherical-map":
             return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
                                       regulariser, centre, point_weights, weights_kind, reason, solver)
@@ -724,11 +729,13 @@ def fit(
         else:
             *counts, fold_fraction, fold_area = _core.mesh_survey(vertices, faces, centre_point)
             warn_defect_counts(tuple(counts), weights_kind, stacklevel=3)
+        conflicts = 0
         if star_check != "ignore":
             from ._quality import _star_arrays
 
             multi_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
-        _check_star(fold_fraction, fold_area, star_check, multi_crossing)
+            conflicts = winding_conflicts(faces) if fold_area > STAR_TOLERANCE else 0
+        _check_star(fold_fraction, fold_area, star_check, multi_crossing, conflicts)
     if nu_rule is None:
         result = _core.fit_directions(
             theta, phi, radii.reshape(-1, 1), lmax, nu, regulariser, point_weights, solver
@@ -831,16 +838,41 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
     )
 
 
+def winding_conflicts(faces: np.ndarray) -> int:
+    """Directed edges that more than one face uses in the same direction.
+
+    Zero for a consistently oriented mesh; each face wound against its neighbours adds
+    up to three. The star-shape check reads "faces away from the centre" off the winding,
+    so where this is not zero only its ray test means anything.
+    """
+    edges = np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
+    keys = edges[:, 0] * (int(edges.max(initial=0)) + 1) + edges[:, 1]
+    return int(len(keys) - len(np.unique(keys)))
+
+
 def _check_star(fold_fraction: float, fold_area: float, star_check: str,
-                multi_crossing: float = float("nan")) -> None:
+                multi_crossing: float = float("nan"), winding_conflicts: int = 0) -> None:
     crossing_bad = bool(multi_crossing > STAR_TOLERANCE)
     if star_check == "ignore" or (fold_area <= STAR_TOLERANCE and not crossing_bad):
         return
+    if winding_conflicts and not np.isnan(multi_crossing) and not crossing_bad:
+        warnings.warn(
+            f"mesh quality: the faces' winding is inconsistent ({winding_conflicts} directed edge(s) are used twice "
+            f"in the same direction), so {100 * fold_area:.2f}% of the area facing away from the centre says "
+            f"nothing; by the ray test ({100 * multi_crossing:.2f}% of 2000 rays from the centre cross the surface "
+            "more than once) the mesh is star-shaped and the radial fit is fine. Reorient the faces "
+            "(trimesh.repair.fix_winding) for normals, remeshes and the spherical map",
+            MeshQualityWarning,
+            stacklevel=3,
+        )
+        return
     rays = "" if np.isnan(multi_crossing) else (
         f"; {100 * multi_crossing:.2f}% of 2000 rays from the centre cross the surface more than once")
+    winding = (f" (the faces' winding is also inconsistent at {winding_conflicts} edge(s), which inflates the "
+               "first figure)") if winding_conflicts else ""
     message = (
         f"the mesh is not star-shaped about its centre: {100 * fold_fraction:.2f}% of its faces "
-        f"({100 * fold_area:.2f}% of its area) face away from the centre{rays}, so the radial "
+        f"({100 * fold_area:.2f}% of its area) face away from the centre{rays}{winding}, so the radial "
         "function is multivalued there and the radial fit folds"
     )
     if star_check == "error":

@@ -182,8 +182,14 @@ def directions_to_angles(directions: np.ndarray):
     return np.ascontiguousarray(theta), np.ascontiguousarray(phi)
 
 
-def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, tolerance: float):
-    """(method, reason) for ``fit(method=...)``; ``fold_area`` is the radial fold area share."""
+def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, tolerance: float,
+                  crossing: Optional[float] = None):
+    """(method, reason) for ``fit(method=...)``.
+
+    ``fold_area`` is the share of the area facing away from the centre. ``crossing``, given
+    when the faces' winding is inconsistent (so that share means nothing), is the share of
+    rays from the centre that cross the surface more than once, and decides instead.
+    """
     if method not in METHODS:
         from .errors import ParameterError
 
@@ -192,6 +198,12 @@ def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, to
         return method, "requested"
     if faces is None:
         return "radial", "auto: a point set has no faces to map onto the sphere, so the radial fit is the only choice"
+    if crossing is not None:
+        share = (f"the faces' winding is inconsistent, so by rays: {100 * crossing:.2f}% of 2000 rays from the centre "
+                 f"cross the surface more than once (tolerance {100 * tolerance:g}%)")
+        if crossing <= tolerance:
+            return "radial", f"auto: star-shaped about its centre: {share}"
+        return "spherical-map", f"auto: not star-shaped about its centre: {share}"
     share = f"{100 * fold_area:.2f}% of the surface area faces away from the centre (tolerance {100 * tolerance:g}%)"
     if fold_area <= tolerance:
         return "radial", f"auto: star-shaped about its centre: {share}"
