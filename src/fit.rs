@@ -157,6 +157,17 @@ impl FitOptions {
     fn is_regularised(&self) -> bool {
         self.nu > 0.0 && self.regulariser != Regulariser::None
     }
+
+    /// Refuse an unregularised fit that `effective_points` points (with positive weight)
+    /// cannot determine: fewer points than coefficients.
+    pub fn check_determined(&self, effective_points: usize) -> Result<()> {
+        let k = sh::num_coefficients(self.lmax);
+        if !self.is_regularised() && effective_points < k {
+            let max_lmax = ((effective_points as f64).sqrt().floor() as usize).saturating_sub(1);
+            return Err(ShrsError::Underdetermined { n: effective_points, k, lmax: self.lmax, max_lmax });
+        }
+        Ok(())
+    }
 }
 
 /// The highest degree shrs accepts anywhere (the basis is tested to 2000; beyond about
@@ -351,10 +362,7 @@ impl NormalEquations {
             return Err(ShrsError::param("lmax", format!("{lmax} exceeds the assembled degree {}", self.lmax)));
         }
         let k = sh::num_coefficients(lmax);
-        if !options.is_regularised() && self.effective_points < k {
-            let max_lmax = ((self.effective_points as f64).sqrt().floor() as usize).saturating_sub(1);
-            return Err(ShrsError::Underdetermined { n: self.effective_points, k, lmax, max_lmax });
-        }
+        options.check_determined(self.effective_points)?;
         let mut system = self.gram.as_ref().submatrix(0, 0, k, k).to_owned();
         if options.is_regularised() {
             for j in 0..k {

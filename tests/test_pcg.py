@@ -140,6 +140,18 @@ def test_an_unpenalised_fit_with_too_few_points_is_refused_by_pcg():
         _core.fit_directions(theta, phi, values_at(theta, phi, 1), 20, 0.0, "none", None, "pcg")
 
 
+def test_an_unsolvable_fit_is_refused_as_such_before_its_memory_is_weighed(monkeypatch):
+    # The bunny's 3,485 points at lmax 200 (40,401 coefficients) without a penalty: the
+    # memory check used to speak first, suggesting a larger SHRS_MAX_MEMORY for a fit that
+    # cannot succeed at any size.
+    monkeypatch.setenv("SHRS_MAX_MEMORY", "64M")
+    points = np.random.default_rng(3).normal(size=(3485, 3))
+    with pytest.raises(shrs.SolveError, match=r"3485 points cannot determine 40401 coefficients \(lmax 200\).*at most 58"):
+        shrs.fit(points, 200, 0.0)
+    with pytest.raises(shrs.MemoryLimitError):  # with a penalty it is a memory question
+        shrs.fit(points, 200, 1e-4)
+
+
 def test_shfit_records_and_saves_solver_info(tmp_path):
     theta, phi = clustered_directions(2500, seed=5)
     r = values_at(theta, phi, 1)[:, 0]

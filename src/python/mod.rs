@@ -381,6 +381,9 @@ fn memory_budget() -> (u64, &'static str) {
 fn fit_bytes(n: usize, lmax: usize, ncomp: usize, nu: f64, regulariser: &str, solver: &str) -> PyResult<u64> {
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let options = FitOptions { lmax, nu, regulariser };
+    // An unsolvable fit is refused as such before its memory is weighed: its memory
+    // error would suggest raising the limit for a fit that cannot succeed.
+    options.check_determined(n).map_err(to_pyerr)?;
     let route = match crate::routes::Route::from_name(solver).map_err(to_pyerr)? {
         Some(route) => route,
         None => crate::routes::choose(n, &options, ncomp),

@@ -917,12 +917,8 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
             format!("{lmax} is above {}, the highest degree of the \"pcg\" solver; use \"normal-equations\"", super::moments::MAX_LMAX),
         ));
     }
-    let k = sh::num_coefficients(lmax);
     let regularised = options.nu > 0.0 && options.regulariser != crate::fit::Regulariser::None;
-    if !regularised && effective < k {
-        let max_lmax = ((effective as f64).sqrt().floor() as usize).saturating_sub(1);
-        return Err(ShrsError::Underdetermined { n: effective, k, lmax, max_lmax });
-    }
+    options.check_determined(effective)?;
     let ncomp = samples.ncomp;
     memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
     let (moments, rhs) = super::moments_and_rhs(samples, lmax, interrupt)?;
