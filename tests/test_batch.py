@@ -265,6 +265,16 @@ def test_dask_local_cluster_gives_the_local_results(inputs, tmp_path):
                                  table="csv")
         via_executor = list(shrs.fit_many([folder / n for n in SMALL], LMAX, NU, executor=client.get_executor(),
                                           progress=False))
+        # The fit options travel to the workers too: method="auto" and a nu rule.
+        options = dict(method="auto", progress=False, table="csv")
+        mapped = batch.run_batch([folder / n for n in SMALL], tmp_path / "dask-auto", LMAX, "loo", executor=client,
+                                 **options)
+    assert mapped.fitted == len(SMALL)
+    batch.run_batch([folder / n for n in SMALL], tmp_path / "local-auto", LMAX, "loo", **options)
+    auto_remote, auto_local = (batch.read_table(tmp_path / d / "results.csv") for d in ("dask-auto", "local-auto"))
+    assert list(auto_remote["method"]) == list(auto_local["method"]) and "spherical-map" in auto_local["method"]
+    assert list(auto_remote["method_reason"]) == list(auto_local["method_reason"])
+    np.testing.assert_allclose(auto_remote["nu"], auto_local["nu"], rtol=1e-10)
     assert (remote.fitted, remote.failed) == (local.fitted, local.failed)
     a, b = _tables(tmp_path / "local", "csv"), _tables(tmp_path / "dask", "csv")
     for left, right in zip(a, b):
@@ -311,3 +321,192 @@ def test_cli_batch_on_a_dask_scheduler_address(inputs, tmp_path, capsys):
     results = batch.read_table(tmp_path / "out" / "results.csv")
     for path, msd in zip(results["path"], results["msd"]):
         assert msd == pytest.approx(shrs.fit(path, 4, 0.0).msd, rel=1e-11)
+
+
+# ---------------------------------------------------------------------------------------
+# fit options in batches: method, nu rules, star_check, solver
+
+
+SPOT = "common3d__spot.obj"  # not star-shaped: 10.7% of its area faces away from the centroid
+
+
+def _star_shaped(tmp_path: Path) -> Path:
+    """A star-shaped mesh written to a file (a path compares exactly with shrs.fit on the same file)."""
+    mesh = trimesh.creation.icosphere(subdivisions=3)
+    mesh.vertices = mesh.vertices * [1.2, 1.0, 0.8]
+    path = tmp_path / "ellipsoid.ply"
+    mesh.export(path)
+    return path
+
+
+@pytest.mark.parametrize("nu", [1e-4, "loo"])
+def test_fit_many_method_auto_and_nu_rule_match_single_fits(tmp_path, nu):
+    paths = [_star_shaped(tmp_path), shared_mesh(SPOT)]
+    results = list(shrs.fit_many(paths, LMAX, nu, method="auto", progress=False))
+    assert all(r.ok for r in results), [r.error for r in results]
+    assert [r.fit.method for r in results] == ["radial", "spherical-map"]
+    assert results[0].fit.method_reason.startswith("auto: star-shaped")
+    assert results[1].fit.method_reason.startswith("auto: not star-shaped")
+    assert results[1].fit.coefficients.shape == ((LMAX + 1) ** 2, 3)
+    for path, result in zip(paths, results):
+        alone = shrs.fit(path, LMAX, nu, method="auto", star_check="ignore")
+        assert (result.fit.method, result.fit.method_reason) == (alone.method, alone.method_reason)
+        assert result.fit.nu_rule == alone.nu_rule == ("fixed" if nu == 1e-4 else "loo")
+        assert result.fit.nu == pytest.approx(alone.nu, rel=1e-10)
+        np.testing.assert_allclose(result.fit.coefficients, alone.coefficients, rtol=1e-10, atol=1e-10)
+
+
+def test_fit_many_process_pool_carries_method_and_nu_rule(tmp_path):
+    # "loo", not "gcv": GCV's minimum on spot is flat enough that the worker's single Rust
+    # thread moves the chosen nu by ~1e-6 relative; leave-one-out agrees to rounding.
+    paths = [_star_shaped(tmp_path), shared_mesh(SPOT)]
+    pooled = list(shrs.fit_many(paths, LMAX, "loo", method="auto", workers=2, progress=False))
+    for path, result in zip(paths, pooled):
+        alone = shrs.fit(path, LMAX, "loo", method="auto", star_check="ignore")
+        assert result.ok and (result.fit.method, result.fit.nu_rule) == (alone.method, "loo")
+        assert result.fit.nu == pytest.approx(alone.nu, rel=1e-10)
+        np.testing.assert_allclose(result.fit.coefficients, alone.coefficients, rtol=1e-10, atol=1e-10)
+
+
+def test_batch_fit_options_are_checked_once_with_a_reason():
+    mesh = [_ellipsoid(1, 1, 1, 1)]
+    for call in (shrs.fit_many, lambda *a, **k: batch.run_batch(a[0], "never-written", *a[1:], **k)):
+        with pytest.raises(shrs.ParameterError, match="unknown method 'foo'"):
+            call(mesh, 4, method="foo")
+        with pytest.raises(shrs.ParameterError, match="loo"):
+            call(mesh, 4, "bar")
+        with pytest.raises(shrs.ParameterError, match="needs a penalty"):
+            call(mesh, 4, "loo", regulariser="none")
+        with pytest.raises(shrs.ParameterError, match="solver"):
+            call(mesh, 4, solver="fastest")
+        with pytest.raises(shrs.ParameterError, match="per-vertex weight arrays cannot be shared"):
+            call(mesh, 4, weights=np.ones(42))
+    assert not Path("never-written").exists()
+    # star_check and solver pass through: "error" fails the non-star-shaped radial fit only.
+    results = list(shrs.fit_many([_ellipsoid(1.0, 1.1, 0.9), shared_mesh(SPOT)], 4, 1e-4, star_check="error",
+                                 solver="normal-equations", progress=False))
+    assert results[0].ok and results[0].fit.solver == "normal-equations"
+    assert (results[1].status, results[1].error_type) == ("failed", "NotStarShapedError")
+
+
+def test_run_batch_records_method_reason_and_chosen_nu(tmp_path):
+    star = _star_shaped(tmp_path)
+    spot = shared_mesh(SPOT)
+    out = tmp_path / "out"
+    summary = batch.run_batch([star, spot], out, LMAX, "loo", method="auto", progress=False, table="csv")
+    assert (summary.fitted, summary.failed) == (2, 0)
+    results, coefficients = _tables(out, "csv")
+    assert list(results["method"]) == ["radial", "spherical-map"]
+    assert results["method_reason"][0].startswith("auto: star-shaped")
+    assert results["method_reason"][1].startswith("auto: not star-shaped")
+    assert list(results["nu_rule"]) == ["loo", "loo"]
+    names = batch.aics_columns(LMAX)
+    assert list(coefficients) == batch.coefficient_columns(LMAX, "auto")
+    assert list(coefficients["method"]) == ["radial", "spherical-map"]
+    for row, path in enumerate([star, spot]):
+        alone = shrs.fit(path, LMAX, "loo", method="auto", star_check="ignore")
+        assert results["nu"][row] == pytest.approx(alone.nu, rel=1e-10)
+        saved = shrs.SHFit.load(out / results["fit_file"][row])
+        assert (saved.method, saved.nu_rule) == (alone.method, "loo")
+        np.testing.assert_allclose(saved.coefficients, alone.coefficients, rtol=1e-10, atol=1e-10)
+        radial = np.array([coefficients[c][row] for c in names], dtype=float)
+        xyz = [np.array([coefficients[f"{axis}_{c}"][row] for c in names], dtype=float) for axis in "xyz"]
+        if alone.method == "radial":
+            np.testing.assert_allclose(batch.from_aics_row(radial, LMAX), alone.coefficients, rtol=1e-10, atol=1e-10)
+            assert all(np.isnan(v).all() for v in xyz)
+        else:
+            assert np.isnan(radial).all()  # a radius column would be wrong data for x, y, z series
+            recovered = np.column_stack([batch.from_aics_row(v, LMAX) for v in xyz])
+            np.testing.assert_allclose(recovered, alone.coefficients, rtol=1e-10, atol=1e-10)
+    # Resuming reuses both kinds, table rows unchanged.
+    again = batch.run_batch([star, spot], out, LMAX, "loo", method="auto", progress=False, table="csv")
+    assert (again.fitted, again.resumed) == (0, 2)
+    resumed, recoefficients = _tables(out, "csv")
+    assert list(resumed["method_reason"]) == list(results["method_reason"])
+    np.testing.assert_array_equal(resumed["nu"], results["nu"])
+    for column in coefficients:
+        if column not in ("path", "method"):
+            np.testing.assert_array_equal(recoefficients[column], coefficients[column])
+    # Another method is another parameter set: everything is redone.
+    third = batch.run_batch([star, spot], out, LMAX, "loo", method="spherical-map", progress=False, table="csv")
+    assert (third.fitted, third.resumed) == (2, 0)
+    results, coefficients = _tables(out, "csv")
+    assert list(results["method_reason"]) == ["requested", "requested"]
+    assert list(coefficients) == batch.coefficient_columns(LMAX, "spherical-map")
+
+
+def test_run_batch_tables_layout_per_method(tmp_path):
+    pytest.importorskip("pyarrow")
+    import pyarrow.parquet as pq
+
+    spot = shared_mesh(SPOT)
+    radial = batch.run_batch([spot], tmp_path / "r", 4, 1e-4, progress=False, table="parquet")
+    columns = pq.read_table(radial.coefficients_table).column_names
+    assert columns == ["path"] + batch.aics_columns(4)  # aicsshparam's layout, unchanged for radial batches
+    results = pq.read_table(radial.results_table)
+    assert results.column("method").to_pylist() == ["radial"]
+    assert results.column("method_reason").to_pylist() == ["requested"]
+    assert results.column("nu_rule").to_pylist() == ["fixed"] and results.column("nu").to_pylist() == [1e-4]
+    mapped = batch.run_batch([spot, tmp_path / "missing.obj"], tmp_path / "m", 4, "gcv", method="auto",
+                             progress=False, table="parquet")
+    assert (mapped.fitted, mapped.failed) == (1, 1)
+    results = pq.read_table(mapped.results_table).to_pydict()
+    assert results["method"] == ["spherical-map", ""] and results["nu_rule"] == ["gcv", "gcv"]
+    assert math.isnan(results["nu"][1])  # failed before a rule could choose
+    table = pq.read_table(mapped.coefficients_table)
+    assert table.column_names == batch.coefficient_columns(4, "auto") and table.num_rows == 1
+
+
+def test_cli_batch_method_auto_nu_loo_end_to_end(tmp_path):
+    import subprocess
+    import sys
+
+    star, spot = _star_shaped(tmp_path), shared_mesh(SPOT)
+    out = tmp_path / "out"
+    done = subprocess.run([sys.executable, "-m", "shrs", "batch", str(star), str(spot), "--out", str(out),
+                           "--lmax", str(LMAX), "--method", "auto", "--nu", "loo", "--table", "csv"],
+                          capture_output=True, text=True, timeout=600)
+    assert done.returncode == 0, done.stderr
+    assert "Traceback" not in done.stdout + done.stderr
+    lines = done.stdout.splitlines()
+    assert " by loo method radial" in lines[0] and " by loo method spherical-map" in lines[1]
+    assert "2 fitted, 0 up to date, 0 failed" in lines[-1]
+    results = batch.read_table(out / "results.csv")
+    assert list(results["method"]) == ["radial", "spherical-map"]
+    for row, path in enumerate([star, spot]):
+        alone = shrs.fit(path, LMAX, "loo", method="auto", star_check="ignore")
+        assert results["method_reason"][row] == alone.method_reason
+        assert results["nu"][row] == pytest.approx(alone.nu, rel=1e-10)
+        saved = shrs.SHFit.load(out / results["fit_file"][row])
+        np.testing.assert_allclose(saved.coefficients, alone.coefficients, rtol=1e-10, atol=1e-10)
+
+
+@pytest.mark.parametrize("flags, message", [
+    (["--method", "foo"], "argument --method: invalid choice: 'foo'"),
+    (["--nu", "bar"], "argument --nu: 'bar': use a number >= 0, loo, gcv or lcurve"),
+    (["--star-check", "maybe"], "argument --star-check: invalid choice: 'maybe'"),
+])
+def test_cli_batch_bad_method_or_nu_is_a_usage_error(tmp_path, capsys, flags, message):
+    with pytest.raises(SystemExit) as exit_:
+        main(["batch", str(tmp_path / "x.obj"), "--out", str(tmp_path / "out"), "--lmax", "4", *flags])
+    assert exit_.value.code == 2
+    err = capsys.readouterr().err
+    assert err.startswith("shrs: error: ") and message in err and "Traceback" not in err
+    assert len(err.strip().splitlines()) == 1 and not (tmp_path / "out").exists()
+
+
+def test_cli_batch_fit_flags_are_shrs_fits_flags(tmp_path, capsys):
+    from shrs.cli import _nu, _parser
+
+    commands = next(a for a in _parser()._actions if a.dest == "command").choices
+    fit, run = ({a.dest: a for a in commands[name]._actions} for name in ("fit", "batch"))
+    for dest in ("lmax", "nu", "regulariser", "centre", "weights", "star_check", "method", "solver"):
+        assert fit[dest].option_strings == run[dest].option_strings, dest
+        assert fit[dest].choices == run[dest].choices and fit[dest].type is run[dest].type, dest
+    assert run["nu"].type is _nu and run["method"].default == fit["method"].default == "radial"
+    assert run["star_check"].default == "ignore"  # as run_batch: the table records every mesh's figure
+    # A parameter error past argparse is one typed line, exit code 4.
+    spot = str(shared_mesh(SPOT))
+    assert main(["batch", spot, "--out", str(tmp_path / "o"), "--lmax", "4", "--nu", "loo",
+                 "--regulariser", "none"]) == 4
+    assert "needs a penalty" in capsys.readouterr().err

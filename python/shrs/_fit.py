@@ -83,6 +83,17 @@ def check_regulariser(regulariser: Any) -> str:
     return regulariser
 
 
+def check_solver(solver: Any) -> str:
+    """Return the solver's name, or raise :class:`ParameterError`.
+
+    The names are the core's own (``"auto"`` or a route, see :func:`fit`): it parses them.
+    """
+    if not isinstance(solver, str):
+        raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
+    _core.fit_bytes(1, 0, 1, 1.0, "laplace-beltrami", solver)  # raises ParameterError for an unknown route
+    return solver
+
+
 def check_subdivisions(subdivisions: Any) -> int:
     """Return an icosphere level as an int, or raise :class:`ParameterError`."""
     return check_int(subdivisions, "subdivisions", 0, _core.MAX_ICOSPHERE_SUBDIVISIONS)

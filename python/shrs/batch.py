@@ -34,20 +34,25 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequ
 
 import numpy as np
 
-from ._fit import (STAR_CHECKS, SHFit, auto_subdivisions, check_lmax, check_nu, check_regulariser,
-                   check_subdivisions, fit)
+from ._fit import (STAR_CHECKS, SHFit, auto_subdivisions, check_lmax, check_nu_or_rule, check_regulariser,
+                   check_solver, check_subdivisions, fit)
 from ._io import MESH_SUFFIXES, PathLike, atomic_path, load, save_mesh
+from ._spherical_map import METHODS
 from .errors import BatchError, ParameterError, ShrsError
 
 __all__ = ["BatchResult", "BatchSummary", "fit_many", "run_batch", "expand_inputs", "aics_columns",
-           "to_aics_row", "from_aics_row"]
+           "coefficient_columns", "to_aics_row", "from_aics_row"]
 
 #: Bump when the outputs of a batch change meaning, so older sidecars stop counting as done.
-_BATCH_FORMAT = 1
+#: 2: rows gained nu_rule, method and method_reason; nu may be a rule; spherical-map coefficients.
+_BATCH_FORMAT = 2
 _SIDECAR_DIR = ".shrs-batch"
-#: The options of :func:`shrs.fit` a batch accepts, with its defaults (star_check differs:
-#: a batch records the star-shapedness figure instead of warning about every mesh).
-_FIT_DEFAULTS = {"regulariser": "laplace-beltrami", "centre": "centroid", "weights": None, "star_check": "ignore"}
+#: The options of :func:`shrs.fit` a batch accepts, with its defaults: every option of
+#: :func:`shrs.fit` but ``nu`` (an argument of its own). star_check differs: a batch records
+#: the star-shapedness figure instead of warning about every mesh. ``weights`` takes None or
+#: "area" only: a per-vertex array fits one mesh, not a batch.
+_FIT_DEFAULTS = {"regulariser": "laplace-beltrami", "centre": "centroid", "weights": None, "star_check": "ignore",
+                 "method": "radial", "solver": "auto"}
 
 
 # ---------------------------------------------------------------------------------------
@@ -120,6 +125,12 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
     check_regulariser(fit_options["regulariser"])
     if fit_options["star_check"] not in STAR_CHECKS:
         raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {fit_options['star_check']!r}")
+    if not isinstance(fit_options["method"], str) or fit_options["method"] not in METHODS:
+        raise ParameterError(f"unknown method {fit_options['method']!r}; use one of {', '.join(METHODS)}")
+    check_solver(fit_options["solver"])
+    nu_value, nu_rule = check_nu_or_rule(nu)
+    if nu_rule is not None and fit_options["regulariser"] == "none":
+        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
     if isinstance(fit_options["centre"], str):
         if fit_options["centre"] not in ("centroid", "area"):
             raise ParameterError(f'unknown centre {fit_options["centre"]!r}; use "centroid", "area" or a (3,) point')
@@ -127,7 +138,7 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
         fit_options["centre"] = [float(c) for c in np.asarray(fit_options["centre"], dtype=np.float64).ravel()]
     return {
         "lmax": check_lmax(lmax),
-        "nu": check_nu(nu),
+        "nu": nu_value if nu_rule is None else nu_rule,
         "remesh": _remesh_spec(remesh),
         "inpaint": bool(inpaint),
         "fit_options": fit_options,
@@ -348,8 +359,9 @@ def _length(items: Any) -> Optional[int]:
 def fit_many(
     meshes: Iterable[Any],
     lmax: int,
-    nu: float = 0.0,
+    nu: Union[float, str] = 0.0,
     *,
+    method: str = "radial",
     remesh: Any = None,
     inpaint: bool = False,
     executor: Any = None,
@@ -371,8 +383,15 @@ def fit_many(
         process pool or a cluster only the path travels.
     lmax : int
         Highest degree.
-    nu : float, default 0.0
-        Regularisation weight.
+    nu : float or {"loo", "gcv", "lcurve"}, default 0.0
+        Regularisation weight ``ν >= 0``, or a rule that chooses ν for each mesh (as in
+        :func:`shrs.fit`; ``"loo"`` is the recommended one). The ν used is
+        ``result.fit.nu`` and the rule ``result.fit.nu_rule``.
+    method : {"radial", "spherical-map", "auto"}, default "radial"
+        As in :func:`shrs.fit`: the radial fit, x, y and z over a spherical map (meshes that
+        are not star-shaped), or ``"auto"`` to choose per mesh. ``result.fit.method`` and
+        ``result.fit.method_reason`` record the choice; a spherical-map fit has
+        ``(k, 3)`` coefficients.
     remesh : None, int, str or dict, optional
         Also evaluate each fit on a sphere mesh: an icosphere level, ``"icosphere:S"``,
         ``"uv:NLATxNLON"``, or a dict of :meth:`SHFit.remesh` arguments.
@@ -391,9 +410,10 @@ def fit_many(
         ``True`` shows a tqdm bar with rate and ETA when stderr is a terminal; a callable
         is called as ``progress(result, done, total)`` after each input.
     **fit_options
-        Passed to :func:`shrs.fit` (``regulariser``, ``centre``, ``weights`` as None or
-        ``"area"``, ``star_check``, default ``"ignore"``: the star-shapedness figure is
-        in every fit as ``radial_fold_area_fraction``).
+        Passed to :func:`shrs.fit`: ``regulariser``, ``centre``, ``weights`` (None or
+        ``"area"``; a per-vertex array fits one mesh, not a batch, and is refused),
+        ``solver``, and ``star_check``, default ``"ignore"``: the star-shapedness figure is
+        in every radial fit as ``radial_fold_area_fraction``.
 
     Yields
     ------
@@ -406,7 +426,7 @@ def fit_many(
     ParameterError
         For a bad parameter, before any work starts.
     """
-    params = _fit_params(lmax, nu, remesh, inpaint, fit_options)
+    params = _fit_params(lmax, nu, remesh, inpaint, dict(fit_options, method=method))
     total = _length(meshes)
     return _fit_many(meshes, params, executor, workers, window, progress, total)
 
@@ -679,13 +699,18 @@ def _row_of(result: BatchResult, job: Dict[str, Any], params: Dict[str, Any], co
     shfit = result.fit
     paths = _outputs(job, params)
     ok = result.ok and coefficients is not None
+    rule = isinstance(params["nu"], str)
     return {
         "path": str(job["path"]),
         "name": job["name"],
         "vertices": result.n_vertices,
         "faces": result.n_faces,
         "lmax": params["lmax"],
-        "nu": params["nu"],
+        # The nu used: the chosen one under a rule (NaN when the input failed before the choice).
+        "nu": float(shfit.nu) if ok else (float("nan") if rule else params["nu"]),
+        "nu_rule": shfit.nu_rule if ok else (params["nu"] if rule else "fixed"),
+        "method": shfit.method if ok else "",
+        "method_reason": shfit.method_reason if ok else "",
         "msd": shfit.msd if ok else float("nan"),
         "xsd": shfit.xsd if ok else float("nan"),
         "radial_fold_area_fraction": shfit.radial_fold_area_fraction if ok else float("nan"),
@@ -701,8 +726,58 @@ def _row_of(result: BatchResult, job: Dict[str, Any], params: Dict[str, Any], co
     }
 
 
-RESULT_COLUMNS = ["path", "name", "vertices", "faces", "lmax", "nu", "msd", "xsd", "radial_fold_area_fraction",
-                  "seconds", "status", "error", "error_type", "warnings", "fit_file", "mesh_file", "resumed"]
+RESULT_COLUMNS = ["path", "name", "vertices", "faces", "lmax", "nu", "nu_rule", "method", "method_reason", "msd",
+                  "xsd", "radial_fold_area_fraction", "seconds", "status", "error", "error_type", "warnings",
+                  "fit_file", "mesh_file", "resumed"]
+
+
+def coefficient_columns(lmax: int, method: str = "radial") -> List[str]:
+    """The columns of a batch's coefficients table.
+
+    A radial fit's radius series goes into aicsshparam's ``shcoeffs_L{l}M{m}C/S`` columns
+    (:func:`aics_columns`). A spherical-map fit has three series, x, y and z over the map
+    (coefficients ``(k, 3)``); they are not a radius, so they go into the same layout and
+    convention under the prefixes ``x_``, ``y_`` and ``z_`` (``x_shcoeffs_L0M0C``, ...),
+    which code selecting ``shcoeffs_*`` columns does not pick up. A row leaves the columns
+    of the other kind NaN, and its ``method`` column says which kind it is.
+
+    Parameters
+    ----------
+    lmax : int
+    method : {"radial", "spherical-map", "auto"}, default "radial"
+        The batch's method: ``"radial"`` gives ``path`` and the aicsshparam columns only
+        (the layout of aicsshparam's tables); ``"spherical-map"`` gives ``path``,
+        ``method`` and the x, y, z columns; ``"auto"`` all of them.
+
+    Returns
+    -------
+    list of str
+        ``1 + 2·(lmax + 1)²`` names for ``"radial"``, ``2 + 6·(lmax + 1)²`` for
+        ``"spherical-map"``, ``2 + 8·(lmax + 1)²`` for ``"auto"``.
+    """
+    names = aics_columns(lmax)
+    cartesian = [f"{axis}_{name}" for axis in "xyz" for name in names]
+    if method == "radial":
+        return ["path"] + names
+    if method == "spherical-map":
+        return ["path", "method"] + cartesian
+    return ["path", "method"] + names + cartesian
+
+
+def _coefficient_row(row: Dict[str, Any], lmax: int, columns: List[str]) -> Dict[str, Any]:
+    """One coefficients-table row: the fit's series in its own columns, NaN in the others."""
+    names = aics_columns(lmax)
+    out: Dict[str, Any] = dict.fromkeys(columns, float("nan"))
+    out["path"] = row["path"]
+    if "method" in out:
+        out["method"] = row["method"]
+    x = np.asarray(row["coefficients"], dtype=np.float64)
+    if row["method"] == "spherical-map":
+        for i, axis in enumerate("xyz"):
+            out.update(zip((f"{axis}_{name}" for name in names), to_aics_row(x[:, i], lmax).tolist()))
+    else:
+        out.update(zip(names, to_aics_row(x, lmax).tolist()))
+    return out
 
 
 class _TableWriter:
@@ -801,8 +876,9 @@ def run_batch(
     inputs: Iterable[PathLike],
     outdir: PathLike,
     lmax: int,
-    nu: float = 0.0,
+    nu: Union[float, str] = 0.0,
     *,
+    method: str = "radial",
     remesh: Any = None,
     inpaint: bool = False,
     executor: Any = None,
@@ -820,10 +896,13 @@ def run_batch(
     ``fits/NAME.npz`` (:meth:`SHFit.load` reads it), ``meshes/NAME.ply`` with ``remesh``
     or ``inpaint``, and ``.shrs-batch/NAME.json``, a sidecar holding a SHA-256 of the input's
     bytes and the parameters. A re-run skips every input whose sidecar matches and whose
-    outputs are intact. ``results.parquet`` (or ``.csv``) has one row per input;
-    ``coefficients.parquet`` (or ``.csv``) has ``path`` and aicsshparam's
-    ``shcoeffs_L{l}M{m}C/S`` columns (see :func:`to_aics_row`). Both tables list the
-    inputs in order and are replaced atomically at the end.
+    outputs are intact. ``results.parquet`` (or ``.csv``) has one row per input, with the
+    ν used (``nu``, ``nu_rule``) and the method (``method``, ``method_reason``);
+    ``coefficients.parquet`` (or ``.csv``) has one row per fitted input with the columns
+    of :func:`coefficient_columns`: ``path`` and aicsshparam's ``shcoeffs_L{l}M{m}C/S``
+    columns (see :func:`to_aics_row`), and with ``method`` other than ``"radial"`` also
+    ``method`` and ``x_``/``y_``/``z_``-prefixed columns for spherical-map fits. Both
+    tables list the inputs in order and are replaced atomically at the end.
 
     Parameters
     ----------
@@ -831,7 +910,7 @@ def run_batch(
         Files, folders and glob patterns (see :func:`expand_inputs`).
     outdir : str or os.PathLike
         Output folder, created if missing.
-    lmax, nu, remesh, inpaint, executor, workers, window, progress, **fit_options
+    lmax, nu, method, remesh, inpaint, executor, workers, window, progress, **fit_options
         As for :func:`fit_many`. With an executor the workers write the outputs, so
         ``outdir`` must be on a file system they share.
     force : bool, default False
@@ -847,7 +926,7 @@ def run_batch(
         Also when inputs failed; :class:`~shrs.errors.BatchError` is for the CLI.
     """
     start = time.perf_counter()
-    params = _fit_params(lmax, nu, remesh, inpaint, fit_options)
+    params = _fit_params(lmax, nu, remesh, inpaint, dict(fit_options, method=method))
     if f".{mesh_format}" not in MESH_SUFFIXES:
         raise ParameterError(f"mesh_format {mesh_format!r}: use one of {', '.join(s[1:] for s in MESH_SUFFIXES)}")
     fmt = table_format(table)
@@ -863,11 +942,12 @@ def run_batch(
     suffix = ".parquet" if fmt == "parquet" else ".csv"
     results_path, coefficients_path = out / f"results{suffix}", out / f"coefficients{suffix}"
     types = {"path": "string", "name": "string", "vertices": "int64", "faces": "int64", "lmax": "int64",
+             "nu_rule": "string", "method": "string", "method_reason": "string",
              "status": "string", "error": "string", "error_type": "string", "warnings": "string",
              "fit_file": "string", "mesh_file": "string", "resumed": "bool_"}
-    names = aics_columns(params["lmax"])
+    columns = coefficient_columns(params["lmax"], params["fit_options"]["method"])
     results = _TableWriter(results_path, RESULT_COLUMNS, fmt, types)
-    coefficients = _TableWriter(coefficients_path, ["path"] + names, fmt, {"path": "string"})
+    coefficients = _TableWriter(coefficients_path, columns, fmt, {"path": "string", "method": "string"})
     bar = _Progress(progress, total, "shrs batch")
     counts = {"fitted": 0, "resumed": 0, "failed": 0}
     failures: List[Tuple[str, str]] = []
@@ -879,8 +959,7 @@ def run_batch(
             results.write(row)
             if row["status"] == "ok":
                 counts["resumed" if row["resumed"] else "fitted"] += 1
-                values = to_aics_row(row["coefficients"], params["lmax"])
-                coefficients.write({"path": row["path"], **dict(zip(names, values.tolist()))})
+                coefficients.write(_coefficient_row(row, params["lmax"], columns))
             else:
                 counts["failed"] += 1
                 if len(failures) < 1000:

@@ -19,7 +19,7 @@ def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     common : argparse.ArgumentParser
         The options every command shares (``--debug``).
     """
-    from .cli import _centre
+    from .cli import add_fit_options
     p = sub.add_parser(
         "batch", parents=[common],
         help="fit many meshes (files, folders, globs) into an output folder; resumable, local or on Dask",
@@ -30,12 +30,11 @@ def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     )
     p.add_argument("inputs", nargs="+", metavar="INPUT", help="mesh files, folders (searched recursively) or glob patterns")
     p.add_argument("--out", required=True, help="output folder (created if missing)")
-    p.add_argument("--lmax", type=int, required=True, help="highest SH degree L")
-    p.add_argument("--nu", type=float, default=0.0, help="regularisation weight nu >= 0 (default 0)")
-    p.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
-    p.add_argument("--centre", type=_centre, default="centroid",
-                   help="centre of the radial function: centroid (default), area, or X,Y,Z for every mesh")
-    p.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
+    # The same flags as shrs fit (--lmax, --nu with loo/gcv/lcurve, --method, --star-check, ...);
+    # --star-check defaults to ignore: the table records every mesh's figure instead.
+    add_fit_options(p, star_check_default="ignore",
+                    star_check_help=" (ignore: the results table records each mesh's radial_fold_area_fraction; "
+                                    "warn: the message goes to its warnings column; error: the mesh fails)")
     p.add_argument("--remesh", metavar="SPHERE", help="also write a remesh: icosphere:S or uv:NLATxNLON")
     p.add_argument("--inpaint", action="store_true",
                    help="also write a watertight icosphere remesh sized like the input (level from --remesh icosphere:S if given)")
@@ -96,6 +95,10 @@ def run(args: argparse.Namespace) -> int:
             return
         what = "resumed" if row.get("resumed") else row["status"]
         detail = f": {row['error']}" if row["status"] != "ok" else f" msd {row['msd']:.6g} ({row['seconds']:.3f} s)"
+        if row["status"] == "ok" and row["nu_rule"] != "fixed":
+            detail += f" nu {row['nu']:.3g} by {row['nu_rule']}"
+        if row["status"] == "ok" and args.method != "radial":
+            detail += f" method {row['method']}"
         print(f"[{done}/{total}] {row['path']} {what}{detail}", flush=True)
 
     progress: Any = (not args.quiet) if tty else line
@@ -107,7 +110,8 @@ def run(args: argparse.Namespace) -> int:
             args.inputs, args.out, args.lmax, args.nu,
             remesh=args.remesh, inpaint=args.inpaint, executor=client, workers=args.workers, progress=progress,
             force=args.force, table=args.table, mesh_format=args.mesh_format, regulariser=args.regulariser,
-            centre=args.centre, weights=None if args.weights == "none" else args.weights,
+            centre=args.centre, weights=None if args.weights == "none" else args.weights, method=args.method,
+            star_check=args.star_check, solver=args.solver,
         )
     finally:
         if client is not None:

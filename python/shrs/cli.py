@@ -15,6 +15,8 @@ import warnings
 from pathlib import Path
 from typing import List, Optional
 
+from ._fit import NU_RULES, REGULARISERS, STAR_CHECKS
+from ._spherical_map import METHODS
 from .errors import EXIT_CODES, ParameterError, ShrsError, StarShapeWarning
 
 
@@ -67,32 +69,56 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _nu(text: str):
-    if text in ("loo", "gcv", "lcurve"):
+    """``--nu``: a number, or the name of a rule that chooses ν (:data:`shrs._fit.NU_RULES`)."""
+    if text in NU_RULES:
         return text
     try:
         return float(text)
     except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, loo, gcv or lcurve") from None
+        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, {', '.join(NU_RULES[:-1])} or {NU_RULES[-1]}") from None
+
+
+def add_fit_options(parser: argparse.ArgumentParser, *, star_check_default: str = "warn",
+                    star_check_help: str = "") -> None:
+    """Add the options of a fit (``--lmax``, ``--nu``, ..., ``--method``, ``--solver``) to ``parser``.
+
+    One definition for ``shrs fit``, ``remesh``, ``inpaint``, ``plot`` and ``shrs batch``,
+    so the flags, their choices and their parsing are the same everywhere.
+
+    Parameters
+    ----------
+    parser : argparse.ArgumentParser
+        A command's parser, or a parent parser.
+    star_check_default : {"warn", "error", "ignore"}, default "warn"
+        The default of ``--star-check`` (``shrs batch`` records the figure instead: ignore).
+    star_check_help : str, optional
+        Appended to ``--star-check``'s help.
+    """
+    parser.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
+    parser.add_argument("--nu", type=_nu, default=0.0,
+                        help="regularisation weight nu >= 0 (default 0: least squares), or "
+                             f"{' / '.join(NU_RULES)} to choose it")
+    parser.add_argument("--regulariser", default="laplace-beltrami",
+                        help=f"{REGULARISERS[0]} (default), {', '.join(REGULARISERS[1:-1])} or {REGULARISERS[-1]}")
+    parser.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
+    parser.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
+    others = ", ".join(c for c in STAR_CHECKS if c != star_check_default)
+    parser.add_argument("--star-check", choices=list(STAR_CHECKS), default=star_check_default,
+                        help=f"when the mesh is far from star-shaped: {star_check_default} (default), {others}"
+                             f"{star_check_help}")
+    parser.add_argument("--method", choices=list(METHODS), default="radial",
+                        help="radial (default: radius along rays from the centre), spherical-map (x, y, z over a "
+                             "bijective map onto the sphere; for genus-0 meshes that are not star-shaped), or auto")
+    parser.add_argument("--solver", default="auto",
+                        help="auto (default: the fastest exact route for the problem's size) or a route by name, "
+                             "as listed under shrs.fit's solver")
 
 
 def _parser() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--debug", action="store_true", help="show the full traceback on errors")
     fit_opts = argparse.ArgumentParser(add_help=False)
-    fit_opts.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
-    fit_opts.add_argument("--nu", type=_nu, default=0.0,
-                          help="regularisation weight nu >= 0 (default 0: least squares), or loo / gcv / lcurve to choose it")
-    fit_opts.add_argument("--regulariser", default="laplace-beltrami", help="laplace-beltrami (default), identity or none")
-    fit_opts.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
-    fit_opts.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
-    fit_opts.add_argument("--star-check", choices=["warn", "error", "ignore"], default="warn",
-                          help="when the mesh is far from star-shaped: warn (default), error, ignore")
-    fit_opts.add_argument("--method", choices=["radial", "spherical-map", "auto"], default="radial",
-                          help="radial (default: radius along rays from the centre), spherical-map (x, y, z over a "
-                               "bijective map onto the sphere; for genus-0 meshes that are not star-shaped), or auto")
-    fit_opts.add_argument("--solver", default="auto",
-                          help="auto (default: the fastest exact route for the problem's size) or a route by name, "
-                               "as listed under shrs.fit's solver")
+    add_fit_options(fit_opts)
     fit_opts.add_argument("--merge-vertices", action="store_true", help="merge duplicate vertices when loading")
     out_opts = argparse.ArgumentParser(add_help=False)
     out_opts.add_argument("--force", action="store_true", help="replace an existing output file")
