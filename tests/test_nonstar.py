@@ -186,6 +186,39 @@ def test_auto_picks_radial_for_a_star_shaped_mesh_and_the_map_otherwise():
         shrs.fit(load("igltut__bumpy.off"), 4, 1e-4, method="cartesian")
 
 
+def test_cartesian_remesh_carries_the_input_residual_through_the_map(tmp_path):
+    mesh = load("tutte__mannequin.obj")
+    result = shrs.fit(mesh, 16, 1e-4, method="spherical-map")
+    out = result.remesh(subdivisions=4)
+    filled = out.vertex_attributes["filled"].astype(bool)
+    residual = out.vertex_attributes["residual"]
+    assert np.array_equal(np.isnan(residual), filled)  # NaN exactly over the hole
+    assert np.all(residual[~filled] >= 0) and residual[~filled].max() <= result.residuals.max() * (1 + 1e-12)
+    # Barycentric in the face that holds each direction: exact at the map's own vertices,
+    # and exact for any affine function of the point where the direction meets the face's plane.
+    mapping = shrs.spherical_map(mesh.vertices, mesh.faces)
+    welded = np.zeros(len(mapping.welded_points))
+    welded[mapping.vertex_map] = result.residuals
+    got = mapping.interpolate(welded, mapping.welded_points)
+    off_rim = ~np.isin(np.arange(len(welded)), mapping.faces[mapping.original_faces:])  # rim: either face is right
+    assert off_rim.sum() > 0.9 * len(welded)
+    np.testing.assert_allclose(got[off_rim], welded[off_rim], rtol=0, atol=1e-12 * result.residuals.max())
+    rng = np.random.default_rng(4)
+    g, h = rng.normal(size=3), 0.3
+    q = rng.normal(size=(500, 3))
+    q /= np.linalg.norm(q, axis=1)[:, None]
+    face = mapping.locate(q)
+    a, b, c = (mapping.welded_points[mapping.faces[face, i]] for i in range(3))
+    normal = np.cross(b - a, c - a)
+    plane_point = q * (np.einsum("ij,ij->i", normal, a) / np.einsum("ij,ij->i", normal, q))[:, None]
+    value = mapping.interpolate(mapping.welded_points @ g + h, q)
+    inside = face < mapping.original_faces
+    np.testing.assert_allclose(value[inside], (plane_point @ g + h)[inside], rtol=0, atol=1e-9)
+    # A fit saved and loaded keeps what the residuals need.
+    again = shrs.SHFit.load(result.save(tmp_path / "m"))
+    np.testing.assert_array_equal(again.remesh(subdivisions=4).vertex_attributes["residual"], residual)
+
+
 def test_inconsistent_winding_is_not_mistaken_for_folds():
     # A sphere with ten faces wound the wrong way: "faces away from the centre" reads the
     # winding, so those faces looked like folds; the rays say the sphere is star-shaped.

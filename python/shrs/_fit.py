@@ -258,9 +258,11 @@ class SHFit:
         The input vertices (spherical-map fits; empty for radial fits).
     spherical_map : dict
         Spherical-map fits: flipped triangles, area distortion, holes capped, timings.
-    map_points, map_faces, map_original_faces
+    map_points, map_faces, map_original_faces, map_vertex_map
         Spherical-map fits: the closed welded mesh on the sphere, whose faces from
-        ``map_original_faces`` on cap holes (used to mark filled regions when remeshing).
+        ``map_original_faces`` on cap holes (used to mark filled regions when remeshing),
+        and the welded index of each input vertex (to carry residuals onto remeshes;
+        empty in files written before it was kept).
 
     For spherical-map fits, ``coefficients`` is ``(k, 3)`` (x, y, z), ``signed_residuals``
     is ``(n, 3)`` (input − fitted point) and ``residuals`` the 3-D distance; ``theta`` and
@@ -279,7 +281,7 @@ class SHFit:
         "nu_rule", "dof", "nu_scale", "ray_multi_crossing_fraction",
     )
     # Spherical-map fields, optional in files so older fits still load.
-    _MAP_ARRAYS = {"points": (0, 3), "map_points": (0, 3), "map_faces": (0, 3)}
+    _MAP_ARRAYS = {"points": (0, 3), "map_points": (0, 3), "map_faces": (0, 3), "map_vertex_map": (0,)}
     _MAP_SCALARS = {"method_reason": "requested", "map_original_faces": 0}
 
     #: Fields added after format 1 files were first written, with the value old files imply.
@@ -521,14 +523,18 @@ class SHFit:
             raise SolveError("the remeshed surface has non-finite points; raise nu or lower lmax")
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
         mesh.vertex_attributes["radius"] = np.linalg.norm(vertices - self.centre, axis=1)
-        filled = np.zeros(len(vertices), dtype=bool)
-        if len(self.map_faces) > self.map_original_faces:
-            mapping = SphericalMap(points=np.zeros((0, 3)), flipped=0, distortion={}, conformal_distortion={}, holes=0,
-                                   welded_points=self.map_points, faces=self.map_faces,
-                                   original_faces=int(self.map_original_faces), vertex_map=np.zeros(0, np.int64),
-                                   iterations=0, best_iteration=0)
-            filled = mapping.filled(directions)
-        mesh.vertex_attributes["filled"] = filled.astype(np.uint8)
+        mapping = SphericalMap(points=np.zeros((0, 3)), flipped=0, distortion={}, conformal_distortion={}, holes=0,
+                               welded_points=self.map_points, faces=self.map_faces,
+                               original_faces=int(self.map_original_faces), vertex_map=self.map_vertex_map,
+                               iterations=0, best_iteration=0)
+        mesh.vertex_attributes["filled"] = mapping.filled(directions).astype(np.uint8)
+        # Welded copies of a vertex share a position, a direction and so a residual.
+        residual = np.full(len(vertices), np.nan)
+        if len(self.map_vertex_map) == len(self.residuals) and len(self.map_points):
+            welded = np.zeros(len(self.map_points))
+            welded[np.asarray(self.map_vertex_map, dtype=np.int64)] = self.residuals
+            residual = mapping.interpolate(welded, directions)
+        mesh.vertex_attributes["residual"] = residual
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser,
                               "shrs_method": self.method})
         return mesh
@@ -845,6 +851,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         map_points=mapping.welded_points,
         map_faces=mapping.faces,
         map_original_faces=mapping.original_faces,
+        map_vertex_map=mapping.vertex_map,
         **search,
     )
 

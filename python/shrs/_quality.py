@@ -105,8 +105,8 @@ class QualityReport:
             f"crumpled faces {100 * self.crumpled_fraction:.2f}%  "
             f"min angle p1 {self.min_angle_percentiles['p1']:.1f} deg, median {self.min_angle_percentiles['p50']:.1f} deg, "
             f"below {SLIVER_DEGREES:g} deg {100 * self.sliver_fraction:.2f}%",
-            f"watertight {self.watertight}  manifold {self.manifold}  genus {self.genus}  "
-            f"radius <= 0 at {self.nonpositive_radius_count} vertices",
+            f"watertight {self.watertight}  manifold {self.manifold}  genus {self.genus}"
+            + ("" if self.nonpositive_radius_count is None else f"  radius <= 0 at {self.nonpositive_radius_count} vertices"),
         ]
         return "\n".join(lines)
 

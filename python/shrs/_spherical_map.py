@@ -96,6 +96,22 @@ class SphericalMap:
             "seconds": float(self.seconds),
         }
 
+    def locate(self, directions: np.ndarray) -> np.ndarray:
+        """The face of :attr:`faces` whose spherical triangle holds each direction.
+
+        Parameters
+        ----------
+        directions : (V, 3) float ndarray
+            Directions on the sphere (any non-zero length).
+
+        Returns
+        -------
+        (V,) int ndarray
+            Indices into :attr:`faces`; ``>= original_faces`` for a hole filler.
+        """
+        return np.asarray(_core.locate_on_sphere(self.welded_points, self.faces,
+                                                 np.ascontiguousarray(directions, dtype=np.float64)), dtype=np.int64)
+
     def filled(self, directions: np.ndarray) -> np.ndarray:
         """Whether directions fall in the spherical triangles of hole fillers.
 
@@ -110,8 +126,34 @@ class SphericalMap:
         """
         if self.original_faces >= len(self.faces):
             return np.zeros(len(directions), dtype=bool)
-        found = _core.locate_on_sphere(self.welded_points, self.faces, np.ascontiguousarray(directions, dtype=np.float64))
-        return found >= self.original_faces
+        return self.locate(directions) >= self.original_faces
+
+    def interpolate(self, values: np.ndarray, directions: np.ndarray) -> np.ndarray:
+        """Per-vertex ``values`` at ``directions``, barycentric in the face holding each.
+
+        The weights are those of the direction's central projection onto the face's plane,
+        so a direction at a corner gets that corner's value exactly.
+
+        Parameters
+        ----------
+        values : (w,) float ndarray
+            One value per welded vertex (:attr:`welded_points`).
+        directions : (V, 3) float ndarray
+
+        Returns
+        -------
+        (V,) float ndarray
+            NaN where the direction falls in a hole filler.
+        """
+        q = np.asarray(directions, dtype=np.float64)
+        face = self.locate(q)
+        a, b, c = (self.welded_points[self.faces[face, i]] for i in range(3))
+        weights = np.stack([np.einsum("ij,ij->i", q, np.cross(b, c)), np.einsum("ij,ij->i", q, np.cross(c, a)),
+                            np.einsum("ij,ij->i", q, np.cross(a, b))], axis=1)
+        weights /= np.where(weights.sum(axis=1, keepdims=True) > 0, weights.sum(axis=1, keepdims=True), 1.0)
+        out = np.einsum("ij,ij->i", weights, np.asarray(values, dtype=np.float64)[self.faces[face]])
+        out[face >= self.original_faces] = np.nan
+        return out
 
 
 def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 150,
