@@ -142,7 +142,7 @@ pub enum ShrsError {
         reason: &'static str,
     },
     /// The surface (after capping its holes) is not a single sphere-like surface.
-    #[error("after capping {holes} hole(s) the mesh has Euler characteristic {euler} and {components} connected component(s), but the spherical map needs one closed genus-0 surface (Euler characteristic 2, one component); split the mesh into components or use method=\"radial\"")]
+    #[error("after capping {holes} hole(s) the mesh has Euler characteristic {euler} and {components} connected component(s){}, but the spherical map needs one closed genus-0 surface (Euler characteristic 2, one component); split the mesh into components or use method=\"radial\"", genus_note(*.euler, *.components))]
     NotGenusZero {
         /// V − E + F of the capped mesh (2 − 2·genus for one component).
         euler: i64,
@@ -175,6 +175,16 @@ pub enum ShrsError {
     /// A bug: an invariant inside shrs did not hold.
     #[error("internal error in shrs: {0}; please report it with the input that caused it")]
     Internal(String),
+}
+
+/// For one closed component, what its Euler characteristic says in words.
+fn genus_note(euler: i64, components: usize) -> String {
+    if components == 1 && euler < 2 && euler % 2 == 0 {
+        let genus = (2 - euler) / 2;
+        format!(" (genus {genus}: {genus} handle(s), as a torus has one)")
+    } else {
+        String::new()
+    }
 }
 
 impl ShrsError {

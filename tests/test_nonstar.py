@@ -219,6 +219,19 @@ def test_cartesian_remesh_carries_the_input_residual_through_the_map(tmp_path):
     np.testing.assert_array_equal(again.remesh(subdivisions=4).vertex_attributes["residual"], residual)
 
 
+def test_auto_fits_radially_where_the_map_cannot_be_built():
+    torus = trimesh.creation.torus(2.0, 0.7)  # genus 1: no bijective map to the sphere
+    with pytest.raises(MeshError, match=r"Euler characteristic 0 .*\(genus 1: 1 handle"):
+        shrs.fit(torus, 6, 1e-4, method="spherical-map")
+    with pytest.warns(shrs.MeshQualityWarning, match="spherical map cannot be built"):
+        with pytest.warns(shrs.StarShapeWarning):  # the radial fit of a torus folds, and says so
+            result = shrs.fit(torus, 6, 1e-4, method="auto")
+    assert result.method == "radial"
+    assert "not star-shaped" in result.method_reason and "fitted radially" in result.method_reason
+    radial = shrs.fit(torus, 6, 1e-4, method="radial", star_check="ignore")
+    np.testing.assert_allclose(result.coefficients, radial.coefficients, rtol=0, atol=1e-12)
+
+
 def test_inconsistent_winding_is_not_mistaken_for_folds():
     # A sphere with ten faces wound the wrong way: "faces away from the centre" reads the
     # winding, so those faces looked like folds; the rays say the sphere is star-shaped.

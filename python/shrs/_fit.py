@@ -728,10 +728,19 @@ def fit(
                 from ._quality import _star_arrays
 
                 crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
-        method, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, crossing)
-        if method == "spherical-map":
-            return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
-                                      regulariser, centre, point_weights, weights_kind, reason, solver)
+        chosen, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, crossing)
+        if chosen == "spherical-map":
+            try:
+                return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
+                                          regulariser, centre, point_weights, weights_kind, reason, solver)
+            except MeshError as exc:
+                if method != "auto":
+                    raise
+                # "auto" promises a fit: where the map cannot be built (not genus 0, not
+                # manifold, loose vertices) the radial fit is what is left, folds and all.
+                reason = f"{reason}; but the spherical map cannot be built ({exc}), so it was fitted radially"
+                warnings.warn(f'method="auto": the spherical map cannot be built ({exc}); fitting radially instead',
+                              MeshQualityWarning, stacklevel=2)
     else:
         reason = "requested"
     _check_fit_memory(len(vertices), lmax, 1, nu if nu_rule is None else nu_rule, regulariser, solver)
