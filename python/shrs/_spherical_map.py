@@ -118,7 +118,7 @@ class SphericalMap:
         Parameters
         ----------
         directions : (V, 3) float ndarray
-            Directions on the sphere (any non-zero length).
+            As for :meth:`locate`.
 
         Returns
         -------
