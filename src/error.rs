@@ -72,7 +72,7 @@ pub enum ShrsError {
         value: f64,
     },
     /// A face refers to a vertex that does not exist.
-    #[error("face {face} refers to vertex {vertex}, but the mesh has only {n_vertices} vertices (valid indices are 0..{n_vertices})")]
+    #[error("face {face} refers to vertex {vertex}, but the mesh has only {n_vertices} vertices ({})", valid_indices(*.n_vertices))]
     FaceIndexOutOfRange {
         /// The face's index.
         face: usize,
@@ -204,6 +204,14 @@ impl ShrsError {
     }
 }
 
+/// The valid vertex indices of a mesh with `n_vertices` vertices, inclusive, for messages.
+fn valid_indices(n_vertices: usize) -> String {
+    match n_vertices {
+        0 => "so no index is valid".into(),
+        n => format!("valid indices are 0..{}", n - 1),
+    }
+}
+
 /// A byte count printed with a binary unit.
 #[derive(Debug, Clone, Copy)]
 pub struct ByteSize(pub u64);
@@ -222,5 +230,18 @@ impl fmt::Display for ByteSize {
         } else {
             write!(f, "{value:.1} {}", UNITS[unit])
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_bad_face_index_names_the_last_valid_index() {
+        let error = ShrsError::FaceIndexOutOfRange { face: 5, vertex: 9999, n_vertices: 162 };
+        assert_eq!(error.to_string(), "face 5 refers to vertex 9999, but the mesh has only 162 vertices (valid indices are 0..161)");
+        let error = ShrsError::FaceIndexOutOfRange { face: 0, vertex: 0, n_vertices: 0 };
+        assert!(error.to_string().ends_with("only 0 vertices (so no index is valid)"), "{error}");
     }
 }

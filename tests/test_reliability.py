@@ -272,7 +272,7 @@ def test_missing_file(tmp_path):
 def test_directory_and_unknown_extension(tmp_path):
     folder = tmp_path / "folder.obj"
     folder.mkdir()
-    with pytest.raises(MeshFileError, match="not a regular file"):
+    with pytest.raises(MeshFileError, match="is a directory, not a mesh file"):
         shrs.load(folder)
     other = tmp_path / "points.xyz"
     other.write_text("0 0 0\n")
@@ -441,7 +441,8 @@ def test_non_finite_directions_are_refused():
     with pytest.raises(MeshError, match="theta has a non-finite value"):
         shrs.real_sh([0.1, np.nan], [0.0, 0.0], 3)
     result = shrs.fit(ellipsoid(), 3)
-    with pytest.raises(MeshError, match="phi has a non-finite value"):
+    # evaluating a fit is not fitting: a bad angle is a parameter (test_io_errors.py)
+    with pytest.raises(ParameterError, match=r"evaluation angles must be finite.*phi=inf"):
         result.evaluate(0.5, np.inf)
 
 

@@ -130,7 +130,15 @@ def _mesh_arrays(mesh: Any):
     return points, None, None
 
 
-def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray]) -> np.ndarray:
+def no_faces_error(source: Any, needs: str) -> MeshError:
+    """The error for a point set (or a point-cloud file) given where triangles are needed."""
+    path = getattr(source, "metadata", {}).get("file_path") if source is not None else None
+    if path:
+        return MeshError(f"{path}: has no faces (it is a point cloud); {needs}")
+    return MeshError(f"the input has no faces (it is a point set); {needs}")
+
+
+def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray], warn: bool = True) -> np.ndarray:
     if isinstance(centre, str):
         if centre == "centroid":
             return np.asarray(_core.vertex_centroid(vertices))
@@ -145,7 +153,7 @@ def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray]) -> n
     # Column by column: numpy's axis-0 min/max over (n, 3) rows is about 20x slower.
     lo = np.array([vertices[:, i].min() for i in range(3)])
     hi = np.array([vertices[:, i].max() for i in range(3)])
-    if np.any(point < lo) or np.any(point > hi):
+    if warn and (np.any(point < lo) or np.any(point > hi)):
         warnings.warn(
             f"the centre {point.tolist()} lies outside the mesh's bounding box; "
             "the radial function then folds over most of the surface",
@@ -325,10 +333,14 @@ class SHFit:
             Radii with the broadcast shape of ``theta`` and ``phi``; for a spherical-map
             fit, points with that shape plus a trailing axis of 3.
         """
-        t, p = np.broadcast_arrays(np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64))
+        try:
+            t, p = np.broadcast_arrays(np.asarray(theta, dtype=np.float64), np.asarray(phi, dtype=np.float64))
+        except (TypeError, ValueError) as exc:
+            raise ParameterError(f"theta and phi must be numeric arrays that broadcast together: {exc}") from exc
         shape = t.shape
         t = np.ascontiguousarray(t.ravel())
         p = np.ascontiguousarray(p.ravel())
+        _check_angles(t, p)
         if self.is_cartesian:
             return _core.synthesize(t, p, np.ascontiguousarray(self.coefficients), self.lmax,
                                     tolerance).reshape(shape + (3,))
@@ -350,6 +362,13 @@ class SHFit:
             ``centre + r(u)·u``, or for a spherical-map fit the fitted (x, y, z) at ``u``.
         """
         d = _float_array(directions, "directions", 2)
+        if d.shape[1:] != (3,):
+            raise ParameterError(f"directions must have shape (V, 3), got {d.shape}")
+        usable = np.isfinite(d).all(axis=1) & (np.abs(d).max(axis=1, initial=0.0) > 0)
+        if not usable.all():
+            i = int(np.argmin(usable))
+            raise ParameterError(f"the evaluation directions must be finite and non-zero, but direction {i} is "
+                                 f"{d[i].tolist()}; pass finite non-zero (V, 3) directions")
         if self.is_cartesian:
             from ._spherical_map import cartesian_points
 
@@ -576,39 +595,112 @@ class SHFit:
         Raises
         ------
         MeshFileError
-            If the file is missing, not a fit, or from a newer shrs.
+            If the file is missing, truncated or corrupt, not a fit, or from a newer shrs.
         """
         from .errors import MeshFileError
 
+        p = Path(path)
+        _check_fit_file(p)
+        required = ["format_version", "faces", "has_faces", "metadata_json"] + [
+            name for name in cls._ARRAYS + cls._SCALARS if name not in cls._DEFAULTS]
         try:
-            with np.load(path, allow_pickle=False) as data:
+            data = np.load(p, allow_pickle=False)
+        except MeshFileError:
+            raise
+        except Exception as exc:  # zipfile.BadZipFile, EOFError, ValueError, OSError, ...
+            raise MeshFileError(f"{p}: is truncated or corrupt ({_why(exc)}); save the fit again") from exc
+        if not isinstance(data, np.lib.npyio.NpzFile):
+            raise MeshFileError(f"{p}: is not a shrs fit file (it holds a single array, not an .npz archive)")
+        entry = None
+        try:
+            with data:
+                missing = [name for name in required if name not in data.files]
+                if missing:
+                    shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
+                    raise MeshFileError(f"{p}: is not a shrs fit file: missing keys {shown}")
+                entry = "format_version"
                 version = int(data["format_version"])
                 if version > _FORMAT_VERSION:
-                    raise MeshFileError(f"{path}: written by a newer shrs (format {version})")
+                    raise MeshFileError(f"{p}: written by a newer shrs (format {version}); upgrade shrs to read it")
                 present = [name for name in cls._ARRAYS + cls._SCALARS
                            if name in data.files or name not in cls._DEFAULTS]
-                fields = {name: np.array(data[name]) for name in cls._ARRAYS if name in present}
+                fields = {}
+                for name in cls._ARRAYS:
+                    if name in present:
+                        entry = name
+                        fields[name] = np.array(data[name])
                 for name in cls._SCALARS:
                     if name in present:
+                        entry = name
                         fields[name] = data[name].item()
+                entry = "faces"
                 fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
+                entry = "metadata_json"
                 fields["metadata"] = json.loads(str(data["metadata_json"]))
                 for name in cls._MAP_ARRAYS:
                     if name in data.files:
+                        entry = name
                         fields[name] = np.array(data[name])
                 for name in cls._MAP_SCALARS:
                     if name in data.files:
+                        entry = name
                         fields[name] = data[name].item()
                 if "spherical_map_json" in data.files:
+                    entry = "spherical_map_json"
                     fields["spherical_map"] = json.loads(str(data["spherical_map_json"]))
                 if "solver_info_json" in data.files:
+                    entry = "solver_info_json"
                     fields["solver_info"] = json.loads(str(data["solver_info_json"]))
-        except (OSError, KeyError, ValueError) as exc:
-            raise MeshFileError(f"{path}: not a shrs fit file ({exc})") from exc
-        fields["lmax"] = int(fields["lmax"])
+                entry = "lmax"
+                fields["lmax"] = int(fields["lmax"])
+        except MeshFileError:
+            raise
+        except Exception as exc:  # a damaged member: BadZipFile (CRC), zlib.error, EOFError, ValueError, ...
+            raise MeshFileError(
+                f"{p}: is truncated or corrupt (entry {entry!r} cannot be read: {_why(exc)}); save the fit again"
+            ) from exc
         if "map_faces" in fields:
             fields["map_faces"] = fields["map_faces"].astype(np.int64)
         return cls(**fields)
+
+
+def _check_angles(theta: np.ndarray, phi: np.ndarray) -> None:
+    finite = np.isfinite(theta) & np.isfinite(phi)
+    if not finite.all():
+        i = int(np.argmin(finite))
+        raise ParameterError(
+            f"the evaluation angles must be finite, but direction {i} is theta={float(theta[i])}, phi={float(phi[i])}; "
+            "pass finite theta and phi in radians"
+        )
+
+
+def _check_fit_file(path: Path) -> None:
+    """A typed error for a fit file that is missing, a folder, unreadable or no zip archive."""
+    from .errors import MeshFileError
+
+    if path.is_dir():
+        raise MeshFileError(f"{path}: is a directory, not a shrs fit file; give the .npz file SHFit.save wrote")
+    if not path.exists():
+        raise MeshFileError(f"{path}: does not exist; check the path (SHFit.save writes .npz files)")
+    try:
+        with open(path, "rb") as handle:
+            magic = handle.read(4)
+    except OSError as exc:
+        raise MeshFileError(f"{path}: cannot read it ({exc.strerror or exc})") from exc
+    if not magic:
+        raise MeshFileError(f"{path}: is empty, so it is truncated or corrupt; save the fit again")
+    if magic != b"PK\x03\x04":
+        if magic == b"\x93NUM":
+            raise MeshFileError(f"{path}: is not a shrs fit file (it holds a single .npy array, not an .npz archive)")
+        raise MeshFileError(f"{path}: is not a shrs fit file (not an .npz archive); give the file SHFit.save wrote")
+
+
+def _why(exc: BaseException) -> str:
+    """A short cause for a damaged file, without numpy's pickle advice (shrs never pickles)."""
+    text = str(exc)
+    if "pickle" in text.lower():
+        return "an entry is not a numpy array"
+    return f"{type(exc).__name__}: {text}" if text else type(exc).__name__
 
 
 def fit(
@@ -783,7 +875,8 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
     from ._spherical_map import fit_cartesian
 
     if faces is None:
-        raise MeshError('method="spherical-map" needs a mesh with faces; a point set can only be fitted radially')
+        raise no_faces_error(source_mesh, 'method="spherical-map" needs a mesh with faces; '
+                                          'a point set can only be fitted radially (method="radial")')
     _check_fit_memory(len(vertices), lmax, 3, nu, regulariser, solver)
     centre_point = np.asarray(_centre(centre, vertices, faces), dtype=np.float64)
     start = time.perf_counter()

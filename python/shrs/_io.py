@@ -3,7 +3,9 @@
 from __future__ import annotations
 
 import contextlib
+import glob
 import os
+import stat
 import tempfile
 from pathlib import Path
 from typing import Iterator, Union
@@ -32,12 +34,14 @@ def load(path: PathLike, merge_vertices: bool = False):
     Returns
     -------
     trimesh.Trimesh
-        The mesh, with ``metadata["file_path"]`` set.
+        The mesh, with ``metadata["file_path"]`` set. A file holding vertices but no faces
+        (a point cloud) comes back as a mesh with no faces: :func:`shrs.fit` fits it as a
+        point set (radially), and whatever needs triangles says it has none.
 
     Raises
     ------
     MeshFileError
-        If the file is missing, unreadable, of an unknown type, or holds no triangles.
+        If the file is missing, a folder, unreadable, of an unknown type, or holds no vertices.
     MeshError
         If it holds non-triangular faces or invalid indices.
     """
@@ -45,11 +49,18 @@ def load(path: PathLike, merge_vertices: bool = False):
 
     p = Path(path)
     suffix = p.suffix.lower()
+    if p.is_dir():
+        raise MeshFileError(
+            f"{p}: is a directory, not a mesh file; give a mesh file path "
+            "(shrs batch fits every mesh in a folder)"
+        )
     if suffix not in MESH_SUFFIXES:
         raise MeshFileError(
             f"{p}: unknown mesh file type {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
         )
     if not p.exists():
+        if glob.has_magic(str(p)):
+            raise MeshFileError(f"{p}: the pattern matched no files (and no file has this name)")
         raise MeshFileError(f"{p}: no such file")
     if not p.is_file():
         raise MeshFileError(f"{p}: not a regular file")
@@ -60,6 +71,9 @@ def load(path: PathLike, merge_vertices: bool = False):
         raise MeshFileError(f"{p}: cannot read it ({exc.strerror or exc})") from exc
     try:
         loaded = trimesh.load(str(p), process=False, force="mesh")
+        if isinstance(loaded, trimesh.Trimesh) and len(loaded.vertices) == 0:
+            # force="mesh" drops the vertices of a file with no faces: read it as it is.
+            loaded = _point_cloud(trimesh, trimesh.load(str(p), process=False), loaded)
     except Exception as exc:  # trimesh raises many types for corrupt files
         raise MeshFileError(f"{p}: not a readable {suffix[1:].upper()} mesh ({type(exc).__name__}: {exc})") from exc
     if not isinstance(loaded, trimesh.Trimesh):
@@ -74,6 +88,21 @@ def load(path: PathLike, merge_vertices: bool = False):
         loaded.merge_vertices()
     loaded.metadata["file_path"] = str(p.resolve())
     return loaded
+
+
+def _point_cloud(trimesh, raw, empty):
+    """A face-less Trimesh holding the vertices of ``raw`` (a point cloud), else ``empty``."""
+    if isinstance(raw, trimesh.Scene):
+        clouds = [g for g in raw.geometry.values() if isinstance(g, (trimesh.PointCloud, trimesh.Trimesh))]
+        vertices = [np.asarray(g.vertices) for g in clouds if len(g.vertices)]
+        points = np.concatenate(vertices) if vertices else np.zeros((0, 3))
+    elif isinstance(raw, (trimesh.PointCloud, trimesh.Trimesh)):
+        points = np.asarray(raw.vertices)
+    else:
+        return empty
+    if len(points) == 0:
+        return empty
+    return trimesh.Trimesh(vertices=points, faces=np.zeros((0, 3), dtype=np.int64), process=False)
 
 
 def _check_declared_counts(path: Path, suffix: str, vertices: int, faces: int) -> None:
@@ -163,6 +192,8 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
     tmp = Path(tmp_name)
     try:
         yield tmp
+        # mkstemp made the file 0600; give it the mode the target would have had.
+        os.chmod(tmp, _output_mode(target))
         with open(tmp, "rb+") as handle:
             os.fsync(handle.fileno())
         os.replace(tmp, target)
@@ -171,6 +202,43 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
         with contextlib.suppress(FileNotFoundError):
             tmp.unlink()
         raise
+
+
+def _read_umask() -> "int | None":
+    """The process umask from /proc/self/status (Linux 4.7+), or None where unavailable.
+
+    ``os.umask`` can only be read by setting it, which races with other threads creating
+    files, so it is used once, at import, and only where /proc cannot tell.
+    """
+    try:
+        with open("/proc/self/status", encoding="ascii", errors="replace") as handle:
+            for line in handle:
+                if line.startswith("Umask:"):
+                    return int(line.split()[1], 8) & 0o777
+    except (OSError, ValueError, IndexError):
+        pass
+    return None
+
+
+def _import_umask() -> int:
+    mask = _read_umask()
+    if mask is None:
+        mask = os.umask(0o022)
+        os.umask(mask)
+    return mask
+
+
+_IMPORT_UMASK = _import_umask()
+
+
+def _output_mode(target: Path) -> int:
+    """Permission bits for a new output: an existing target's own, else 0666 less the umask."""
+    try:
+        return stat.S_IMODE(os.stat(target).st_mode)
+    except OSError:
+        pass
+    mask = _read_umask()
+    return 0o666 & ~(_IMPORT_UMASK if mask is None else mask)
 
 
 def _same_file(a: Path, b: Path) -> bool:

@@ -4,12 +4,12 @@ and how far an input is from star-shaped about a centre."""
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
-from typing import Any, Optional, Sequence
+from typing import Any, Optional
 
 import numpy as np
 
 from . import _core
-from ._fit import _float_array, _mesh_arrays
+from ._fit import _centre, _mesh_arrays, no_faces_error
 from .errors import MeshError
 
 #: Triangles with a smallest angle below this many degrees count as slivers.
@@ -111,10 +111,10 @@ class QualityReport:
         return "\n".join(lines)
 
 
-def _faces_of(mesh: Any, what: str):
+def _faces_of(mesh: Any, what: str, needs: Optional[str] = None):
     vertices, faces, source = _mesh_arrays(mesh)
     if faces is None:
-        raise MeshError(f"the {what} mesh has no faces; quality needs two triangle meshes")
+        raise no_faces_error(source, needs or f"quality needs two triangle meshes (the {what} mesh has none)")
     return vertices, faces, source
 
 
@@ -248,21 +248,30 @@ def fibonacci_sphere(n: int) -> np.ndarray:
     return np.column_stack([s * np.cos(phi), s * np.sin(phi), z])
 
 
-def star_shapedness(mesh: Any, centre: Sequence[float], rays: int = STAR_RAYS) -> StarShapedness:
+def star_shapedness(mesh: Any, centre: Any = "centroid", rays: int = STAR_RAYS) -> StarShapedness:
     """Star-shapedness diagnostic of a mesh about ``centre``.
 
     Parameters
     ----------
     mesh : trimesh.Trimesh, str or os.PathLike
-    centre : (3,) array_like of float
+    centre : {"centroid", "area"}, (3,) array_like of float, or None
+        As for :func:`shrs.fit`: the vertex mean (default; also ``None``), the
+        area-weighted surface centroid, or a point.
     rays : int, default 2000
 
     Returns
     -------
     StarShapedness
+
+    Raises
+    ------
+    ParameterError
+        If ``centre`` is none of those.
+    MeshError
+        If the mesh has no faces.
     """
-    vertices, faces, _ = _faces_of(mesh, "input")
-    point = _float_array(centre, "centre", 1)
+    vertices, faces, _ = _faces_of(mesh, "input", needs="star-shapedness needs a mesh with faces")
+    point = _centre("centroid" if centre is None else centre, vertices, faces, warn=False)
     return _star_arrays(vertices, faces, point, rays)
 
 

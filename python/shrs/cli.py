@@ -1,15 +1,18 @@
 """The ``shrs`` command.
 
 Every failure prints one line, ``shrs: error: …``, and exits with the code of its error
-class (see :data:`shrs.errors.EXIT_CODES`; 2 is a usage error, 130 an interrupt). ``--debug``
-shows the traceback instead.
+class (see :data:`shrs.errors.EXIT_CODES`; 2 is a usage error, 130 an interrupt, 143 a
+SIGTERM, as a batch scheduler sends at a time limit). ``--debug`` shows the traceback instead.
+Both signals stop the work the same way, so partial outputs' temporary files are removed.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
+import threading
 import time
 import warnings
 from pathlib import Path
@@ -101,7 +104,7 @@ def _parser() -> argparse.ArgumentParser:
         prog="shrs",
         description="Spherical-harmonic surfaces from triangle meshes: fit, measure, remesh, fill holes.",
         epilog="Exit codes: 0 ok, 2 usage, 3 mesh or file, 4 parameter, 5 solve, 6 memory, "
-               "7 output exists, 8 batch finished with failures, 70 internal, 130 interrupted.",
+               "7 output exists, 8 batch finished with failures, 70 internal, 130 interrupted, 143 terminated.",
     )
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     sub.required = True
@@ -354,6 +357,37 @@ def _exit_code(error: BaseException) -> int:
     return 1
 
 
+class _Terminated(KeyboardInterrupt):
+    """SIGTERM, raised like Ctrl-C so that every ``finally`` and context manager runs."""
+
+
+def _on_sigterm(signum, frame) -> None:
+    global _terminated
+    if _terminated:  # already stopping: let the clean-up finish
+        return
+    _terminated = True
+    raise _Terminated("terminated")
+
+
+_terminated = False
+
+
+def _install_sigterm_handler():
+    """Turn SIGTERM into :class:`_Terminated` while the CLI runs; returns the old handler.
+
+    Python runs signal handlers on the main thread between bytecodes, and the Rust core
+    polls for them between blocks (as for Ctrl-C), so a long fit stops within a second.
+    """
+    global _terminated
+    _terminated = False
+    if threading.current_thread() is not threading.main_thread():
+        return None
+    try:
+        return signal.signal(signal.SIGTERM, _on_sigterm)
+    except (ValueError, OSError):  # no signals here (e.g. an embedded interpreter)
+        return None
+
+
 def main(argv: Optional[List[str]] = None) -> int:
     """Run the CLI; returns the exit code (also used as the console script)."""
     parser = _parser()
@@ -364,13 +398,28 @@ def main(argv: Optional[List[str]] = None) -> int:
         print(f"shrs: warning: {message}", file=sys.stderr)
 
     warnings.showwarning = show_warning
+    previous = _install_sigterm_handler()
+    try:
+        return _run(args, debug)
+    finally:
+        if previous is not None:
+            signal.signal(signal.SIGTERM, previous)
+
+
+def _run(args, debug: bool) -> int:
     try:
         code = COMMANDS[args.command](args)
     except KeyboardInterrupt:
-        if debug:
+        # The Rust core reports any signal handler's exception as a plain KeyboardInterrupt,
+        # so SIGTERM is told apart by the flag its handler set.
+        if debug and not _terminated:
             raise
-        print("shrs: error: interrupted", file=sys.stderr)
-        code = 130
+        if _terminated:
+            print("shrs: error: terminated (SIGTERM); partial outputs were removed", file=sys.stderr)
+            code = 143
+        else:
+            print("shrs: error: interrupted", file=sys.stderr)
+            code = 130
     except ShrsError as error:
         if debug:
             raise

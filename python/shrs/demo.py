@@ -12,7 +12,7 @@ import numpy as np
 
 from ._fit import fit, icosphere, inpaint
 from ._io import PathLike, atomic_path, save_mesh
-from .errors import StarShapeWarning
+from .errors import MeshFileError, OutputExistsError, StarShapeWarning
 
 
 def demo_mesh(subdivisions: int = 5, hole_degrees: float = 28.0, seed: int = 7):
@@ -63,6 +63,20 @@ def demo_mesh(subdivisions: int = 5, hole_degrees: float = 28.0, seed: int = 7):
     return mesh
 
 
+def _output_folder(out: Path) -> Path:
+    """``out``, created if missing; a typed error naming the fix if it cannot be a folder."""
+    if out.exists() and not out.is_dir():
+        raise OutputExistsError(f"{out}: is a file, not a folder; choose a folder path for the demo's outputs")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except (FileExistsError, NotADirectoryError) as exc:  # a parent is a file
+        raise MeshFileError(f"cannot create folder {out}: a part of the path is a file, not a folder; "
+                            "choose another folder path") from exc
+    except OSError as exc:
+        raise MeshFileError(f"cannot create folder {out}: {exc.strerror or exc}; choose a folder you can write to") from exc
+    return out
+
+
 def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5, force: bool = True,
              quiet: bool = False) -> dict:
     """Fit, report, remesh and inpaint the demo mesh; write the meshes and a picture.
@@ -82,11 +96,17 @@ def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5
     -------
     dict
         The report that is also written to ``report.json``.
+
+    Raises
+    ------
+    OutputExistsError
+        If ``outdir`` is an existing file.
+    MeshFileError
+        If ``outdir`` cannot be created (a parent is a file, no permission, ...).
     """
     from .plot import plot_meshes
 
-    out = Path("shrs-demo" if outdir is None else outdir)
-    out.mkdir(parents=True, exist_ok=True)
+    out = _output_folder(Path("shrs-demo" if outdir is None else outdir))
     say = (lambda *a: None) if quiet else print
     mesh = demo_mesh()
     say(f"demo mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, watertight={mesh.is_watertight}")

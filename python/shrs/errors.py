@@ -17,7 +17,7 @@ class                  also a                                 CLI exit   raised 
 ``InternalError``      ``RuntimeError``                       70         a bug in shrs; please report it
 =====================  =====================================  =========  ===============
 
-Ctrl-C raises the usual ``KeyboardInterrupt`` (CLI exit 130).
+Ctrl-C raises the usual ``KeyboardInterrupt`` (CLI exit 130); the CLI stops the same way on SIGTERM (exit 143).
 
 Two warnings flag inputs that are fitted anyway: :class:`StarShapeWarning` (the radial
 function folds) and :class:`MeshQualityWarning` (degenerate faces, duplicate or unreferenced
