@@ -205,6 +205,39 @@ def test_sigterm_while_writing_removes_the_temporary_file(tmp_path):
     assert not out.exists()
 
 
+WORKER_UNDER_SIGTERM = r"""
+import os, signal, sys, threading, time
+from pathlib import Path
+import numpy as np, trimesh, shrs
+from shrs import batch
+batch._init_worker(1)  # what a batch's process-pool worker runs first
+folder = Path(sys.argv[1])
+vertices, faces = shrs.icosphere(8)
+mesh = trimesh.Trimesh(vertices, faces, process=False)
+def kill_when_writing():
+    while not [p for p in folder.iterdir() if ".tmp" in p.name]:
+        time.sleep(0.001)
+    os.kill(os.getpid(), signal.SIGTERM)
+threading.Thread(target=kill_when_writing, daemon=True).start()
+try:
+    shrs.save_mesh(mesh, folder / "out.ply")
+except KeyboardInterrupt as stop:
+    print("stopped:", stop)
+    sys.exit(3)
+"""
+
+
+def test_a_batch_worker_under_sigterm_removes_its_temporary_file(tmp_path):
+    # Worker processes start fresh, without the CLI's handler; a scheduler's SIGTERM
+    # reaches them too, and must not leave a half-written hidden file behind.
+    done = subprocess.run([sys.executable, "-c", WORKER_UNDER_SIGTERM, str(tmp_path)], capture_output=True, text=True,
+                          timeout=300)
+    if done.returncode == 0:
+        pytest.skip("the write was over before the signal arrived")
+    assert done.returncode == 3 and "stopped: terminated (SIGTERM)" in done.stdout, done.stderr
+    assert not hidden_temporaries(tmp_path) and not (tmp_path / "out.ply").exists()
+
+
 def test_the_sigterm_handler_is_restored_after_main(tmp_path):
     from shrs import cli
 

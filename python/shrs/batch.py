@@ -24,6 +24,7 @@ import hashlib
 import json
 import math
 import os
+import signal
 import sys
 import time
 import traceback
@@ -214,10 +215,18 @@ def _compute(index: int, item: Any, params: Dict[str, Any]) -> BatchResult:
 # the streaming loop
 
 
+def _stop_on_sigterm(signum, frame) -> None:
+    raise KeyboardInterrupt("terminated (SIGTERM)")
+
+
 def _init_worker(threads: int) -> None:
     from . import _core
 
     _core.set_num_threads(threads)
+    # A scheduler at its time limit sends SIGTERM to every process of the job: stopping
+    # like Ctrl-C lets the task's atomic writes remove their temporary files (the Rust
+    # core polls for signals between blocks, so a long fit stops too).
+    signal.signal(signal.SIGTERM, _stop_on_sigterm)
 
 
 def _resolve_executor(executor: Any, workers: Optional[int]) -> Tuple[Optional[concurrent.futures.Executor], bool, int]:
