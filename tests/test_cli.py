@@ -149,3 +149,21 @@ def test_bad_input_gets_one_typed_line_and_no_output(tmp_path, case, expected_co
     assert "Traceback" not in out.stderr
     assert not output.exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".out.ply")]
+
+
+@pytest.mark.parametrize(
+    "extra,output_name,expected_code,needle",
+    [
+        (["--sphere", "icosphere:-1"], "out.ply", 2, "subdivisions must be >= 0"),
+        (["--sphere", "uv:0x16"], "out.ply", 2, "n_lat must be >= 1"),
+        ([], "missing-folder/out.ply", 3, "output folder does not exist"),
+        (["--plot", "picture.txt"], "out.ply", 3, "plots are PNG images"),
+    ],
+)
+def test_bad_outputs_are_refused_before_the_fit(tmp_path, extra, output_name, expected_code, needle):
+    # The input cannot be read, so any error about the output must come before the fit
+    # (before the input is even opened): otherwise this would fail on the input instead.
+    out = run("remesh", tmp_path / "absent.off", tmp_path / output_name, "--lmax", "4", *extra)
+    assert out.returncode == expected_code, (out.returncode, out.stderr)
+    assert needle in out.stderr and "Traceback" not in out.stderr
+    assert not list(tmp_path.iterdir())

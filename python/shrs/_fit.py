@@ -897,6 +897,8 @@ def fit(
 
 
 def _check_fit_memory(n: int, lmax: int, ncomp: int, nu: Any, regulariser: str, solver: str) -> None:
+    if not isinstance(nu, str):
+        _core.check_determined(n, lmax, float(nu), regulariser)
     if isinstance(nu, str):
         # A search for nu eigendecomposes the dense normal matrix, whatever the route.
         nu, solver = 0.0, "normal-equations"
@@ -1038,10 +1040,15 @@ def uv_sphere(n_lat: int, n_lon: int):
     faces : (2·n_lat·n_lon, 3) int ndarray
         Outward winding, no degenerate triangles.
     """
+    return _core.uv_sphere(*check_uv(n_lat, n_lon))
+
+
+def check_uv(n_lat: Any, n_lon: Any) -> tuple:
+    """Return a UV sphere's ``(n_lat, n_lon)`` as ints, or raise :class:`ParameterError`."""
     n_lat, n_lon = check_int(n_lat, "n_lat", 1), check_int(n_lon, "n_lon", 3)
     if n_lat * n_lon + 2 > 2**32 - 1:
         raise ParameterError(f"n_lat x n_lon = {n_lat * n_lon} is too many vertices for 32-bit face indices")
-    return _core.uv_sphere(n_lat, n_lon)
+    return n_lat, n_lon
 
 
 def sphere_mesh(sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,

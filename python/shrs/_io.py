@@ -162,6 +162,14 @@ def _declared_counts(path: Path, suffix: str):
     return None
 
 
+def check_output_folder(target: Path) -> Path:
+    """The folder ``target`` would be written in, or :class:`MeshFileError` if it is missing."""
+    directory = target.parent if str(target.parent) else Path(".")
+    if not directory.is_dir():
+        raise MeshFileError(f"{directory}: output folder does not exist")
+    return directory
+
+
 @contextlib.contextmanager
 def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``.
@@ -184,9 +192,7 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
             raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
     if target.exists() and not force:
         raise OutputExistsError(f"{target}: already exists; pass --force (force=True) to replace it")
-    directory = target.parent if str(target.parent) else Path(".")
-    if not directory.is_dir():
-        raise MeshFileError(f"{directory}: output folder does not exist")
+    directory = check_output_folder(target)
     fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=directory)
     os.close(fd)
     tmp = Path(tmp_name)

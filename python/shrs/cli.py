@@ -24,14 +24,20 @@ from .errors import EXIT_CODES, ParameterError, ShrsError, StarShapeWarning
 
 
 def _sphere_spec(text: str) -> dict:
-    """Parse ``icosphere:S`` or ``uv:NLATxNLON``."""
+    """Parse ``icosphere:S`` or ``uv:NLATxNLON``, checked as the remesh will check them (so a
+    bad level fails before the fit, not after it)."""
+    from ._fit import check_subdivisions, check_uv
+
     kind, _, rest = text.partition(":")
     try:
         if kind == "icosphere":
-            return {"sphere": "icosphere", "subdivisions": int(rest) if rest else 4}
+            return {"sphere": "icosphere", "subdivisions": check_subdivisions(int(rest) if rest else 4)}
         if kind == "uv":
             n_lat, _, n_lon = rest.lower().partition("x")
-            return {"sphere": "uv", "n_lat": int(n_lat), "n_lon": int(n_lon)}
+            n_lat, n_lon = check_uv(int(n_lat), int(n_lon))
+            return {"sphere": "uv", "n_lat": n_lat, "n_lon": n_lon}
+    except ParameterError as exc:
+        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
     except ValueError:
         pass
     raise argparse.ArgumentTypeError(f"{text!r}: use icosphere:S (e.g. icosphere:4) or uv:NLATxNLON (e.g. uv:64x128)")
@@ -285,10 +291,14 @@ def _cmd_remesh(args) -> int:
 
 
 def _check_png(path: str, force: bool) -> None:
-    if Path(path).exists() and not force:
-        from .errors import OutputExistsError
+    from ._io import check_output_folder
+    from .errors import MeshFileError, OutputExistsError
 
+    if Path(path).suffix.lower() != ".png":  # plots are written as PNG whatever the name says
+        raise MeshFileError(f"{path}: plots are PNG images; name the file .png")
+    if Path(path).exists() and not force:
         raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
+    check_output_folder(Path(path))
 
 
 def _cmd_plot(args) -> int:
@@ -324,7 +334,7 @@ def _cmd_inpaint(args) -> int:
 
 def _check_output(args, path=None, suffixes=None) -> None:
     """Refuse a bad output before the (possibly long) fit, not after it."""
-    from ._io import MESH_SUFFIXES, _same_file
+    from ._io import MESH_SUFFIXES, _same_file, check_output_folder
     from .errors import MeshFileError, OutputExistsError
 
     target = Path(args.out if path is None else path)
@@ -335,6 +345,7 @@ def _check_output(args, path=None, suffixes=None) -> None:
         raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
     if target.exists() and not args.force:
         raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
+    check_output_folder(target)
 
 
 def _cmd_sweep(args) -> int:

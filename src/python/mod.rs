@@ -381,14 +381,20 @@ fn memory_budget() -> (u64, &'static str) {
 fn fit_bytes(n: usize, lmax: usize, ncomp: usize, nu: f64, regulariser: &str, solver: &str) -> PyResult<u64> {
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let options = FitOptions { lmax, nu, regulariser };
-    // An unsolvable fit is refused as such before its memory is weighed: its memory
-    // error would suggest raising the limit for a fit that cannot succeed.
-    options.check_determined(n).map_err(to_pyerr)?;
     let route = match crate::routes::Route::from_name(solver).map_err(to_pyerr)? {
         Some(route) => route,
         None => crate::routes::choose(n, &options, ncomp),
     };
     Ok(route.bytes(n, lmax, ncomp))
+}
+
+/// Raise `shrs.SolveError` if an unregularised fit of `n` points cannot determine its
+/// coefficients; fits call it before weighing their memory, whose error would otherwise
+/// suggest a larger limit for a fit that cannot succeed.
+#[pyfunction]
+fn check_determined(n: usize, lmax: usize, nu: f64, regulariser: &str) -> PyResult<()> {
+    let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
+    FitOptions { lmax, nu, regulariser }.check_determined(n).map_err(to_pyerr)
 }
 
 /// Use this many worker threads (0 = one per core).
@@ -430,6 +436,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(check_memory, m)?)?;
     m.add_function(wrap_pyfunction!(memory_budget, m)?)?;
     m.add_function(wrap_pyfunction!(fit_bytes, m)?)?;
+    m.add_function(wrap_pyfunction!(check_determined, m)?)?;
     m.add_function(wrap_pyfunction!(set_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(get_num_threads, m)?)?;
     m.add_function(wrap_pyfunction!(_panic_for_test, m)?)?;
