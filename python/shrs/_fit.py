@@ -898,7 +898,7 @@ def fit(
 
 def _check_fit_memory(n: int, lmax: int, ncomp: int, nu: Any, regulariser: str, solver: str) -> None:
     if not isinstance(nu, str):
-        _core.check_determined(n, lmax, float(nu), regulariser)
+        _core.check_determined(n, lmax, float(nu), regulariser, solver)
     if isinstance(nu, str):
         # A search for nu eigendecomposes the dense normal matrix, whatever the route.
         nu, solver = 0.0, "normal-equations"

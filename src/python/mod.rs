@@ -388,13 +388,18 @@ fn fit_bytes(n: usize, lmax: usize, ncomp: usize, nu: f64, regulariser: &str, so
     Ok(route.bytes(n, lmax, ncomp))
 }
 
-/// Raise `shrs.SolveError` if an unregularised fit of `n` points cannot determine its
-/// coefficients; fits call it before weighing their memory, whose error would otherwise
-/// suggest a larger limit for a fit that cannot succeed.
+/// Raise `shrs.ParameterError` if `solver` cannot solve this fit, then `shrs.SolveError`
+/// if an unregularised fit of `n` points cannot determine its coefficients. Fits call it
+/// before weighing their memory, whose error would otherwise suggest a larger limit for a
+/// fit that cannot succeed.
 #[pyfunction]
-fn check_determined(n: usize, lmax: usize, nu: f64, regulariser: &str) -> PyResult<()> {
+fn check_determined(n: usize, lmax: usize, nu: f64, regulariser: &str, solver: &str) -> PyResult<()> {
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
-    FitOptions { lmax, nu, regulariser }.check_determined(n).map_err(to_pyerr)
+    let options = FitOptions { lmax, nu, regulariser };
+    if let Some(route) = crate::routes::Route::from_name(solver).map_err(to_pyerr)? {
+        route.check_applies(&options).map_err(to_pyerr)?;
+    }
+    options.check_determined(n).map_err(to_pyerr)
 }
 
 /// Use this many worker threads (0 = one per core).

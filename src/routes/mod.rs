@@ -107,6 +107,14 @@ impl Route {
         }
     }
 
+    /// [`Route::applies`], as the error that names the problem when it does not.
+    pub fn check_applies(self, options: &FitOptions) -> Result<()> {
+        if self.applies(options) {
+            return Ok(());
+        }
+        Err(ShrsError::param("solver", format!("{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"", self.name())))
+    }
+
     /// Whether the route can solve this problem at all (not whether it is fast).
     pub fn applies(self, options: &FitOptions) -> bool {
         match self {
@@ -252,13 +260,10 @@ pub fn fit_with(
     options.validate()?;
     let effective = samples.validate()?;
     let route = match route {
-        Some(r) if !r.applies(options) => {
-            return Err(ShrsError::param(
-                "solver",
-                format!("{:?} needs nu > 0 and a regulariser other than \"none\"; use \"auto\"", r.name()),
-            ))
+        Some(r) => {
+            r.check_applies(options)?;
+            r
         }
-        Some(r) => r,
         None => choose(effective, options, samples.ncomp),
     };
     let solution = match route {
