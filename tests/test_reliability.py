@@ -438,7 +438,8 @@ def test_bad_thread_counts():
 
 
 def test_non_finite_directions_are_refused():
-    with pytest.raises(MeshError, match="theta has a non-finite value"):
+    # The basis at given angles is not a mesh either: a bad angle is a parameter.
+    with pytest.raises(ParameterError, match=r"evaluation angles must be finite, but direction 1 is theta=nan"):
         shrs.real_sh([0.1, np.nan], [0.0, 0.0], 3)
     result = shrs.fit(ellipsoid(), 3)
     # evaluating a fit is not fitting: a bad angle is a parameter (test_io_errors.py)

@@ -1081,6 +1081,7 @@ def real_sh(theta: Any, phi: Any, lmax: int) -> np.ndarray:
     p = _float_array(phi, "phi", 1)
     if t.shape != p.shape:
         raise ParameterError(f"theta and phi must have the same shape, got {t.shape} and {p.shape}")
+    _check_angles(t, p)
     return _core.real_sh(t, p, lmax)
 
 
