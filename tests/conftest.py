@@ -53,3 +53,13 @@ def scipy_real_sh(theta, phi, lmax):
             else:
                 columns.append(y.real)
     return np.column_stack(columns)
+
+
+def assert_one_line_error(done, code):
+    """A CLI run that failed with exit ``code`` and one ``shrs: error:`` line (warnings
+    aside), no traceback; returns that line."""
+    assert done.returncode == code, (done.returncode, done.stderr)
+    lines = [line for line in done.stderr.splitlines() if not line.startswith("shrs: warning:")]
+    assert len(lines) == 1 and lines[0].startswith("shrs: error: "), done.stderr
+    assert "Traceback" not in done.stderr
+    return lines[0]

@@ -12,7 +12,6 @@ import signal
 import stat
 import subprocess
 import sys
-import textwrap
 import time
 from pathlib import Path
 
@@ -23,6 +22,8 @@ import trimesh
 import shrs
 from shrs.errors import MeshError, MeshFileError, OutputExistsError, ParameterError
 
+from conftest import assert_one_line_error
+
 
 def ellipsoid(subdivisions: int = 2, axes=(1.3, 1.0, 0.8)) -> trimesh.Trimesh:
     vertices, faces = shrs.icosphere(subdivisions)
@@ -32,14 +33,6 @@ def ellipsoid(subdivisions: int = 2, axes=(1.3, 1.0, 0.8)) -> trimesh.Trimesh:
 def shrs_cli(*args, cwd=None, umask=None, timeout=300):
     return subprocess.run([sys.executable, "-m", "shrs", *map(str, args)], capture_output=True, text=True, cwd=cwd,
                           timeout=timeout, preexec_fn=None if umask is None else (lambda: os.umask(umask)))
-
-
-def assert_one_line_error(done, code):
-    assert done.returncode == code, (done.returncode, done.stderr)
-    lines = [line for line in done.stderr.splitlines() if not line.startswith("shrs: warning:")]
-    assert len(lines) == 1 and lines[0].startswith("shrs: error: "), done.stderr
-    assert "Traceback" not in done.stderr
-    return lines[0]
 
 
 def mode(path: Path) -> int:
@@ -139,38 +132,7 @@ def test_the_umask_is_read_without_changing_it():
 # 2. SIGTERM
 
 
-def test_sigterm_stops_a_long_fit_with_exit_143_and_no_output(tmp_path):
-    # As the SIGINT test: minutes of row assembly in Rust, so the signal lands there.
-    script = textwrap.dedent(
-        f"""
-        import sys, numpy as np, shrs, shrs.cli, trimesh
-        vertices, faces = shrs.uv_sphere(245, 245)
-        mesh = trimesh.Trimesh(vertices * [1.2, 1.0, 0.9], faces, process=False)
-        shrs.save_mesh(mesh, {str(tmp_path / 'big.ply')!r}, force=True)
-        print("READY", flush=True)
-        sys.exit(shrs.cli.main(["fit", {str(tmp_path / 'big.ply')!r}, "--lmax", "80", "--nu", "1e-6",
-                               "--solver", "normal-equations", "-o", {str(tmp_path / 'big-fit.npz')!r}]))
-        """
-    )
-    process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                               text=True)
-    assert process.stdout.readline().strip() == "READY"
-    time.sleep(2.0)
-    sent = time.monotonic()
-    process.send_signal(signal.SIGTERM)
-    try:
-        process.wait(timeout=60)
-    except subprocess.TimeoutExpired:
-        process.kill()
-        raise AssertionError("the fit did not stop within 60 s of SIGTERM")
-    latency = time.monotonic() - sent
-    stderr = process.stderr.read()
-    assert process.returncode == 143, stderr
-    assert "Traceback" not in stderr
-    assert stderr.strip().splitlines()[-1].startswith("shrs: error: terminated")
-    assert not (tmp_path / "big-fit.npz").exists()
-    assert not hidden_temporaries(tmp_path)
-    print(f"SIGTERM latency {latency:.2f} s")
+# A SIGTERM during a long fit: tests/test_reliability.py, test_a_signal_stops_a_long_fit_promptly_with_no_output.
 
 
 def test_sigterm_while_writing_removes_the_temporary_file(tmp_path):

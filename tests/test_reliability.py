@@ -39,7 +39,7 @@ from shrs.errors import (
     StarShapeWarning,
 )
 
-from conftest import REPO, fibonacci_directions, shared_mesh
+from conftest import REPO, assert_one_line_error, fibonacci_directions, shared_mesh
 
 
 def ellipsoid(subdivisions: int = 2, axes=(1.3, 1.0, 0.8)) -> trimesh.Trimesh:
@@ -566,14 +566,6 @@ def shrs_cli(*args, env=None, timeout=120):
                           env=full_env, timeout=timeout)
 
 
-def assert_one_line_error(done, code):
-    assert done.returncode == code, (done.returncode, done.stderr)
-    lines = [line for line in done.stderr.splitlines() if not line.startswith("shrs: warning:")]
-    assert len(lines) == 1 and lines[0].startswith("shrs: error: "), done.stderr
-    assert "Traceback" not in done.stderr
-    return lines[0]
-
-
 @pytest.fixture(scope="module")
 def cli_mesh(tmp_path_factory):
     return write_mesh(tmp_path_factory.mktemp("cli") / "ellipsoid.ply", ellipsoid())
@@ -794,8 +786,15 @@ def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
     print("kill outcomes", outcomes)
 
 
-def test_sigint_stops_a_long_fit_promptly_with_no_output(tmp_path):
-    # ~60k points at lmax 80 by the row assembly: minutes of work, so the interrupt lands
+@pytest.mark.parametrize(
+    "signum,code,last_line",
+    [(signal.SIGINT, 130, "shrs: error: interrupted"),
+     # what a batch scheduler sends at its time limit
+     (signal.SIGTERM, 143, "shrs: error: terminated (SIGTERM); partial outputs were removed")],
+    ids=["SIGINT", "SIGTERM"],
+)
+def test_a_signal_stops_a_long_fit_promptly_with_no_output(tmp_path, signum, code, last_line):
+    # ~60k points at lmax 80 by the row assembly: minutes of work, so the signal lands
     # inside Rust (the dispatcher's CG route would finish this fit in seconds).
     script = textwrap.dedent(
         f"""
@@ -813,19 +812,20 @@ def test_sigint_stops_a_long_fit_promptly_with_no_output(tmp_path):
     assert process.stdout.readline().strip() == "READY"
     time.sleep(2.0)
     sent = time.monotonic()
-    process.send_signal(signal.SIGINT)
+    process.send_signal(signum)
     try:
         process.wait(timeout=60)
     except subprocess.TimeoutExpired:
         process.kill()
-        raise AssertionError("the fit did not stop within 60 s of SIGINT")
+        raise AssertionError(f"the fit did not stop within 60 s of signal {signum}")
     latency = time.monotonic() - sent
     stderr = process.stderr.read()
-    assert process.returncode == 130, stderr
-    assert stderr.strip().splitlines()[-1] == "shrs: error: interrupted"
+    assert process.returncode == code, stderr
+    assert "Traceback" not in stderr
+    assert stderr.strip().splitlines()[-1] == last_line
     assert not (tmp_path / "big-fit.npz").exists()
-    assert not list(tmp_path.glob(".big-fit*"))
-    print(f"SIGINT latency {latency:.2f} s")
+    assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
+    print(f"signal {signum} latency {latency:.2f} s")
 
 
 # ---------------------------------------------------------------------------------------
