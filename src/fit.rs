@@ -154,7 +154,8 @@ impl FitOptions {
         Ok(())
     }
 
-    fn is_regularised(&self) -> bool {
+    /// Whether a penalty applies: `ν > 0` and a regulariser other than none.
+    pub fn is_regularised(&self) -> bool {
         self.nu > 0.0 && self.regulariser != Regulariser::None
     }
 

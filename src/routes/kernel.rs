@@ -26,7 +26,7 @@ use std::f64::consts::PI;
 /// Whether the kernel form solves this problem: it needs every penalised coefficient to
 /// carry a positive penalty.
 pub fn applies(options: &FitOptions) -> bool {
-    options.nu > 0.0 && options.regulariser != Regulariser::None
+    options.is_regularised()
 }
 
 /// Bytes the kernel form needs for `n` weighted points.

@@ -230,7 +230,7 @@ pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: us
 pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
     let threads = parallel::num_threads();
     let k = sh::num_coefficients(options.lmax);
-    let regularised = options.nu > 0.0 && options.regulariser != Regulariser::None;
+    let regularised = options.is_regularised();
     Route::ALL
         .into_iter()
         .filter(|&r| !matches!(r, Route::GramFromMoments | Route::ConjugateGradient) || regularised || n >= 2 * k)

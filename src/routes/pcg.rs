@@ -917,7 +917,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
             format!("{lmax} is above {}, the highest degree of the \"pcg\" solver; use \"normal-equations\"", super::moments::MAX_LMAX),
         ));
     }
-    let regularised = options.nu > 0.0 && options.regulariser != crate::fit::Regulariser::None;
+    let regularised = options.is_regularised();
     options.check_determined(effective)?;
     let ncomp = samples.ncomp;
     memory::check("the conjugate-gradient fit", bytes(lmax, ncomp))?;
