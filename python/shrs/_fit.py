@@ -546,13 +546,14 @@ class SHFit:
                                welded_points=self.map_points, faces=self.map_faces,
                                original_faces=int(self.map_original_faces), vertex_map=self.map_vertex_map,
                                iterations=0, best_iteration=0)
-        mesh.vertex_attributes["filled"] = mapping.filled(directions).astype(np.uint8)
+        face = mapping.locate(directions)
+        mesh.vertex_attributes["filled"] = (face >= mapping.original_faces).astype(np.uint8)
         # Welded copies of a vertex share a position, a direction and so a residual.
         residual = np.full(len(vertices), np.nan)
         if len(self.map_vertex_map) == len(self.residuals) and len(self.map_points):
             welded = np.zeros(len(self.map_points))
             welded[np.asarray(self.map_vertex_map, dtype=np.int64)] = self.residuals
-            residual = mapping.interpolate(welded, directions)
+            residual = mapping.interpolate(welded, directions, face)
         mesh.vertex_attributes["residual"] = residual
         mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser,
                               "shrs_method": self.method})
@@ -806,21 +807,24 @@ def fit(
     defects_warned = method != "radial" or faces is None
     if defects_warned:
         warn_mesh_defects(vertices, faces, weights_kind)
-    # "auto" measures the folds to choose; a radial choice then reuses them and the centre.
-    centre_point, auto_folds = None, None
+    # "auto" measures the folds (and, where they look bad, the winding and the rays) to
+    # choose; a radial choice then reuses them and the centre.
+    centre_point, auto_folds, auto_conflicts, auto_crossing = None, None, None, None
     if method != "radial":
         from ._spherical_map import choose_method
 
-        fold_area, crossing = float("nan"), None
+        fold_area = float("nan")
         if faces is not None and method == "auto":
             centre_point = _centre(centre, vertices, faces)
             auto_folds = _core.radial_folds(vertices, faces, centre_point)
             fold_area = auto_folds[1]
-            if fold_area > STAR_TOLERANCE and winding_conflicts(faces):
-                from ._quality import _star_arrays
+            if fold_area > STAR_TOLERANCE:
+                auto_conflicts = winding_conflicts(faces)
+                if auto_conflicts:
+                    from ._quality import _star_arrays
 
-                crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
-        chosen, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, crossing)
+                    auto_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
+        chosen, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, auto_crossing)
         if chosen == "spherical-map":
             try:
                 return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
@@ -851,8 +855,10 @@ def fit(
         if star_check != "ignore":
             from ._quality import _star_arrays
 
-            multi_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
-            conflicts = winding_conflicts(faces) if fold_area > STAR_TOLERANCE else 0
+            multi_crossing = (auto_crossing if auto_crossing is not None
+                              else _star_arrays(vertices, faces, centre_point).multi_crossing_fraction)
+            if fold_area > STAR_TOLERANCE:
+                conflicts = auto_conflicts if auto_conflicts is not None else winding_conflicts(faces)
         _check_star(fold_fraction, fold_area, star_check, multi_crossing, conflicts)
     if nu_rule is None:
         result = _core.fit_directions(
@@ -897,11 +903,11 @@ def fit(
 
 
 def _check_fit_memory(n: int, lmax: int, ncomp: int, nu: Any, regulariser: str, solver: str) -> None:
-    if not isinstance(nu, str):
-        _core.check_determined(n, lmax, float(nu), regulariser, solver)
     if isinstance(nu, str):
         # A search for nu eigendecomposes the dense normal matrix, whatever the route.
         nu, solver = 0.0, "normal-equations"
+    else:
+        _core.check_determined(n, lmax, float(nu), regulariser, solver)
     _core.check_memory("this fit", _core.fit_bytes(n, lmax, ncomp, float(nu), regulariser, solver))
 
 

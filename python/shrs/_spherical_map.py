@@ -128,7 +128,7 @@ class SphericalMap:
             return np.zeros(len(directions), dtype=bool)
         return self.locate(directions) >= self.original_faces
 
-    def interpolate(self, values: np.ndarray, directions: np.ndarray) -> np.ndarray:
+    def interpolate(self, values: np.ndarray, directions: np.ndarray, face: Optional[np.ndarray] = None) -> np.ndarray:
         """Per-vertex ``values`` at ``directions``, barycentric in the face holding each.
 
         The weights are those of the direction's central projection onto the face's plane,
@@ -139,6 +139,8 @@ class SphericalMap:
         values : (w,) float ndarray
             One value per welded vertex (:attr:`welded_points`).
         directions : (V, 3) float ndarray
+        face : (V,) int ndarray, optional
+            :meth:`locate` of ``directions``, if already known.
 
         Returns
         -------
@@ -146,11 +148,13 @@ class SphericalMap:
             NaN where the direction falls in a hole filler.
         """
         q = np.asarray(directions, dtype=np.float64)
-        face = self.locate(q)
+        if face is None:
+            face = self.locate(q)
         a, b, c = (self.welded_points[self.faces[face, i]] for i in range(3))
         weights = np.stack([np.einsum("ij,ij->i", q, np.cross(b, c)), np.einsum("ij,ij->i", q, np.cross(c, a)),
                             np.einsum("ij,ij->i", q, np.cross(a, b))], axis=1)
-        weights /= np.where(weights.sum(axis=1, keepdims=True) > 0, weights.sum(axis=1, keepdims=True), 1.0)
+        total = weights.sum(axis=1, keepdims=True)
+        weights /= np.where(total > 0, total, 1.0)
         out = np.einsum("ij,ij->i", weights, np.asarray(values, dtype=np.float64)[self.faces[face]])
         out[face >= self.original_faces] = np.nan
         return out
