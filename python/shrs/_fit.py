@@ -95,6 +95,26 @@ def check_solver(solver: Any) -> str:
     return solver
 
 
+def check_fit_options(nu: Any, regulariser: Any, solver: Any, star_check: Any, method: Any) -> tuple:
+    """Check :func:`fit`'s options that do not need the mesh; ``(ν, rule, regulariser)``.
+
+    ``(ν, None)`` for a number, ``(None, rule)`` for a rule that chooses ν. Raises
+    :class:`ParameterError` for the first bad one. :func:`fit` and the batch both call it,
+    so a batch refuses exactly what a single fit would, before any work.
+    """
+    from ._spherical_map import check_method
+
+    nu, nu_rule = check_nu_or_rule(nu)
+    regulariser = check_regulariser(regulariser)
+    check_solver(solver)
+    if nu_rule is not None and regulariser == "none":
+        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
+    if not isinstance(star_check, str) or star_check not in STAR_CHECKS:
+        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
+    check_method(method)
+    return nu, nu_rule, regulariser
+
+
 def check_subdivisions(subdivisions: Any) -> int:
     """Return an icosphere level as an int, or raise :class:`ParameterError`."""
     return check_int(subdivisions, "subdivisions", 0, _core.MAX_ICOSPHERE_SUBDIVISIONS)
@@ -793,14 +813,7 @@ def fit(
         The normal matrix would not fit in memory.
     """
     lmax = check_lmax(lmax)
-    nu, nu_rule = check_nu_or_rule(nu)
-    regulariser = check_regulariser(regulariser)
-    if not isinstance(solver, str):
-        raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
-    if nu_rule is not None and regulariser == "none":
-        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
-    if star_check not in STAR_CHECKS:
-        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
+    nu, nu_rule, regulariser = check_fit_options(nu, regulariser, solver, star_check, method)
     vertices, faces, source_mesh = _mesh_arrays(mesh)
     point_weights, weights_kind = _weights(weights, vertices, faces)
     # A radial fit of a mesh counts its defects and folds in one pass, below.

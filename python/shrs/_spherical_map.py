@@ -228,6 +228,15 @@ def directions_to_angles(directions: np.ndarray):
     return np.ascontiguousarray(theta), np.ascontiguousarray(phi)
 
 
+def check_method(method: Any) -> str:
+    """Return ``method`` if it is one of :data:`METHODS`, or raise :class:`ParameterError`."""
+    if not isinstance(method, str) or method not in METHODS:
+        from .errors import ParameterError
+
+        raise ParameterError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
+    return method
+
+
 def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, tolerance: float,
                   crossing: Optional[float] = None):
     """(method, reason) for ``fit(method=...)``.
@@ -236,11 +245,7 @@ def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, to
     when the faces' winding is inconsistent (so that share means nothing), is the share of
     rays from the centre that cross the surface more than once, and decides instead.
     """
-    if method not in METHODS:
-        from .errors import ParameterError
-
-        raise ParameterError(f"unknown method {method!r}; use one of {', '.join(METHODS)}")
-    if method != "auto":
+    if check_method(method) != "auto":
         return method, "requested"
     if faces is None:
         return "radial", "auto: a point set has no faces to map onto the sphere, so the radial fit is the only choice"

@@ -35,10 +35,8 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequ
 
 import numpy as np
 
-from ._fit import (STAR_CHECKS, SHFit, auto_subdivisions, check_lmax, check_nu_or_rule, check_regulariser,
-                   check_solver, check_subdivisions, fit)
+from ._fit import SHFit, auto_subdivisions, check_fit_options, check_lmax, check_subdivisions, fit
 from ._io import MESH_SUFFIXES, PathLike, atomic_path, load, save_mesh
-from ._spherical_map import METHODS
 from .errors import BatchError, ParameterError, ShrsError
 
 __all__ = ["BatchResult", "BatchSummary", "fit_many", "run_batch", "expand_inputs", "aics_columns",
@@ -123,15 +121,8 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
     fit_options = {**_FIT_DEFAULTS, **fit_options}
     if not (fit_options["weights"] is None or isinstance(fit_options["weights"], str)):
         raise ParameterError("per-vertex weight arrays cannot be shared by a batch; use None or \"area\"")
-    check_regulariser(fit_options["regulariser"])
-    if fit_options["star_check"] not in STAR_CHECKS:
-        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {fit_options['star_check']!r}")
-    if not isinstance(fit_options["method"], str) or fit_options["method"] not in METHODS:
-        raise ParameterError(f"unknown method {fit_options['method']!r}; use one of {', '.join(METHODS)}")
-    check_solver(fit_options["solver"])
-    nu_value, nu_rule = check_nu_or_rule(nu)
-    if nu_rule is not None and fit_options["regulariser"] == "none":
-        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
+    nu_value, nu_rule, _ = check_fit_options(nu, fit_options["regulariser"], fit_options["solver"],
+                                             fit_options["star_check"], fit_options["method"])
     if isinstance(fit_options["centre"], str):
         if fit_options["centre"] not in ("centroid", "area"):
             raise ParameterError(f'unknown centre {fit_options["centre"]!r}; use "centroid", "area" or a (3,) point')
