@@ -228,8 +228,17 @@ def test_auto_fits_radially_where_the_map_cannot_be_built():
             result = shrs.fit(torus, 6, 1e-4, method="auto")
     assert result.method == "radial"
     assert "not star-shaped" in result.method_reason and "fitted radially" in result.method_reason
-    radial = shrs.fit(torus, 6, 1e-4, method="radial", star_check="ignore")
-    np.testing.assert_allclose(result.coefficients, radial.coefficients, rtol=0, atol=1e-12)
+    # The same radial fit: compared on one thread, where fits are bitwise reproducible (on
+    # two, the moment route's sums can round differently from run to run, by ~1e-11 here).
+    threads = shrs.get_num_threads()
+    shrs.set_num_threads(1)
+    try:
+        with pytest.warns(shrs.MeshQualityWarning), pytest.warns(shrs.StarShapeWarning):
+            once = shrs.fit(torus, 6, 1e-4, method="auto")
+        radial = shrs.fit(torus, 6, 1e-4, method="radial", star_check="ignore")
+    finally:
+        shrs.set_num_threads(threads)
+    np.testing.assert_allclose(once.coefficients, radial.coefficients, rtol=0, atol=1e-12)
 
 
 def test_inconsistent_winding_is_not_mistaken_for_folds():
