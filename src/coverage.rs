@@ -7,25 +7,23 @@
 //! hit, so per-vertex input data (residuals) can be carried over to the remesh.
 //!
 //! Candidates come from the `neighbours` input vertices nearest to `u` in direction: the
-//! faces around them are tested exactly. When none is hit the search widens to 4× and
-//! then 16× as many vertices before the ray counts as uncovered, so a ray is misjudged
-//! only when the hit triangle's corners are all farther in angle than `16·neighbours`
-//! other vertices (long slivers, or folds of a non-star mesh). The rays still uncovered
-//! then get an exhaustive test against every face, which makes the answer exact, as long
-//! as that costs at most 2·10⁹ cheap ray–cap rejections (e.g. 20,000 rays over holes of
-//! a 100,000-face mesh); beyond that the neighbour rule stands.
+//! faces around them are tested exactly, which settles almost every ray of a closed mesh
+//! at the cost of a few triangle tests. A ray none of them meets (over a hole, or where a
+//! non-star mesh folds the hit face away from the nearest directions) is then cast through
+//! a bounding-volume hierarchy over every face, which finds the nearest face it meets, or
+//! none: the answer for those rays is exact. The hierarchy is built only when some ray
+//! needs it.
 
 use glam::DVec3;
 use rayon::prelude::*;
 
+use crate::distance::Bvh;
 use crate::error::{Result, ShrsError};
 use crate::parallel;
 
-/// How much the neighbour count grows, twice at most, before a ray counts as uncovered.
-const WIDENING: usize = 4;
-
-/// Ray–triangle tests (uncovered rays × faces) allowed for the exhaustive last pass.
-const EXHAUSTIVE_BUDGET: u64 = 2_000_000_000;
+/// The bounding-volume boxes grow by this fraction of the mesh's size, so faces that
+/// [`ray_triangle`]'s edge tolerance accepts are never pruned.
+const BOX_MARGIN: f64 = 1e-9;
 
 /// The input triangle each ray meets.
 #[derive(Debug, Clone, PartialEq)]
@@ -165,30 +163,21 @@ pub fn ray_coverage(
                     let q = DVec3::from_array(*d).normalize();
                     let mut hit: (i64, [f64; 3]) = (-1, [0.0; 3]);
                     let mut nearest_t = f64::INFINITY;
-                    // Widen the search before calling a ray uncovered: on bumpy or uneven
-                    // meshes the corners of the hit face need not be the very nearest.
-                    let mut count = k;
-                    loop {
-                        grid.nearest(&unit, q, count, best);
-                        tested.clear();
-                        for &(_, vertex) in best.iter() {
-                            let v = vertex as usize;
-                            tested.extend_from_slice(&incident[start[v] as usize..start[v + 1] as usize]);
-                        }
-                        tested.sort_unstable();
-                        tested.dedup();
-                        for &face in tested.iter() {
-                            if let Some((t, weights)) = ray_triangle(&relative, &faces[face as usize], q) {
-                                if t < nearest_t {
-                                    nearest_t = t;
-                                    hit = (face as i64, weights);
-                                }
+                    grid.nearest(&unit, q, k, best);
+                    tested.clear();
+                    for &(_, vertex) in best.iter() {
+                        let v = vertex as usize;
+                        tested.extend_from_slice(&incident[start[v] as usize..start[v + 1] as usize]);
+                    }
+                    tested.sort_unstable();
+                    tested.dedup();
+                    for &face in tested.iter() {
+                        if let Some((t, weights)) = ray_triangle(&relative, &faces[face as usize], q) {
+                            if t < nearest_t {
+                                nearest_t = t;
+                                hit = (face as i64, weights);
                             }
                         }
-                        if hit.0 >= 0 || count >= k * WIDENING * WIDENING || count >= unit.len() {
-                            break;
-                        }
-                        count = (count * WIDENING).min(unit.len());
                     }
                     hit
                 },
@@ -197,42 +186,27 @@ pub fn ray_coverage(
     });
     let (mut face, mut barycentric): (Vec<i64>, Vec<[f64; 3]>) = hits.into_iter().unzip();
     // Rays still uncovered are mostly true holes, but folded (non-star) meshes can hide a
-    // hit face from the neighbour search; test every face for them while that stays cheap.
+    // hit face from the neighbour search: cast them through the hierarchy.
     let uncovered: Vec<usize> = (0..face.len()).filter(|&i| face[i] < 0).collect();
-    if !uncovered.is_empty() && (uncovered.len() as u64).saturating_mul(faces.len() as u64) <= EXHAUSTIVE_BUDGET {
-        // A cap around each face's corner directions contains every ray through it (caps
-        // are convex below a hemisphere), so one dot product rejects almost every face.
-        let caps: Vec<(DVec3, f64)> = parallel::install(|| {
-            faces
-                .par_iter()
-                .map(|f| {
-                    let [a, b, c] = f.map(|i| unit[i as usize]);
-                    let axis = (a + b + c).normalize_or_zero();
-                    let reach = axis.dot(a).min(axis.dot(b)).min(axis.dot(c));
-                    if reach > 1e-3 {
-                        (axis, reach - 1e-9)
-                    } else {
-                        (DVec3::ZERO, f64::NEG_INFINITY) // a face wider than a hemisphere: always test it
-                    }
-                })
-                .collect()
-        });
+    if !uncovered.is_empty() && !faces.is_empty() {
+        let as_arrays: Vec<[f64; 3]> = relative.iter().map(|p| p.to_array()).collect();
+        let bvh = Bvh::new(&as_arrays, faces)?;
+        let margin = BOX_MARGIN * bvh.scale();
         let found: Vec<(i64, [f64; 3])> = parallel::install(|| {
             uncovered
                 .par_iter()
                 .map(|&i| {
                     let q = DVec3::from_array(directions[i]).normalize();
+                    // The nearest hit, ties to the lowest face index: the same face a test of
+                    // every face in index order keeps, whatever order the hierarchy visits.
                     let mut best: (f64, i64, [f64; 3]) = (f64::INFINITY, -1, [0.0; 3]);
-                    for (index, (f, cap)) in faces.iter().zip(&caps).enumerate() {
-                        if q.dot(cap.0) < cap.1 {
-                            continue;
-                        }
-                        if let Some((t, weights)) = ray_triangle(&relative, f, q) {
-                            if t < best.0 {
+                    bvh.faces_along_ray(DVec3::ZERO, q, margin, |index| {
+                        if let Some((t, weights)) = ray_triangle(&relative, &faces[index], q) {
+                            if t < best.0 || (t == best.0 && (index as i64) < best.1) {
                                 best = (t, index as i64, weights);
                             }
                         }
-                    }
+                    });
                     (best.1, best.2)
                 })
                 .collect()
@@ -311,6 +285,42 @@ mod tests {
                 assert!(face >= 0, "a ray {angle} rad from the hole's axis was missed");
             }
         }
+    }
+
+    #[test]
+    fn rays_the_neighbours_miss_get_the_nearest_face_of_all() {
+        // A bumpy icosphere with a cap removed and one neighbour per ray: most rays near the
+        // cap's rim and over it go to the hierarchy. Every answer must meet the ray where the
+        // nearest face of an exhaustive test does, or be none where no face is met.
+        let mut ico = sphere::icosphere(3).unwrap();
+        for (i, v) in ico.vertices.iter_mut().enumerate() {
+            let bump = 1.0 + 0.2 * ((i * 7919 % 101) as f64 / 101.0);
+            *v = v.map(|c| c * bump);
+        }
+        let faces: Vec<[u32; 3]> = ico.faces.iter().copied().filter(|f| f.iter().all(|&i| ico.vertices[i as usize][2] < 0.8)).collect();
+        let queries = sphere::icosphere(4).unwrap().vertices;
+        let cover = ray_coverage(&ico.vertices, &faces, [0.0; 3], &queries, 1).unwrap();
+        let relative: Vec<DVec3> = ico.vertices.iter().map(|p| DVec3::from_array(*p)).collect();
+        let mut holes = 0;
+        for (q, (&face, w)) in queries.iter().zip(cover.face.iter().zip(&cover.barycentric)) {
+            let q = DVec3::from_array(*q).normalize();
+            let mut best: (f64, i64, [f64; 3]) = (f64::INFINITY, -1, [0.0; 3]);
+            for (index, f) in faces.iter().enumerate() {
+                if let Some((t, weights)) = ray_triangle(&relative, f, q) {
+                    if t < best.0 {
+                        best = (t, index as i64, weights);
+                    }
+                }
+            }
+            assert_eq!(face < 0, best.1 < 0, "covered by one and not the other");
+            if face >= 0 {
+                // At an edge or corner two faces meet the ray at the same point.
+                let point = |f: i64, w: &[f64; 3]| -> DVec3 { (0..3).map(|i| relative[faces[f as usize][i] as usize] * w[i]).sum() };
+                assert!(point(face, w).distance(point(best.1, &best.2)) < 1e-12, "{face} and {} differ", best.1);
+            }
+            holes += usize::from(face < 0);
+        }
+        assert!(holes > 50, "the cap should leave rays uncovered, got {holes}");
     }
 
     #[test]

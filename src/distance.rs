@@ -146,6 +146,37 @@ impl Bvh {
         Closest { distance: best.0.sqrt(), face: best.1, point: best.2.to_array() }
     }
 
+    /// Call `visit` with every face whose bounding box, grown by `margin` on each side,
+    /// the ray `origin + t·direction`, `t ≥ 0`, passes through; in no particular order.
+    ///
+    /// The margin lets a caller whose hit test accepts rays a little outside a triangle
+    /// (closed edges with a tolerance) see every face that test could accept.
+    pub(crate) fn faces_along_ray(&self, origin: DVec3, direction: DVec3, margin: f64, mut visit: impl FnMut(usize)) {
+        let inverse = direction.recip();
+        let grow = DVec3::splat(margin);
+        let mut stack: Vec<u32> = Vec::with_capacity(64);
+        stack.push(0);
+        while let Some(index) = stack.pop() {
+            let node = self.nodes[index as usize];
+            if !ray_hits_box(origin, inverse, node.lo - grow, node.hi + grow) {
+                continue;
+            }
+            if node.count > 0 {
+                for &f in &self.order[node.first as usize..(node.first + node.count) as usize] {
+                    visit(f as usize);
+                }
+            } else {
+                stack.push(node.first);
+                stack.push(node.first + 1);
+            }
+        }
+    }
+
+    /// The bounding-box diagonal of the faces.
+    pub fn scale(&self) -> f64 {
+        self.scale
+    }
+
     /// How many times the ray `origin + t·direction`, `t > 0`, crosses the surface.
     ///
     /// A ray through a shared edge or vertex meets every face there; hits closer than

@@ -21,6 +21,10 @@ pub enum ErrorKind {
     Solve,
     /// The work would need more memory than is available or allowed.
     Memory,
+    /// A mesh file cannot be read: missing, unreadable, truncated, malformed or of an
+    /// unknown type. (A [`ErrorKind::Mesh`] error in Python terms too: `MeshFileError` is
+    /// a `MeshError`.)
+    MeshFile,
     /// The user interrupted the computation.
     Interrupted,
     /// A bug in shrs.
@@ -151,11 +155,37 @@ pub enum ShrsError {
         /// Boundary loops that were capped.
         holes: usize,
     },
+    /// A hole's boundary loop crosses itself in every flat chart inpainting tries.
+    #[error("hole {hole} (a boundary loop of {boundary} vertices) cannot be filled: {reason}; repair the mesh around it (e.g. pymeshfix) or fill it with keep_input=False")]
+    HoleNotFillable {
+        /// The hole's index, in the order of [`crate::spherical_map::topology::boundary_loops`].
+        hole: usize,
+        /// Vertices on its loop.
+        boundary: usize,
+        /// Why.
+        reason: &'static str,
+    },
+    /// Holes' boundary loops share a vertex in a way a patch cannot follow: three or more
+    /// fans of faces meet there, or one hole's loop passes it twice.
+    #[error("holes touch at vertex {vertex} (three or more fans of faces meet there, or one hole's boundary passes it twice), so no hole there has a simple boundary to patch; if the mesh repeats vertices along seams (a UV-mapped OBJ), merge them first (shrs.load(path, merge_vertices=True), --merge-vertices); otherwise remove the faces between the holes so they form one, or split the vertex (e.g. pymeshfix), or fill with keep_input=False")]
+    HolesTouch {
+        /// The shared vertex.
+        vertex: usize,
+    },
     /// A vertex is in no face, so the spherical map cannot place it.
     #[error("vertex {index} belongs to no face, so the spherical map cannot place it; remove unreferenced vertices (e.g. trimesh's remove_unreferenced_vertices)")]
     UnreferencedVertex {
         /// The first such vertex (welded index).
         index: usize,
+    },
+    /// A mesh file cannot be read as the mesh it claims to hold; `problem` says what is
+    /// wrong with it and how to fix it.
+    #[error("{path}: {problem}")]
+    MeshFile {
+        /// The file, as the caller named it.
+        path: String,
+        /// What is wrong, and the fix.
+        problem: String,
     },
     /// The work would need more memory than allowed.
     #[error("{what} needs about {} but only {} is available ({limit_source}); lower the size, or set SHRS_MAX_MEMORY if the limit is wrong", ByteSize(*.requested), ByteSize(*.available))]
@@ -201,8 +231,11 @@ impl ShrsError {
             | VertexAtCentre { .. }
             | NonManifoldMesh { .. }
             | NotGenusZero { .. }
+            | HoleNotFillable { .. }
+            | HolesTouch { .. }
             | UnreferencedVertex { .. } => ErrorKind::Mesh,
             Underdetermined { .. } | NotPositiveDefinite { .. } | NonFiniteResult { .. } | NotConverged { .. } => ErrorKind::Solve,
+            MeshFile { .. } => ErrorKind::MeshFile,
             MemoryLimit { .. } => ErrorKind::Memory,
             Interrupted => ErrorKind::Interrupted,
             Internal(_) => ErrorKind::Internal,
@@ -215,7 +248,7 @@ impl ShrsError {
 }
 
 /// The valid vertex indices of a mesh with `n_vertices` vertices, inclusive, for messages.
-fn valid_indices(n_vertices: usize) -> String {
+pub(crate) fn valid_indices(n_vertices: usize) -> String {
     match n_vertices {
         0 => "so no index is valid".into(),
         n => format!("valid indices are 0..{}", n - 1),

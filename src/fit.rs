@@ -209,15 +209,17 @@ pub fn normal_equations_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
     let k = sh::num_coefficients(lmax) as u128;
     let rows = block_rows(n, lmax) as u128;
     let threads = parallel::num_threads() as u128;
-    // Gram + its factor, one basis block, per-thread scratch, outputs.
-    memory::f64_bytes(2 * k * k + rows * k + threads * (lmax as u128 + 8) + (n as u128) * (ncomp as u128) * 2 + k * ncomp as u128)
+    // The Gram matrix beside one basis block while it is assembled, then beside its factor
+    // (the block is freed by then); per-thread scratch, outputs.
+    let peak = (k * k + rows * k).max(2 * k * k);
+    memory::f64_bytes(peak + threads * (lmax as u128 + 8) + (n as u128) * (ncomp as u128) * 2 + k * ncomp as u128)
 }
 
 /// Columns per Gram panel: about `PANEL_FLOPS` of work, so even a slow shared machine
 /// (a few GFLOP/s) polls for interrupts several times a second, while each panel stays a
 /// GEMM big enough to run at full speed.
 fn panel_width(k: usize, rows: usize) -> usize {
-    const PANEL_FLOPS: usize = 8_000_000_000;
+    const PANEL_FLOPS: usize = 2_000_000_000;
     (PANEL_FLOPS / (2 * k.max(1) * rows.max(1))).max(256).min(k.max(1))
 }
 
@@ -370,10 +372,11 @@ impl NormalEquations {
                 system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
             }
         }
+        let norm1 = crate::routes::symmetric_norm1(system.as_ref());
         let l = cholesky(system, k, interrupt)?;
         parallel::install(|| {
             let mut x = self.rhs.as_ref().subrows(0, k).to_owned();
-            crate::routes::cholesky_solve_in_place(&l, x.as_mut(), parallel::faer_par());
+            crate::routes::cholesky_solve_in_place(l.as_ref(), x.as_mut(), parallel::faer_par());
             let mut coefficients = vec![0.0; k * self.ncomp];
             for j in 0..k {
                 for c in 0..self.ncomp {
@@ -383,16 +386,25 @@ impl NormalEquations {
             if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / self.ncomp });
             }
-            Ok(Solution { coefficients, condition_estimate: crate::routes::condition_estimate(&l), iterative: None })
+            let condition_estimate = crate::routes::condition_estimate(l.as_ref(), norm1);
+            Ok(Solution { coefficients, condition_estimate, iterative: None, factor: Some(std::sync::Arc::new(l)) })
         })
     }
 }
 
 /// Columns per panel of the blocked Cholesky factorisation.
 const CHOLESKY_PANEL: usize = 256;
-/// Columns of the trailing update done between two interrupt polls: at k = 22,801
-/// (lmax 150) one chunk is about 2.7·10¹⁰ flops, well under a second here.
-const CHOLESKY_CHUNK: usize = 2048;
+/// Flops of the trailing update done between two interrupt polls: well under a second
+/// even on a shared machine that gives a fit a few GFLOP/s (at k = 22,801, lmax 150, a
+/// chunk is about 170 columns).
+const CHOLESKY_CHUNK_FLOPS: usize = 2_000_000_000;
+
+/// Columns of the trailing update between two polls, for a panel of `width` columns with
+/// `below` rows beneath it: [`CHOLESKY_CHUNK_FLOPS`] of work, and at least 128 columns so
+/// each product stays a full-speed GEMM.
+fn cholesky_chunk(width: usize, below: usize) -> usize {
+    (CHOLESKY_CHUNK_FLOPS / (2 * width * below).max(1)).clamp(128, 2048)
+}
 
 /// The lower Cholesky factor of an SPD matrix (lower triangle read; the strict upper
 /// triangle is left as it was), with the pool's parallelism.
@@ -401,7 +413,13 @@ const CHOLESKY_CHUNK: usize = 2048;
 /// below it by a triangular solve, and the trailing matrix updated by faer's matrix products
 /// in column chunks. The loop runs on the caller's thread and polls `interrupt` between
 /// steps. A failing pivot is reported with its coefficient index and degree.
-pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Result<Mat<f64>> {
+pub fn cholesky(matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Result<Mat<f64>> {
+    cholesky_with(matrix, interrupt, |pivot| ShrsError::NotPositiveDefinite { pivot, degree: sh::degree(pivot), k })
+}
+
+/// [`cholesky`] for any SPD matrix: `failed` turns the index of a failing pivot into the
+/// error the caller's users can act on.
+pub fn cholesky_with(mut matrix: Mat<f64>, interrupt: Interrupt<'_>, failed: impl Fn(usize) -> ShrsError + Sync) -> Result<Mat<f64>> {
     use faer::reborrow::IntoConst;
     let n = matrix.nrows();
     let mut start = 0;
@@ -414,7 +432,7 @@ pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Res
         parallel::install(|| {
             let par = parallel::faer_par();
             crate::routes::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
-                .map_err(|index| ShrsError::NotPositiveDefinite { pivot: start + index, degree: sh::degree(start + index), k })?;
+                .map_err(|index| failed(start + index))?;
             if below > 0 {
                 let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
                 let diagonal = top.into_const().submatrix(start, start, width, width);
@@ -426,11 +444,12 @@ pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Res
             }
             Ok(())
         })?;
-        for offset in (0..below).step_by(CHOLESKY_CHUNK) {
+        let step = cholesky_chunk(width, below);
+        for offset in (0..below).step_by(step) {
             if interrupt() {
                 return Err(ShrsError::Interrupted);
             }
-            let chunk = CHOLESKY_CHUNK.min(below - offset);
+            let chunk = step.min(below - offset);
             parallel::install(|| {
                 let par = parallel::faer_par();
                 let (left, right) = matrix.as_mut().split_at_col_mut(start + width);
@@ -469,11 +488,18 @@ pub fn cholesky(mut matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Res
 pub struct Solution {
     /// Row-major `k × ncomp`.
     pub coefficients: Vec<f64>,
-    /// `(max L_jj / min L_jj)²` from the Cholesky factor: a cheap lower bound on the
-    /// condition number of the regularised normal matrix.
+    /// The direct routes: an estimate of the 1-norm condition number `κ₁` of the matrix
+    /// they factor (the regularised normal matrix; `K + W⁻¹` for the kernel form), by
+    /// Hager–Higham from its Cholesky factor (`routes::condition_estimate`): a
+    /// lower bound, almost always within a factor 3. CG: its Lanczos estimate of the
+    /// preconditioned system's 2-norm condition number.
     pub condition_estimate: f64,
     /// How an iterative route got there; `None` for the direct routes.
     pub iterative: Option<IterativeInfo>,
+    /// The Cholesky factor (lower triangle) of the `k × k` matrix the route solved, where
+    /// it formed one: [`crate::routes::fit_with`] refines the answer with it against the
+    /// points' own residuals and bounds its error end to end.
+    pub factor: Option<std::sync::Arc<Mat<f64>>>,
 }
 
 /// The record of an iterative solve ([`crate::routes::pcg`]).
@@ -487,10 +513,16 @@ pub struct IterativeInfo {
     /// Largest estimated condition number of the preconditioned system over the columns
     /// (Lanczos/Ritz values).
     pub condition: f64,
-    /// The bound on the relative error that convergence certified: the worst column's
+    /// The bound on the relative error (in the preconditioner's norm, against the system
+    /// assembled from the moments) that convergence certified: the worst column's
     /// relative residual times its own condition estimate. At most
     /// `relative_residual · condition`, and smaller when different columns hold the two.
     pub error_bound: f64,
+    /// The end-to-end bound on the coefficients' relative error (2-norm, worst column)
+    /// against the exact solution of the least-squares problem: from the residual of the
+    /// points themselves, so it includes the moment quadrature's rounding
+    /// ([`crate::routes::pcg`]); NaN where CG did not give the answer.
+    pub end_to_end_bound: f64,
     /// The preconditioner's name.
     pub preconditioner: &'static str,
     /// Why the answer came from the dense solve instead, if it did.
@@ -518,6 +550,13 @@ pub struct Fit {
     pub condition_estimate: f64,
     /// See [`Solution::iterative`].
     pub iterative: Option<IterativeInfo>,
+    /// A bound on the coefficients' relative error (2-norm, worst component) against the
+    /// exact solution of the weighted, regularised least-squares problem on these samples,
+    /// set by [`crate::routes::fit_with`] (see [`crate::routes::certify`]); NaN where no
+    /// bound was made (the kernel form, and fits finished elsewhere).
+    pub error_bound: f64,
+    /// Steps of iterative refinement taken against the points' own residuals.
+    pub refinements: usize,
 }
 
 /// Fit an SH series to `samples` by the route [`crate::routes::choose`] picks.
@@ -557,7 +596,32 @@ pub fn finish(samples: &Samples<'_>, options: &FitOptions, solution: Solution, i
         xsd,
         condition_estimate: solution.condition_estimate,
         iterative: solution.iterative,
+        error_bound: f64::NAN,
+        refinements: 0,
     })
+}
+
+/// A power of two within a factor of two of the largest `|value|` (1 when there is none,
+/// or it is 0 or not finite).
+///
+/// Geometry divided by it has coordinates of order 1, where no square, cross product or
+/// determinant of coordinates can overflow or underflow, whatever the mesh's units
+/// (1e-300 or 1e307). Dividing by a power of two is exact (bar values that become
+/// subnormal, far below the mesh's size), so a result computed in these units and
+/// multiplied back has the bits of the same computation in the mesh's own units whenever
+/// that one neither overflows nor underflows.
+pub fn unit_scale(values: impl IntoIterator<Item = f64>) -> f64 {
+    let largest = values.into_iter().fold(0.0f64, |m, v| m.max(v.abs()));
+    if !(largest.is_finite() && largest > 0.0) {
+        return 1.0;
+    }
+    // floor(log2) may be one off near a power of two; any nearby power of two will do.
+    let exponent = (largest.log2().floor() as i32).clamp(-1074, 1023);
+    if exponent >= -1022 {
+        f64::from_bits(((exponent + 1023) as u64) << 52)
+    } else {
+        f64::from_bits(1u64 << (exponent + 1074))
+    }
 }
 
 /// Mean and maximum.
@@ -594,10 +658,24 @@ pub fn synthesize_with(
         ));
     }
     memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
-    match tolerance {
+    // Summed in units of the largest coefficient: a series of a mesh near 1e308 would
+    // otherwise overflow in its partial sums (the exact power of two keeps the bits).
+    let scale = unit_scale(coefficients.iter().copied());
+    let scaled: Vec<f64>;
+    let coefficients = if scale == 1.0 {
+        coefficients
+    } else {
+        scaled = coefficients.iter().map(|c| c / scale).collect();
+        &scaled
+    };
+    let mut values = match tolerance {
         None => crate::fast_sh::auto_synthesize(theta, phi, coefficients, ncomp, lmax),
         Some(tolerance) => crate::fast_sh::synthesize(theta, phi, coefficients, ncomp, lmax, tolerance),
+    }?;
+    if scale != 1.0 {
+        values.iter_mut().for_each(|v| *v *= scale);
     }
+    Ok(values)
 }
 
 /// `Aᵀ V` for row-major `n × ncomp` values: the row-major `k × ncomp` sums
@@ -708,6 +786,44 @@ mod tests {
     use crate::routes::test_support::fibonacci as fibonacci_directions;
 
     #[test]
+    fn unit_scale_is_a_nearby_power_of_two_at_every_magnitude() {
+        for largest in [5e-324, 1e-320, 2.2e-308, 1e-158, 0.75, 1.0, 3.0, 1e155, 1e307, f64::MAX] {
+            let s = unit_scale([0.0, -largest, largest / 3.0]);
+            // A power of two: no mantissa bits (normal), or a single bit (subnormal).
+            let bits = s.to_bits();
+            let power_of_two = if s >= f64::MIN_POSITIVE { bits & ((1u64 << 52) - 1) == 0 } else { bits.count_ones() == 1 };
+            assert!(power_of_two, "{largest}: {s} is not a power of two");
+            let ratio = largest / s;
+            assert!((0.49..4.01).contains(&ratio), "{largest}: scale {s}, ratio {ratio}");
+        }
+        assert_eq!(unit_scale([0.0, 0.0]), 1.0);
+        assert_eq!(unit_scale([]), 1.0);
+        assert_eq!(unit_scale([f64::INFINITY]), 1.0);
+    }
+
+    #[test]
+    fn synthesis_in_units_of_the_largest_coefficient_keeps_the_bits_and_the_range() {
+        // Exact and fast routes alike: scaling by a power of two commutes with every rounding.
+        for (lmax, n) in [(8, 600), (60, 20_000)] {
+            let k = sh::num_coefficients(lmax);
+            let series: Vec<f64> = (0..k).map(|j| if j == 0 { 7.0 } else { ((j * 37) % 11) as f64 / 40.0 - 0.1 }).collect();
+            let (theta, phi) = fibonacci_directions(n);
+            for tolerance in [None, Some(0.0), Some(1e-12)] {
+                let plain = match tolerance {
+                    None => crate::fast_sh::auto_synthesize(&theta, &phi, &series, 1, lmax),
+                    Some(t) => crate::fast_sh::synthesize(&theta, &phi, &series, 1, lmax, t),
+                }
+                .unwrap();
+                assert_eq!(synthesize_with(&theta, &phi, &series, 1, lmax, tolerance).unwrap(), plain);
+                // A series at 1e307 neither overflows in its sums nor loses its bits.
+                let huge: Vec<f64> = series.iter().map(|c| c * 2f64.powi(1018)).collect();
+                let values = synthesize_with(&theta, &phi, &huge, 1, lmax, tolerance).unwrap();
+                assert!(values.iter().zip(&plain).all(|(v, p)| *v == p * 2f64.powi(1018)), "lmax {lmax}, {tolerance:?}");
+            }
+        }
+    }
+
+    #[test]
     fn recovers_a_known_series() {
         let lmax = 8;
         let k = sh::num_coefficients(lmax);
@@ -758,7 +874,9 @@ mod cholesky_tests {
 
     #[test]
     fn blocked_factor_matches_faer_across_panels_and_chunks() {
-        let n = CHOLESKY_PANEL + CHOLESKY_CHUNK + 77;
+        let n = CHOLESKY_PANEL + 2048 + 77;
+        // The first panel's trailing update takes more than one chunk.
+        assert!(cholesky_chunk(CHOLESKY_PANEL, n - CHOLESKY_PANEL) < n - CHOLESKY_PANEL);
         let g = spd(n, 1.0);
         let ours = cholesky(g.clone(), n, &never).unwrap();
         let mut reference = g.clone();

@@ -31,7 +31,9 @@ pub mod error;
 pub mod fast_sh;
 pub mod fit;
 pub mod geometry;
+pub mod inpaint;
 pub mod memory;
+pub mod mesh;
 pub mod nu_select;
 pub mod parallel;
 pub mod quality;
@@ -45,3 +47,5 @@ pub mod spherical_map;
 mod python;
 
 pub use error::{ErrorKind, Result, ShrsError};
+pub use mesh::io::Format;
+pub use mesh::Mesh;

@@ -143,10 +143,17 @@ impl Spectrum {
     ///
     /// `samples` must be the ones `system` was assembled from (for `‖b‖²_W`).
     pub fn new(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
-        Self::primal(system, samples, lmax, regulariser, false)
+        Self::primal(system, samples, lmax, regulariser, false, &fit::never)
     }
 
-    fn primal(system: &NormalEquations, samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
+    fn primal(
+        system: &NormalEquations,
+        samples: &Samples<'_>,
+        lmax: usize,
+        regulariser: Regulariser,
+        keep_rows: bool,
+        interrupt: fit::Interrupt<'_>,
+    ) -> Result<Self> {
         let nc = samples.ncomp;
         if nc != system.rhs().ncols() {
             return Err(ShrsError::Internal("the samples' components do not match the assembled system".into()));
@@ -190,6 +197,10 @@ impl Spectrum {
         let scale: Vec<f64> = penalised.iter().map(|&p| 1.0 / penalty[p].sqrt()).collect();
         let mut standard = Mat::<f64>::zeros(m, m);
         for b in 0..m {
+            // Seconds of serial work at lmax 70 on a loaded machine: poll between columns.
+            if b % 256 == 255 && interrupt() {
+                return Err(ShrsError::Interrupted);
+            }
             for a in b..m {
                 let v = (g(penalised[a], penalised[b]) - gup[a] * gup[b] / guu) * scale[a] * scale[b];
                 standard[(a, b)] = v;
@@ -197,7 +208,9 @@ impl Spectrum {
             }
         }
         let reduced_rhs = Mat::<f64>::from_fn(m, nc, |a, c| (rhs[(penalised[a], c)] - gup[a] * hu[c] / guu) * scale[a]);
-        let (sigma, vectors) = parallel::install(|| eigen(standard.as_ref()))?;
+        // `eigen` takes `standard` and frees it once solved, before the leave-one-out map is
+        // built beside the eigenvectors: [`bytes`] counts on it.
+        let (sigma, vectors) = eigen(standard, interrupt)?;
         // Row-major `m × nc`: c = Vᵀ R_p^-½ ĥ per component.
         let mut projected = vec![0.0; m * nc];
         parallel::install(|| {
@@ -286,10 +299,16 @@ impl Spectrum {
     /// and for eigenvectors `u_i` of the latter `c_i² = σ_i (u_iᵀΠW^½b)²`. By the addition
     /// theorem `K_ij = √(w_i w_j) Σ_l (2l+1)/(4π R_l) P_l(u_i·u_j)`, so `A` is never formed.
     pub fn from_kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser) -> Result<Self> {
-        Self::kernel(samples, lmax, regulariser, false)
+        Self::kernel(samples, lmax, regulariser, false, &fit::never)
     }
 
-    fn kernel(samples: &Samples<'_>, lmax: usize, regulariser: Regulariser, keep_rows: bool) -> Result<Self> {
+    fn kernel(
+        samples: &Samples<'_>,
+        lmax: usize,
+        regulariser: Regulariser,
+        keep_rows: bool,
+        interrupt: fit::Interrupt<'_>,
+    ) -> Result<Self> {
         samples.validate()?;
         let nc = samples.ncomp;
         if regulariser == Regulariser::None {
@@ -318,32 +337,20 @@ impl Spectrum {
             .collect();
         let unpenalised = usize::from(regulariser.penalty(0) == 0.0);
         let mut kernel = Mat::<f64>::zeros(n, n);
-        parallel::install(|| {
-            let columns: Vec<Vec<f64>> = (0..n)
-                .into_par_iter()
-                .map(|j| {
-                    (0..n)
-                        .map(|i| {
-                            let x = dirs[i].dot(dirs[j]).clamp(-1.0, 1.0);
-                            let (mut p0, mut p1) = (1.0, x);
-                            let mut sum = weight[0] + if lmax >= 1 { weight[1] * x } else { 0.0 };
-                            for l in 1..lmax {
-                                let p2 = ((2 * l + 1) as f64 * x * p1 - l as f64 * p0) / (l + 1) as f64;
-                                sum += weight[l + 1] * p2;
-                                p0 = p1;
-                                p1 = p2;
-                            }
-                            sw[i] * sw[j] * sum
-                        })
-                        .collect()
-                })
-                .collect();
-            for (j, column) in columns.into_iter().enumerate() {
-                for (i, v) in column.into_iter().enumerate() {
-                    kernel[(i, j)] = v;
+        crate::routes::fill_columns(kernel.as_mut(), lmax + 1, interrupt, |j, column| {
+            for (i, out) in column.iter_mut().enumerate() {
+                let x = dirs[i].dot(dirs[j]).clamp(-1.0, 1.0);
+                let (mut p0, mut p1) = (1.0, x);
+                let mut sum = weight[0] + if lmax >= 1 { weight[1] * x } else { 0.0 };
+                for l in 1..lmax {
+                    let p2 = ((2 * l + 1) as f64 * x * p1 - l as f64 * p0) / (l + 1) as f64;
+                    sum += weight[l + 1] * p2;
+                    p0 = p1;
+                    p1 = p2;
                 }
+                *out = sw[i] * sw[j] * sum;
             }
-        });
+        })?;
         // Π = I − t tᵀ/τ removes the unpenalised constant (Laplace–Beltrami only).
         let t: Vec<f64> = sw.iter().map(|s| if unpenalised == 1 { s / four_pi.sqrt() } else { 0.0 }).collect();
         let tau: f64 = t.iter().map(|v| v * v).sum();
@@ -362,7 +369,7 @@ impl Spectrum {
             }
         }
         let base: f64 = projected_b.iter().map(|v| v * v).sum();
-        let (sigma, vectors) = parallel::install(|| eigen(kernel.as_ref()))?;
+        let (sigma, vectors) = eigen(kernel, interrupt)?;
         let top = sigma.iter().cloned().fold(0.0f64, f64::max);
         let floor = top * f64::EPSILON * n as f64;
         let (mut sigma_kept, mut projected_kept, mut explained) = (Vec::new(), Vec::new(), 0.0);
@@ -485,7 +492,9 @@ impl Spectrum {
                 let k = sh::num_coefficients(lmax);
                 let penalised = k - first;
                 let legendre = sh::Legendre::new(lmax);
-                let block = ((64usize << 20) / (8 * k)).clamp(256, 8192);
+                // Rows per poll: main's memory-sized block, and few enough that one block's
+                // products (`block · k · rank` each) take a fraction of a second.
+                let block = loo_block(k, rows.keep.len()).min((LOO_PRODUCT_PER_POLL / (k * rank).max(1)).max(64));
                 memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + (nc + 1) * grid) as u128))?;
                 let mut basis = vec![0.0; block * k];
                 let mut u = Mat::<f64>::zeros(block, rank);
@@ -542,7 +551,51 @@ impl Spectrum {
     }
 }
 
-fn eigen(matrix: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>)> {
+/// How often the wait for the eigensolver checks for an interrupt.
+const EIGEN_POLL: std::time::Duration = std::time::Duration::from_millis(50);
+
+/// The eigendecomposition of the symmetric `matrix` (lower triangle read), eigenvalues
+/// ascending and clamped at zero, with `interrupt` heard within [`EIGEN_POLL`].
+///
+/// faer's solver is one uninterruptible call (half a minute at lmax 70), so it runs on a
+/// helper thread that owns the matrix while this thread polls. On an interrupt the wait
+/// is abandoned: the helper finishes in the background, drops its result and frees the
+/// memory. Stopping at once would need a tridiagonalisation and tridiagonal solver of our
+/// own with polls inside; a process that exits on the interrupt (the CLI) loses nothing.
+fn eigen(matrix: Mat<f64>, interrupt: fit::Interrupt<'_>) -> Result<(Vec<f64>, Mat<f64>)> {
+    use std::sync::mpsc;
+    let (sender, receiver) = mpsc::channel();
+    let shared = std::sync::Arc::new(std::sync::Mutex::new(Some(matrix)));
+    let handed = shared.clone();
+    let spawned = std::thread::Builder::new().name("shrs-eigen".into()).spawn(move || {
+        let matrix = handed.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(matrix) = matrix {
+            let _ = sender.send(parallel::install(|| eigen_now(matrix.as_ref())));
+        }
+    });
+    if spawned.is_err() {
+        // No thread to spare (a process limit): solve here, uninterruptibly, rather than fail.
+        let matrix = shared.lock().unwrap_or_else(|p| p.into_inner()).take();
+        if let Some(matrix) = matrix {
+            return parallel::install(|| eigen_now(matrix.as_ref()));
+        }
+    }
+    loop {
+        match receiver.recv_timeout(EIGEN_POLL) {
+            Ok(result) => return result,
+            Err(mpsc::RecvTimeoutError::Timeout) => {
+                if interrupt() {
+                    return Err(ShrsError::Interrupted);
+                }
+            }
+            Err(mpsc::RecvTimeoutError::Disconnected) => {
+                return Err(ShrsError::Internal("the symmetric eigensolver stopped without a result".into()))
+            }
+        }
+    }
+}
+
+fn eigen_now(matrix: MatRef<'_, f64>) -> Result<(Vec<f64>, Mat<f64>)> {
     let n = matrix.nrows();
     let par = parallel::faer_par();
     let mut values = Diag::<f64>::zeros(n);
@@ -586,6 +639,9 @@ pub struct NuSearch {
     /// See [`Spectrum::nu_scale`].
     pub nu_scale: f64,
 }
+
+/// Multiply-adds of the leave-one-out rows' products between two interrupt polls.
+const LOO_PRODUCT_PER_POLL: usize = 2_000_000_000;
 
 /// Grid density of the leave-one-out search: a step of 10^0.1 ≈ 1.26 in ν, far finer than
 /// the held-out optimum's own uncertainty (its valley is about a decade wide on meshes).
@@ -643,6 +699,56 @@ fn golden_minimum(f: impl Fn(f64) -> f64, lo: f64, hi: f64) -> f64 {
     (0.5 * (a + b)).exp()
 }
 
+/// Bytes [`fit_auto`] needs at its peak for `n` points of `ncomp` components at degree
+/// `lmax`: the largest of its phases, each counted by what is alive in it (the assembled
+/// `AᵀWA` or the `n × n` kernel, the standard-form matrix, its eigenvectors and the
+/// eigensolver's workspace, the leave-one-out rows, the final solve).
+pub fn bytes(n: usize, lmax: usize, ncomp: usize, regulariser: Regulariser, criterion: Criterion, grid_points: usize) -> u64 {
+    if lmax > fit::MAX_LMAX {
+        return u64::MAX;
+    }
+    let k = sh::num_coefficients(lmax);
+    let loo = criterion == Criterion::Loo;
+    let m = if n < k { n } else { k - usize::from(regulariser.penalty(0) == 0.0) };
+    let m2 = (m as u128) * (m as u128);
+    let evd = evd::self_adjoint_evd_scratch::<f64>(m, ComputeEigenvectors::Yes, parallel::faer_par(), Default::default());
+    let evd = u64::try_from(evd.size_bytes()).unwrap_or(u64::MAX);
+    let points = memory::f64_bytes(n as u128 * (8 + 3 * ncomp as u128));
+    // The ν grids of the leave-one-out pass: the recorded one and up to 16 decades of the dense one.
+    let grid = (grid_points + (LOO_PER_DECADE * 16.0) as usize + 1) as u128;
+    let (nc, k128) = (ncomp as u128, k as u128);
+    let phases = if n < k {
+        // The kernel while its columns are copied in, then beside its eigenvectors and the
+        // solver's workspace, then (for leave-one-out) beside the kept eigenvectors' copy;
+        // the final fit is the kernel form's.
+        let spectrum = memory::f64_bytes(2 * m2).saturating_add(evd.max(if loo { memory::f64_bytes(m2) } else { 0 }));
+        [spectrum, crate::routes::kernel::bytes(n, lmax, ncomp)]
+    } else {
+        let assembly = if n >= 2 * k && lmax <= crate::routes::moments::MAX_LMAX {
+            crate::routes::Route::GramFromMoments.bytes(n, lmax, ncomp).max(crate::routes::Route::NormalEquations.bytes(n, lmax, ncomp))
+        } else {
+            crate::routes::Route::NormalEquations.bytes(n, lmax, ncomp)
+        };
+        let gram = memory::f64_bytes(k128 * k128);
+        // AᵀWA, the standard form and its eigenvectors, with the workspace or (leave-one-out)
+        // the map to the points' rows, built once the standard form is dropped.
+        let spectrum = gram.saturating_add(memory::f64_bytes(2 * m2)).saturating_add(evd);
+        let rows = if loo {
+            let block = loo_block(k, n) as u128;
+            gram.saturating_add(memory::f64_bytes(m2 + block * (k128 + 2 * m as u128 + (nc + 1) * grid)))
+        } else {
+            0
+        };
+        [assembly.max(spectrum).max(rows), crate::routes::Route::NormalEquations.bytes(n, lmax, ncomp)]
+    };
+    phases[0].max(phases[1]).saturating_add(points)
+}
+
+/// Points per block of the leave-one-out rows (about 64 MiB of basis rows, no more than there are points).
+fn loo_block(k: usize, n: usize) -> usize {
+    ((64usize << 20) / (8 * k.max(1))).clamp(256, 8192).min(n.max(1))
+}
+
 /// Choose ν for the degree-`lmax` fit by `criterion`, recording the criterion on
 /// `grid_points` log-spaced values of ν. The spectrum comes from the kernel form when there
 /// are fewer points than coefficients or no assembled `system` is given, else from `AᵀWA`.
@@ -661,9 +767,9 @@ pub fn choose_nu(
     let keep_rows = criterion == Criterion::Loo;
     let spectrum = match system {
         Some(system) if system.effective_points() >= sh::num_coefficients(lmax) => {
-            Spectrum::primal(system, samples, lmax, regulariser, keep_rows)?
+            Spectrum::primal(system, samples, lmax, regulariser, keep_rows, interrupt)?
         }
-        _ => Spectrum::kernel(samples, lmax, regulariser, keep_rows)?,
+        _ => Spectrum::kernel(samples, lmax, regulariser, keep_rows, interrupt)?,
     };
     let (lo, hi) = spectrum.nu_range();
     let nus = log_grid(lo, hi, grid_points);
@@ -723,7 +829,9 @@ pub fn fit_auto(
     if lmax > fit::MAX_LMAX {
         return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {}", fit::MAX_LMAX)));
     }
-    if samples.validate()? < sh::num_coefficients(lmax) {
+    let effective = samples.validate()?;
+    memory::check("the nu search of this fit", bytes(effective, lmax, samples.ncomp, regulariser, criterion, grid_points))?;
+    if effective < sh::num_coefficients(lmax) {
         // Fewer points than coefficients: the spectrum comes from the n×n kernel, and so can
         // the final fit (the route dispatcher's kernel form), so AᵀWA is never assembled.
         let search = choose_nu(None, samples, lmax, regulariser, criterion, grid_points, interrupt)?;
@@ -740,7 +848,7 @@ pub fn fit_auto(
     let search = choose_nu(Some(&system), samples, lmax, regulariser, criterion, grid_points, interrupt)?;
     let options = FitOptions { lmax, nu: search.nu, regulariser };
     let solution = system.solve_interruptible(&options, interrupt)?;
-    Ok((fit::finish(samples, &options, solution, interrupt)?, search, route))
+    Ok((crate::routes::certify(samples, &options, solution, interrupt)?, search, route))
 }
 
 #[cfg(test)]
@@ -750,6 +858,19 @@ mod tests {
     use crate::routes::test_support::fibonacci as directions;
 
     /// The spectral scores must equal those of direct solves at the same ν.
+    #[test]
+    fn the_eigendecomposition_is_abandoned_at_once_when_interrupted() {
+        let n = 700;
+        let matrix = Mat::<f64>::from_fn(n, n, |i, j| 1.0 / (1.0 + i.abs_diff(j) as f64) + if i == j { n as f64 } else { 0.0 });
+        let (values, vectors) = eigen(matrix.clone(), &fit::never).unwrap();
+        let (want_values, want_vectors) = parallel::install(|| eigen_now(matrix.as_ref())).unwrap();
+        assert_eq!(values, want_values);
+        assert_eq!(vectors, want_vectors);
+        // The first poll comes after one EIGEN_POLL, long before a 700² solve ends on a
+        // loaded machine; how long it takes is measured in docs/reliability.md, not here.
+        assert_eq!(eigen(matrix, &|| true).unwrap_err(), ShrsError::Interrupted);
+    }
+
     #[test]
     fn spectral_scores_match_direct_solves() {
         let lmax = 6;
@@ -881,9 +1002,9 @@ mod tests {
                 let samples = Samples { theta: &theta, phi: &phi, values: &radii, ncomp: nc, weights: Some(&weights) };
                 let system = NormalEquations::assemble(&samples, lmax, &fit::never).unwrap();
                 let spectrum = if n < sh::num_coefficients(lmax) {
-                    Spectrum::kernel(&samples, lmax, regulariser, true).unwrap()
+                    Spectrum::kernel(&samples, lmax, regulariser, true, &fit::never).unwrap()
                 } else {
-                    Spectrum::primal(&system, &samples, lmax, regulariser, true).unwrap()
+                    Spectrum::primal(&system, &samples, lmax, regulariser, true, &fit::never).unwrap()
                 };
                 let nus = [1e-4, 1e-2, 1.0];
                 let scores = spectrum.loo_scores(&samples, &nus, &fit::never).unwrap();

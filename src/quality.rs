@@ -212,3 +212,48 @@ mod tests {
         assert!(distinct.len() < 6 * 6 * 6 + 1);
     }
 }
+
+/// Directed edges that more than one face uses in the same direction.
+///
+/// Zero for a consistently oriented mesh; each face wound against its neighbours adds up
+/// to three. The star-shape check reads "faces away from the centre" off the winding, so
+/// where this is not zero only its ray test means anything. Faces with an out-of-range or
+/// negative index are skipped, as [`mesh_defects`] skips them.
+pub fn winding_conflicts<I: VertexIndex>(faces: &[[I; 3]], n_vertices: usize) -> usize {
+    // One sortable key per directed edge. A parallel unstable sort gives the same order
+    // (and so the same count) whatever the threads: equal keys are equal bits.
+    let mut keys: Vec<u128> = parallel::install(|| {
+        faces
+            .par_iter()
+            .with_min_len(PER_TASK)
+            .flat_map_iter(|f| {
+                let at = f.map(|i| i.at());
+                let valid = at.iter().all(|&i| i < n_vertices);
+                let edge = move |a: usize, b: usize| ((a as u128) << 64) | b as u128;
+                valid.then(|| [edge(at[0], at[1]), edge(at[1], at[2]), edge(at[2], at[0])]).into_iter().flatten()
+            })
+            .collect()
+    });
+    parallel::install(|| keys.par_sort_unstable());
+    keys.len() - keys.chunk_by(|a, b| a == b).count()
+}
+
+#[cfg(test)]
+mod winding_tests {
+    use super::winding_conflicts;
+
+    #[test]
+    fn a_consistent_tetrahedron_has_none_and_each_flipped_face_adds_its_shared_edges() {
+        let tetra: [[u32; 3]; 4] = [[0, 2, 1], [0, 1, 3], [0, 3, 2], [1, 2, 3]];
+        assert_eq!(winding_conflicts(&tetra, 4), 0);
+        // Flipping one face makes each of its three edges run the same way as a neighbour's.
+        let mut flipped = tetra;
+        flipped[0] = [0, 1, 2];
+        assert_eq!(winding_conflicts(&flipped, 4), 3);
+        // A face listed twice repeats all three of its directed edges.
+        let doubled: Vec<[u32; 3]> = tetra.iter().chain(&tetra[..1]).copied().collect();
+        assert_eq!(winding_conflicts(&doubled, 4), 3);
+        // Out-of-range faces are skipped.
+        assert_eq!(winding_conflicts(&[[0u32, 1, 9], [0, 1, 9]], 4), 0);
+    }
+}

@@ -8,14 +8,8 @@ use std::collections::HashMap;
 use crate::error::{Result, ShrsError};
 use crate::memory;
 
-/// A triangle mesh: vertices and faces as index triples.
-#[derive(Debug, Clone, Default, PartialEq)]
-pub struct TriMesh {
-    /// Vertex positions.
-    pub vertices: Vec<[f64; 3]>,
-    /// Faces, counter-clockwise seen from outside.
-    pub faces: Vec<[u32; 3]>,
-}
+/// The spheres are plain meshes (the name predates [`crate::mesh::Mesh`]).
+pub type TriMesh = crate::mesh::Mesh;
 
 /// The largest icosphere level whose indices fit in `u32`.
 pub const MAX_ICOSPHERE_SUBDIVISIONS: u32 = 14;

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import numpy as np
 import pytest
 
 REPO = Path(__file__).resolve().parents[1]
-MESHES = REPO.parent / "shared" / "meshes"
+# SHRS_SHARED_MESHES points elsewhere when the checkout is not beside shared/ (a worktree).
+MESHES = Path(os.environ.get("SHRS_SHARED_MESHES", REPO.parent / "shared" / "meshes"))
 
 
 def shared_mesh(name: str) -> Path:

@@ -43,7 +43,7 @@ def inputs(tmp_path):
     return folder, unknown
 
 
-BROKEN = {"garbage.obj": "MeshFileError", "truncated.ply": "MeshFileError", "nan.obj": "MeshError",
+BROKEN = {"garbage.obj": "MeshFileError", "truncated.ply": "MeshFileError", "nan.obj": "MeshFileError",
           "mesh.xyz": "MeshFileError"}
 
 
@@ -240,9 +240,17 @@ def test_cli_batch_exit_codes_and_lines(inputs, tmp_path, capsys):
     assert "2 of 4 inputs failed" in captured.err
     results = batch.read_table(out / "results.csv")
     names = [Path(p).name for p in results["path"]]
-    assert names == ["common3d__spot.obj", "garbage.obj", "nan.obj", "tutte__mannequin.obj"]
+    # this run's inputs in order, then the rows the first run left in the folder (sorted by path)
+    assert names == ["common3d__spot.obj", "garbage.obj", "nan.obj", "tutte__mannequin.obj",
+                     "igltut__bumpy.off", "trimesh__ballA.off"]
+    # spot is closed (the OBJ reader shares its seam positions): inpainting returns it as it was
+    spot = trimesh.load(out / results["mesh_file"][0], process=False)
+    assert len(spot.vertices) == len(shrs.load(folder / "common3d__spot.obj").vertices) and spot.is_watertight
     mannequin = trimesh.load(out / results["mesh_file"][3], process=False)
-    assert mannequin.is_watertight and len(mannequin.vertices) == 2562  # smallest icosphere >= 1267 vertices
+    holed = trimesh.load(folder / "tutte__mannequin.obj", process=False)
+    # the input kept (the writer's precision aside) and the neck hole patched
+    assert mannequin.is_watertight and mannequin.euler_number == 2 and len(mannequin.vertices) > len(holed.vertices)
+    np.testing.assert_allclose(mannequin.vertices[:len(holed.vertices)], holed.vertices, rtol=0, atol=1e-5)
     assert main(["batch", str(folder), "--out", str(out), "--lmax", "4", "--remesh", "cube"]) == 4
     # an explicit centre applies to every mesh
     ball = str(folder / "trimesh__ballA.off")

@@ -79,7 +79,7 @@ def test_remesh_on_icosphere_and_uv(bumpy, tmp_path):
 
 def test_inpaint_writes_a_watertight_mesh(tmp_path):
     holed = shared_mesh("derived__bumpy-cube_hole.obj")
-    out = run("inpaint", holed, tmp_path / "closed.ply", "--lmax", 20, "--nu", 1e-5, "--subdivisions", 4)
+    out = run("inpaint", holed, tmp_path / "closed.ply", "--remesh", "--lmax", 20, "--nu", 1e-5, "--subdivisions", 4)
     assert out.returncode == 0, out.stderr
     closed = trimesh.load(tmp_path / "closed.ply", process=False)
     assert closed.is_watertight and len(closed.vertices) == 2562
@@ -117,7 +117,7 @@ def _write(path, text):
     [
         ("empty", 3, "no vertices"),
         ("nan", 3, "non-finite"),
-        ("bad-face", 3, "face index"),
+        ("bad-face", 3, "refers to vertex 9"),
         ("missing", 3, "no such file"),
         ("negative-lmax", 4, "lmax must be >= 0"),
         ("negative-nu", 4, "nu must be finite and >= 0"),

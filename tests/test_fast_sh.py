@@ -9,7 +9,7 @@ import pytest
 import shrs
 from shrs import _core
 
-from conftest import scipy_real_sh as scipy_real_basis
+from conftest import scipy_real_sh as scipy_real_basis, shared_mesh
 
 
 def directions(n, seed):
@@ -146,3 +146,30 @@ def test_evaluate_on_a_large_grid_takes_the_fast_route_and_agrees(monkeypatch):
     # The auto route really was the fast one: bit-identical to an explicit fast call.
     monkeypatch.delenv("SHRS_EXACT_SH")
     assert np.array_equal(fast, fit.evaluate(theta, phi, tolerance=1e-13))
+
+
+def test_every_degree_to_300_through_the_public_calls_matches_the_exact_recurrence():
+    """Issue #17.1: the fast route panicked inside rustfft at 37 degrees up to 400 (82, 106,
+    148, ...), because its scratch was sized for one kind of FFT plan; round degrees hid it.
+    Every degree, through what users call, against the exact recurrence (tolerance 0)."""
+    theta, phi = directions(9, 1)
+    for lmax in range(0, 301):
+        k = (lmax + 1) ** 2
+        x = np.random.default_rng(lmax).normal(size=(k, 1))
+        exact = _core.synthesize(theta, phi, x, lmax, 0.0)
+        fast = _core.synthesize(theta, phi, x, lmax, 1e-12)
+        assert np.all(np.abs(fast - exact) <= synthesis_bound(x, lmax, 1e-12)), lmax
+        v = np.random.default_rng(1000 + lmax).normal(size=(theta.size, 1))
+        exact_t = _core.adjoint(theta, phi, v, lmax, 0.0)
+        fast_t = _core.adjoint(theta, phi, v, lmax, 1e-12)
+        bound = 1e-12 * np.abs(v).sum() * np.sqrt(k / (4 * np.pi))
+        assert np.max(np.abs(fast_t - exact_t)) <= bound, lmax
+
+
+def test_the_reviewed_fit_at_lmax_82_runs_and_its_residuals_are_exact():
+    """The review's case: `shrs fit vhacd__egea.off --lmax 82 --nu 1e-5` exited 70. Its
+    residuals (fast synthesis at 8,268 points) match the exact recurrence's."""
+    fit = shrs.fit(str(shared_mesh("vhacd__egea.off")), lmax=82, nu=1e-5)
+    exact = fit.evaluate(fit.theta, fit.phi, tolerance=0.0)
+    np.testing.assert_allclose(fit.radii - fit.signed_residuals, exact, rtol=0, atol=1e-10 * fit.radii.max())
+    assert 0 < fit.msd < fit.xsd

@@ -62,7 +62,7 @@ def test_inpainting_closes_the_cut_cap_without_ballooning():
     closed = shrs.load(shared_mesh("igltut__bumpy-cube.obj"))
     holed = shrs.load(shared_mesh("derived__bumpy-cube_hole.obj"))
     assert not holed.is_watertight
-    out = shrs.inpaint(holed, lmax=40, nu=1e-5)
+    out = shrs.inpaint(holed, lmax=40, nu=1e-5, keep_input=False)
     assert out.is_watertight and out.euler_number == 2
     distance = _distances_to(closed, out.vertices)
     assert distance.mean() <= 0.002
@@ -72,7 +72,7 @@ def test_inpainting_closes_the_cut_cap_without_ballooning():
 def test_inpainting_without_regularisation_balloons():
     closed = shrs.load(shared_mesh("igltut__bumpy-cube.obj"))
     holed = shrs.load(shared_mesh("derived__bumpy-cube_hole.obj"))
-    out = shrs.inpaint(holed, lmax=30, nu=0.0, subdivisions=4)
+    out = shrs.inpaint(holed, lmax=30, nu=0.0, subdivisions=4, keep_input=False)
     assert out.is_watertight
     assert _distances_to(closed, out.vertices).max() > 0.20
 

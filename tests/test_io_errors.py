@@ -291,7 +291,7 @@ def test_point_cloud_files_fit_as_point_sets(point_files):
         assert result.faces is None
         np.testing.assert_allclose(result.coefficients, reference.coefficients, rtol=0, atol=1e-6)
         assert shrs.fit(path, 6, nu=1e-4, method="auto").method == "radial"
-        assert shrs.inpaint(path, 6, 1e-4).is_watertight
+        assert shrs.inpaint(path, 6, 1e-4, keep_input=False).is_watertight
 
 
 def test_point_cloud_files_where_faces_are_needed_say_they_have_none(point_files):

@@ -241,6 +241,33 @@ def test_auto_fits_radially_where_the_map_cannot_be_built():
     np.testing.assert_allclose(once.coefficients, radial.coefficients, rtol=0, atol=1e-12)
 
 
+def nested_shells(inner_reversed: bool) -> trimesh.Trimesh:
+    """Two concentric spheres (radii 1 and 0.5): every ray from the centre crosses twice."""
+    v, f = shrs.icosphere(3)
+    inner = f[:, ::-1] if inner_reversed else f
+    return trimesh.Trimesh(np.vstack([v, 0.5 * v]), np.vstack([f, inner + len(v)]), process=False)
+
+
+@pytest.mark.parametrize("inner_reversed", [False, True])
+def test_nested_shells_are_not_star_shaped_for_auto_nor_in_a_batch(inner_reversed):
+    # With both shells wound outwards no face turns its back on the centre (fold fraction 0):
+    # only the rays see that the radius has two values everywhere.
+    mesh = nested_shells(inner_reversed)
+    with pytest.warns(shrs.StarShapeWarning, match="100.00% of 2000 rays"):
+        with pytest.warns(shrs.MeshQualityWarning, match="spherical map cannot be built"):
+            result = shrs.fit(mesh, 4, 1e-4, method="auto")
+    assert result.method == "radial" and result.method_reason.startswith("auto: not star-shaped")
+    assert "100.00% of 2000 rays" in result.method_reason and "fitted radially" in result.method_reason
+    assert result.ray_multi_crossing_fraction == 1.0
+    assert result.radial_fold_area_fraction == pytest.approx(0.2 if inner_reversed else 0.0, abs=1e-12)
+    # A batch records instead of warning about star-shapedness: the reason and the ray figure
+    # reach its result, and the fallback's warning its warnings column.
+    (row,) = shrs.fit_many([mesh], 4, 1e-4, method="auto")
+    assert row.status == "ok" and row.fit.method_reason == result.method_reason
+    assert row.fit.ray_multi_crossing_fraction == 1.0
+    assert any("spherical map cannot be built" in w for w in row.warnings)
+
+
 def test_inconsistent_winding_is_not_mistaken_for_folds():
     # A sphere with ten faces wound the wrong way: "faces away from the centre" reads the
     # winding, so those faces looked like folds; the rays say the sphere is star-shaped.
@@ -344,7 +371,7 @@ def test_every_remesh_vertex_over_a_hole_is_marked_filled(name, lmax, subdivisio
 
 
 def test_inpaint_with_the_map_is_watertight():
-    out = shrs.inpaint(load("tutte__mannequin.obj"), 16, 1e-4, method="spherical-map", subdivisions=3)
+    out = shrs.inpaint(load("tutte__mannequin.obj"), 16, 1e-4, method="spherical-map", subdivisions=3, keep_input=False)
     assert out.is_watertight and out.euler_number == 2
 
 

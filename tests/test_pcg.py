@@ -68,9 +68,22 @@ def test_pcg_matches_numpy_normal_equations(n, nu, regulariser, weighted, ncomp)
     if weighted:
         weights = np.random.default_rng(7).uniform(0.2, 3.0, n)
         weights[::37] = 0.0
-    result = _core.fit_directions(theta, phi, values, lmax, nu, regulariser, weights, "pcg")
-    assert result["solver"] == "pcg"
     want, system, rhs = numpy_solve(theta, phi, values, lmax, nu, regulariser, weights)
+    try:
+        result = _core.fit_directions(theta, phi, values, lmax, nu, regulariser, weights, "pcg")
+    except shrs.SolveError as error:
+        # n ≈ k with the identity penalty: CG converges (424 iterations, residual 3e-14) but
+        # its end-to-end bound, through the M-norm, is 3e-9; it refuses rather than claim
+        # 1e-9, and "auto" solves it directly to the promise.
+        assert (n, regulariser) == (990, "identity") and "end-to-end bound" in str(error), error
+        auto = _core.fit_directions(theta, phi, values, lmax, nu, regulariser, weights, "auto")
+        assert auto["solver"] != "pcg"
+        # The kernel form (n < 2k here) makes no bound yet: NaN, as documented.
+        bound = auto["solver_info"]["error_bound"]
+        assert bound <= 1e-9 or (auto["solver"] == "kernel-form" and np.isnan(bound))
+        assert np.abs(auto["coefficients"] - want).max() <= 1e-9 * np.abs(want).max()
+        return
+    assert result["solver"] == "pcg"
     got = result["coefficients"]
     assert np.abs(got - want).max() <= 1e-9 * np.abs(want).max()
     info = result["solver_info"]
@@ -80,10 +93,12 @@ def test_pcg_matches_numpy_normal_equations(n, nu, regulariser, weighted, ncomp)
     assert info["iterations"] >= 2
     # The certified bound is per component: the worst component's own residual × condition,
     # at most the product of the worst residual and the worst condition.
-    assert info["error_bound"] <= info["relative_residual"] * info["condition"] * (1 + 1e-12)
+    assert info["cg_error_bound"] <= info["relative_residual"] * info["condition"] * (1 + 1e-12)
     if ncomp == 1:
-        assert info["error_bound"] == pytest.approx(info["relative_residual"] * info["condition"])
-    assert info["error_bound"] <= 1e-10 and info["condition"] >= 1.0
+        assert info["cg_error_bound"] == pytest.approx(info["relative_residual"] * info["condition"])
+    assert info["cg_error_bound"] <= 1e-10 and info["condition"] >= 1.0
+    # End to end (the points' own residual, and its rounding): still within the promise.
+    assert info["error_bound"] <= 1e-9
     # The reported residual is real: the answer's own residual, checked here in numpy,
     # is of the size it reports (unpreconditioned, so within the preconditioner's scale).
     residual = np.linalg.norm(system @ got - rhs) / np.linalg.norm(rhs)
@@ -118,7 +133,9 @@ def test_a_forced_cap_too_small_raises_and_auto_falls_back_recorded():
     scale = np.abs(reference["coefficients"]).max()
     for result in (free, capped):
         assert np.abs(result["coefficients"] - reference["coefficients"]).max() <= 1e-9 * scale
-    assert reference["solver_info"] == {}
+    # A direct route records only its end-to-end bound and refinement steps.
+    assert set(reference["solver_info"]) == {"error_bound", "refinements"}
+    assert reference["solver_info"]["error_bound"] <= 1e-9
 
 
 def test_an_uncertifiable_problem_raises_when_forced_and_is_solved_directly_under_auto():
@@ -130,7 +147,7 @@ def test_an_uncertifiable_problem_raises_when_forced_and_is_solved_directly_unde
     # AᵀA is too ill-conditioned here for any normal-equations answer to be exact to 1e-9
     # (numpy's included), so what is checked is that CG's answer was not the one returned.
     assert auto["solver"] != "pcg"
-    if auto["solver_info"]:
+    if "fallback" in auto["solver_info"]:
         assert auto["solver_info"]["fallback"]
 
 
@@ -161,5 +178,5 @@ def test_shfit_records_and_saves_solver_info(tmp_path):
     again = shrs.SHFit.load(fit.save(tmp_path / "fit"))
     assert again.solver_info == fit.solver_info
     direct = shrs.fit(points, 30, nu=5e-5, centre=(0, 0, 0), solver="normal-equations")
-    assert direct.solver_info == {}
+    assert "iterations" not in direct.solver_info and direct.solver_info["error_bound"] <= 1e-9
     assert np.abs(fit.coefficients - direct.coefficients).max() <= 1e-9 * np.abs(direct.coefficients).max()

@@ -56,6 +56,21 @@ def write_mesh(path: Path, mesh: trimesh.Trimesh) -> Path:
 # meshes
 
 
+@pytest.mark.parametrize("points, needle", [
+    (ellipsoid().vertices + 0.5j, "complex numbers"),
+    (ellipsoid().vertices.astype(str), "strings"),
+    (np.array(ellipsoid().vertices, dtype=object).astype(str).astype(object), "str values"),
+    (ellipsoid().vertices > 0, "booleans"),
+    (42, "got int 42"),
+])
+def test_coordinates_that_are_not_real_numbers_are_refused(points, needle):
+    # numpy would drop the imaginary parts (with a ComplexWarning) or parse the strings.
+    with pytest.raises(MeshError, match=needle):
+        shrs.fit(points, 2, 1e-3)
+    with pytest.raises(ParameterError, match="real numbers"):
+        shrs.fit(ellipsoid(), 2, weights=np.ones(len(ellipsoid().vertices)) + 0j)
+
+
 def test_empty_inputs_are_mesh_errors():
     for empty in (np.zeros((0, 3)), trimesh.Trimesh()):
         with pytest.raises(MeshError, match="empty"):
@@ -405,6 +420,23 @@ def test_bad_nu(nu):
         shrs.fit(ellipsoid(), 2, nu=nu)
 
 
+@pytest.mark.parametrize("regulariser, lmax, nu", [("laplace-beltrami", 8, 1.7e308), ("laplace-beltrami", 40, 1e295),
+                                                   ("identity", 4, 1.7e308)])
+def test_a_nu_whose_penalty_overflows_says_lower_nu_not_raise_it(regulariser, lmax, nu):
+    # nu·R overflowed to inf, the Cholesky factorisation failed, and the message said "raise nu".
+    with pytest.raises(ParameterError, match=r"nu = .* is too large: .*overflows.*lower nu") as info:
+        shrs.fit(ellipsoid(), lmax, nu=nu, regulariser=regulariser)
+    assert "raise nu" not in str(info.value)
+    # refused before any work in a batch too, once
+    with pytest.raises(ParameterError, match="too large"):
+        shrs.fit_many([ellipsoid()], lmax, nu, regulariser=regulariser)
+    # the largest accepted nu still fits: every weighed coefficient is 0 (to double precision)
+    top = (lmax * (lmax + 1)) ** 2 if regulariser == "laplace-beltrami" else 1
+    result = shrs.fit(ellipsoid(), lmax, nu=1e300 / top, regulariser=regulariser)
+    weighed = result.coefficients[1:] if regulariser == "laplace-beltrami" else result.coefficients
+    assert np.all(np.abs(weighed) < 1e-250)
+
+
 @pytest.mark.parametrize("regulariser", ["tikhonov", "", None, ["none"]])
 def test_unknown_regulariser(regulariser):
     with pytest.raises(ParameterError, match="unknown regulariser"):
@@ -431,6 +463,23 @@ def test_bad_uv_spheres(n_lat, n_lon):
         shrs.uv_sphere(n_lat, n_lon)
 
 
+@pytest.mark.parametrize("sphere, arguments, needle", [
+    ("icosphere", {"n_lat": 8}, "n_lat and n_lon size a UV sphere"),
+    ("icosphere", {"n_lon": 16, "subdivisions": 2}, "n_lat and n_lon size a UV sphere"),
+    ("uv", {"subdivisions": 3}, "subdivisions sizes an icosphere"),
+    ("cube", {}, "unknown sphere"),
+])
+def test_remesh_refuses_the_other_spheres_arguments(sphere, arguments, needle):
+    # They were silently ignored: icosphere with n_lat=8 gave the level-4 icosphere.
+    result = shrs.fit(ellipsoid(), 3, 1e-3)
+    with pytest.raises(ParameterError, match=needle):
+        result.remesh(sphere, **arguments)
+    with pytest.raises(ParameterError, match=needle):
+        shrs.remesh(ellipsoid(), 3, 1e-3, sphere=sphere, **arguments)
+    assert len(result.remesh("uv", n_lat=8, n_lon=16).vertices) == 8 * 16 + 2
+    assert len(result.remesh("icosphere").vertices) == 10 * 4**4 + 2
+
+
 def test_bad_thread_counts():
     for threads in (-1, 10**6, 1.5):
         with pytest.raises(ParameterError, match="threads"):
@@ -449,7 +498,7 @@ def test_non_finite_directions_are_refused():
 
 def test_bad_centre_and_weights():
     mesh = ellipsoid()
-    for centre in ("middle", [0.0, 0.0], [0.0, np.nan, 0.0]):
+    for centre in ("middle", [0.0, 0.0], [0.0, np.nan, 0.0], [1e400, 0, 0], [1j, 0, 0], ["0", "0", "0"]):
         with pytest.raises(ParameterError, match="centre"):
             shrs.fit(mesh, 2, centre=centre)
     with pytest.raises(ParameterError, match="weights"):
@@ -717,10 +766,12 @@ def test_fit_save_plot_and_csv_are_atomic(tmp_path, monkeypatch):
             Path(target).write_bytes(b"partial")
         raise OSError("disk full")
 
+    monkeypatch.setattr(np, "savez", fail)
     monkeypatch.setattr(np, "savez_compressed", fail)
     monkeypatch.setattr(matplotlib.figure.Figure, "savefig", lambda self, path, **kw: fail(path))
     monkeypatch.setattr(Path, "write_text", lambda self, text, *a, **k: fail(self))
     for action in (lambda: result.save(tmp_path / "fit.npz", force=True),
+                   lambda: result.save(tmp_path / "fit.npz", force=True, compress=True),
                    lambda: plot_residuals(result, tmp_path / "res.png", force=True),
                    lambda: sweep.to_csv(tmp_path / "grid.csv", force=True)):
         with pytest.raises(OSError, match="disk full"):
@@ -786,31 +837,80 @@ def test_killing_a_large_remesh_leaves_no_partial_output(tmp_path):
     print("kill outcomes", outcomes)
 
 
+SIGNALS = {
+    "SIGINT": (signal.SIGINT, 130, "shrs: error: interrupted; no output was written"),
+    # what a batch scheduler sends at its time limit
+    "SIGTERM": (signal.SIGTERM, 143, "shrs: error: terminated (SIGTERM); no output was written"),
+}
+
+# Each long phase (docs/reliability.md, "Interruption latency"): the uv-sphere mesh size,
+# the fit's arguments, and when the signal lands. Each run would take from tens of seconds
+# to minutes, so the signal lands inside Rust, in the named phase.
+LONG_PHASES = {
+    # ~60k points at lmax 80 by the row assembly (the dispatcher's CG route would finish
+    # this fit in seconds)
+    "assembly": (245, ["--lmax", "80", "--nu", "1e-6", "--solver", "normal-equations"], 2.0),
+    # 4,096 points at lmax 60: a quick assembly, then the 3,720² eigendecomposition
+    "nu-eigendecomposition": (64, ["--lmax", "60", "--nu", "gcv"], 4.0),
+    # 4,096 points at lmax 100 (fewer points than coefficients): the kernel's 4,096²
+    # eigendecomposition
+    "nu-kernel-eigendecomposition": (64, ["--lmax", "100", "--nu", "lcurve"], 4.0),
+    # 8,100 points at lmax 1000: filling the 8,100² kernel matrix
+    "kernel-form-fill": (90, ["--lmax", "1000", "--nu", "1e-4", "--solver", "kernel-form"], 3.0),
+    # 12,100 points at lmax 60: a short fill, then the blocked factorisation of the 12,100²
+    # kernel (about 6e11 flops: several seconds even on an idle machine; 8,100 points ended
+    # before the signal there)
+    "kernel-form-factorisation": (110, ["--lmax", "60", "--nu", "1e-4", "--solver", "kernel-form"], 4.0),
+    # 4,096 points at lmax 60: the eigendecomposition, then the leave-one-out rows
+    "nu-loo": (64, ["--lmax", "60", "--nu", "loo"], 4.0),
+    # 4,096 points at lmax 100: the moments in a moment, then the lmax⁵ Gram assembly
+    "gram-moments": (64, ["--lmax", "100", "--nu", "1e-4", "--solver", "gram-moments"], 2.5),
+    # 16,384 points at lmax 250: conjugate-gradient iterations
+    "pcg": (128, ["--lmax", "250", "--nu", "1e-6", "--solver", "pcg"], 4.0),
+    # the armadillo subdivided once (173k vertices): the spherical map's relaxation, which
+    # polls from inside the pool (the plain armadillo's map is over in about a second)
+    "spherical-map": (("subdivided", "igltut__armadillo.obj"), ["--lmax", "10", "--method", "spherical-map"], 3.0),
+}
+
+
 @pytest.mark.parametrize(
-    "signum,code,last_line",
-    [(signal.SIGINT, 130, "shrs: error: interrupted"),
-     # what a batch scheduler sends at its time limit
-     (signal.SIGTERM, 143, "shrs: error: terminated (SIGTERM); partial outputs were removed")],
-    ids=["SIGINT", "SIGTERM"],
+    "phase,signame",
+    [("assembly", "SIGINT"), ("assembly", "SIGTERM")]
+    + [(phase, "SIGINT" if i % 2 else "SIGTERM") for i, phase in enumerate(list(LONG_PHASES)[1:])],
 )
-def test_a_signal_stops_a_long_fit_promptly_with_no_output(tmp_path, signum, code, last_line):
-    # ~60k points at lmax 80 by the row assembly: minutes of work, so the signal lands
-    # inside Rust (the dispatcher's CG route would finish this fit in seconds).
+def test_a_signal_stops_a_long_fit_promptly_with_no_output(tmp_path, phase, signame):
+    signum, code, last_line = SIGNALS[signame]
+    size, arguments, delay = LONG_PHASES[phase]
+    if isinstance(size, tuple):
+        mesh_path = str(tmp_path / "big.ply")
+        make_mesh = (f"mesh = trimesh.load({str(shared_mesh(size[1]))!r}, process=False).subdivide(); "
+                     f"shrs.save_mesh(mesh, {mesh_path!r}, force=True)")
+    elif isinstance(size, str):
+        mesh_path = str(shared_mesh(size))
+        make_mesh = ""
+    else:
+        mesh_path = str(tmp_path / "big.ply")
+        make_mesh = (f"vertices, faces = shrs.uv_sphere({size}, {size}); "
+                     "mesh = trimesh.Trimesh(vertices * [1.2, 1.0, 0.9], faces, process=False); "
+                     f"shrs.save_mesh(mesh, {mesh_path!r}, force=True)")
     script = textwrap.dedent(
         f"""
         import sys, numpy as np, shrs, shrs.cli, trimesh
-        vertices, faces = shrs.uv_sphere(245, 245)
-        mesh = trimesh.Trimesh(vertices * [1.2, 1.0, 0.9], faces, process=False)
-        shrs.save_mesh(mesh, {str(tmp_path / 'big.ply')!r}, force=True)
+        {make_mesh}
         print("READY", flush=True)
-        sys.exit(shrs.cli.main(["fit", {str(tmp_path / 'big.ply')!r}, "--lmax", "80", "--nu", "1e-6",
-                               "--solver", "normal-equations", "-o", {str(tmp_path / 'big-fit.npz')!r}]))
+        sys.exit(shrs.cli.main(["fit", {mesh_path!r}, *{arguments!r},
+                               "-o", {str(tmp_path / 'big-fit.npz')!r}]))
         """
     )
     process = subprocess.Popen([sys.executable, "-c", script], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                                text=True)
     assert process.stdout.readline().strip() == "READY"
-    time.sleep(2.0)
+    time.sleep(delay)
+    if process.poll() is not None and phase == "spherical-map":
+        # The map lasts about 0.3 s on the subdivided armadillo on an idle machine (seconds
+        # under load): shorter than any phase that needs a poll.
+        pytest.skip("the spherical map finished before the signal")
+    assert process.poll() is None, "the fit finished before the signal: make it longer"
     sent = time.monotonic()
     process.send_signal(signum)
     try:
@@ -825,7 +925,12 @@ def test_a_signal_stops_a_long_fit_promptly_with_no_output(tmp_path, signum, cod
     assert stderr.strip().splitlines()[-1] == last_line
     assert not (tmp_path / "big-fit.npz").exists()
     assert not [p for p in tmp_path.iterdir() if p.name.startswith(".")]  # no temporary file left
-    print(f"signal {signum} latency {latency:.2f} s")
+    print(f"{phase}: signal {signum} latency {latency:.2f} s")
+    # Not a speed test: SLURM kills 30 s (KillWait) after SIGTERM, and the unpolled phases
+    # took 16 to 31 s (issue 17). Each phase polls every fraction of a second of work, so a
+    # third of KillWait holds even on a machine shared by several builds; the measured
+    # figures are in docs/reliability.md.
+    assert latency < 10.0, f"{phase}: {latency:.1f} s from the signal to the exit"
 
 
 # ---------------------------------------------------------------------------------------

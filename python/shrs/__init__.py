@@ -10,7 +10,8 @@ Conventions: real orthonormal SH, index ``j = l² + l + m``, no Condon–Shortle
 from __future__ import annotations
 
 from . import _core
-from ._fit import SHFit, fit, icosphere, inpaint, real_sh, remesh, uv_sphere
+from ._fit import SHFit, fit, icosphere, real_sh, remesh, uv_sphere
+from ._inpaint import inpaint, scale_free_nu
 from ._spherical_map import SphericalMap, spherical_map
 from ._io import load, save_mesh
 from ._quality import QualityReport, StarShapedness, quality, star_shapedness
@@ -31,6 +32,7 @@ from .errors import (
     SolveError,
     StarShapeWarning,
     UnsolvedCellsWarning,
+    InpaintWarning,
 )
 
 __version__ = "0.1.0"
@@ -84,5 +86,5 @@ __all__ = [
     "SphericalMap", "spherical_map", "icosphere", "uv_sphere", "real_sh", "demo", "demo_mesh", "set_num_threads", "get_num_threads",
     "ShrsError", "MeshError", "MeshFileError", "NotStarShapedError", "ParameterError", "SolveError",
     "MemoryLimitError", "OutputExistsError", "InternalError", "BatchError", "StarShapeWarning",
-    "MeshQualityWarning", "UnsolvedCellsWarning",
+    "MeshQualityWarning", "UnsolvedCellsWarning", "InpaintWarning", "scale_free_nu",
 ]

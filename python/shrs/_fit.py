@@ -3,8 +3,6 @@
 from __future__ import annotations
 
 import json
-import numbers
-import os
 import time
 import warnings
 from pathlib import Path
@@ -13,8 +11,32 @@ from typing import Any, Optional, Sequence, Union
 import numpy as np
 
 from . import _core
-from ._io import PathLike, atomic_path, load
+from ._args import (  # noqa: F401  (re-exported: shrs._fit.check_lmax and friends stay importable)
+    NU_RULES,
+    REGULARISERS,
+    STAR_CHECKS,
+    STAR_TOLERANCE,
+    _centre,
+    _float_array,
+    _mesh_arrays,
+    lengths,
+    _weights,
+    check_fit_options,
+    check_int,
+    check_lmax,
+    check_nu,
+    check_nu_or_rule,
+    check_regulariser,
+    check_solver,
+    check_sphere_args,
+    check_subdivisions,
+    check_uv,
+    no_faces_error,
+)
 from ._defects import warn_defect_counts, warn_mesh_defects
+from ._fit_file import check_fields, check_format_version
+from ._io import PathLike, atomic_path
+from ._quality import _star_arrays
 from .errors import (
     MeshError,
     MeshQualityWarning,
@@ -24,196 +46,7 @@ from .errors import (
     StarShapeWarning,
 )
 
-REGULARISERS = ("laplace-beltrami", "identity", "none")
-STAR_CHECKS = ("warn", "error", "ignore")
-#: Rules that choose ν automatically (``fit(..., nu="gcv")``).
-NU_RULES = ("loo", "gcv", "lcurve")
-#: Flipped-area share above which a mesh counts as "not star-shaped" for warnings (0.1%).
-STAR_TOLERANCE = 0.001
 _FORMAT_VERSION = 1
-
-
-# ---------------------------------------------------------------------------------------
-# argument checking
-
-
-def check_int(value: Any, name: str, low: int, high: Optional[int] = None, *, what: str = "") -> int:
-    """Return ``value`` as an int in ``[low, high]``, or raise :class:`ParameterError`.
-
-    A float with an integral value (``40.0``) is accepted; a bool is not.
-    """
-    if isinstance(value, bool) or not isinstance(value, numbers.Integral):
-        if not (isinstance(value, float) and value.is_integer()):
-            raise ParameterError(f"{name} must be an integer >= {low}{what}, got {value!r}")
-    value = int(value)
-    if value < low:
-        raise ParameterError(f"{name} must be >= {low}{what}, got {value}")
-    if high is not None and value > high:
-        raise ParameterError(f"{name} {value} is above the supported maximum {high}")
-    return value
-
-
-def check_lmax(lmax: Any) -> int:
-    """Return ``lmax`` as an int, or raise :class:`ParameterError`."""
-    return check_int(lmax, "lmax", 0, _core.MAX_LMAX)
-
-
-def check_nu(nu: Any) -> float:
-    """Return ``nu`` as a float, or raise :class:`ParameterError`."""
-    if isinstance(nu, bool) or not isinstance(nu, numbers.Real):
-        raise ParameterError(f"nu must be a number >= 0, got {nu!r}")
-    nu = float(nu)
-    if not np.isfinite(nu) or nu < 0:
-        raise ParameterError(f"nu must be finite and >= 0, got {nu}")
-    return nu
-
-
-def check_nu_or_rule(nu: Any):
-    """Return ``(ν, None)`` for a number or ``(None, rule)`` for ``"loo"``/``"gcv"``/``"lcurve"``."""
-    if isinstance(nu, str):
-        if nu not in NU_RULES:
-            raise ParameterError(f'nu must be a number >= 0, "loo", "gcv" or "lcurve", got {nu!r}')
-        return None, nu
-    return check_nu(nu), None
-
-
-def check_regulariser(regulariser: Any) -> str:
-    """Return the regulariser's name, or raise :class:`ParameterError`."""
-    if regulariser not in REGULARISERS:
-        raise ParameterError(f"unknown regulariser {regulariser!r}; use one of {', '.join(REGULARISERS)}")
-    return regulariser
-
-
-def check_solver(solver: Any) -> str:
-    """Return the solver's name, or raise :class:`ParameterError`.
-
-    The names are the core's own (``"auto"`` or a route, see :func:`fit`): it parses them.
-    """
-    if not isinstance(solver, str):
-        raise ParameterError(f"solver must be a string such as \"auto\", got {solver!r}")
-    _core.fit_bytes(1, 0, 1, 1.0, "laplace-beltrami", solver)  # raises ParameterError for an unknown route
-    return solver
-
-
-def check_fit_options(nu: Any, regulariser: Any, solver: Any, star_check: Any, method: Any) -> tuple:
-    """Check :func:`fit`'s options that do not need the mesh; ``(ν, rule, regulariser)``.
-
-    ``(ν, None)`` for a number, ``(None, rule)`` for a rule that chooses ν. Raises
-    :class:`ParameterError` for the first bad one. :func:`fit` and the batch both call it,
-    so a batch refuses exactly what a single fit would, before any work.
-    """
-    from ._spherical_map import check_method
-
-    nu, nu_rule = check_nu_or_rule(nu)
-    regulariser = check_regulariser(regulariser)
-    check_solver(solver)
-    if nu_rule is not None and regulariser == "none":
-        raise ParameterError(f'nu="{nu_rule}" needs a penalty to weigh; use regulariser="laplace-beltrami" or "identity"')
-    if not isinstance(star_check, str) or star_check not in STAR_CHECKS:
-        raise ParameterError(f"star_check must be one of {', '.join(STAR_CHECKS)}, got {star_check!r}")
-    check_method(method)
-    return nu, nu_rule, regulariser
-
-
-def check_subdivisions(subdivisions: Any) -> int:
-    """Return an icosphere level as an int, or raise :class:`ParameterError`."""
-    return check_int(subdivisions, "subdivisions", 0, _core.MAX_ICOSPHERE_SUBDIVISIONS)
-
-
-def _float_array(values: Any, name: str, ndim: int) -> np.ndarray:
-    try:
-        array = np.ascontiguousarray(values, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise ParameterError(f"{name} must be numeric: {exc}") from exc
-    if array.ndim != ndim:
-        raise ParameterError(f"{name} must be {ndim}-dimensional, got shape {array.shape}")
-    return array
-
-
-def _mesh_arrays(mesh: Any):
-    """(vertices (n, 3) float64, faces (m, 3) int64 or None, source) from any accepted input."""
-    import trimesh
-
-    source = mesh
-    if isinstance(mesh, (str, os.PathLike)):
-        mesh = load(mesh)
-    if isinstance(mesh, trimesh.Trimesh):
-        vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
-        faces = np.asarray(mesh.faces)
-        if faces.size == 0:
-            faces = None
-        else:
-            if faces.ndim != 2 or faces.shape[1] != 3:
-                raise MeshError(f"faces must be triangles with shape (m, 3), got {faces.shape}")
-            faces = np.ascontiguousarray(faces, dtype=np.int64)
-        if vertices.ndim != 2 or vertices.shape[1:] != (3,):
-            raise MeshError(f"vertices must have shape (n, 3), got {vertices.shape}")
-        _core.validate_mesh(vertices, faces if faces is not None else np.zeros((0, 3), np.int64))
-        return vertices, faces, mesh
-    try:
-        points = np.ascontiguousarray(mesh, dtype=np.float64)
-    except (TypeError, ValueError) as exc:
-        raise MeshError(
-            f"expected a trimesh.Trimesh, a mesh file path or an (n, 3) array of points, got {type(source).__name__}"
-        ) from exc
-    if points.ndim != 2 or points.shape[1:] != (3,):
-        raise MeshError(f"points must have shape (n, 3), got {points.shape}")
-    _core.validate_mesh(points, np.zeros((0, 3), np.int64))
-    return points, None, None
-
-
-def no_faces_error(source: Any, needs: str) -> MeshError:
-    """The error for a point set (or a point-cloud file) given where triangles are needed."""
-    path = getattr(source, "metadata", {}).get("file_path") if source is not None else None
-    if path:
-        return MeshError(f"{path}: has no faces (it is a point cloud); {needs}")
-    return MeshError(f"the input has no faces (it is a point set); {needs}")
-
-
-def _centre(centre: Any, vertices: np.ndarray, faces: Optional[np.ndarray], warn: bool = True) -> np.ndarray:
-    if isinstance(centre, str):
-        if centre == "centroid":
-            return np.asarray(_core.vertex_centroid(vertices))
-        if centre == "area":
-            if faces is None:
-                raise ParameterError('centre="area" needs a mesh with faces; use "centroid" for a point set')
-            return np.asarray(_core.area_centroid(vertices, faces))
-        raise ParameterError(f'unknown centre {centre!r}; use "centroid", "area" or a (3,) point')
-    point = _float_array(centre, "centre", 1)
-    if point.shape != (3,) or not np.all(np.isfinite(point)):
-        raise ParameterError(f"centre must be a finite (3,) point, got {centre!r}")
-    # Column by column: numpy's axis-0 min/max over (n, 3) rows is about 20x slower.
-    lo = np.array([vertices[:, i].min() for i in range(3)])
-    hi = np.array([vertices[:, i].max() for i in range(3)])
-    if warn and (np.any(point < lo) or np.any(point > hi)):
-        warnings.warn(
-            f"the centre {point.tolist()} lies outside the mesh's bounding box; "
-            "the radial function then folds over most of the surface",
-            StarShapeWarning,
-            stacklevel=3,
-        )
-    return point
-
-
-def _weights(weights: Any, vertices: np.ndarray, faces: Optional[np.ndarray]):
-    """(weights array or None, a short description)."""
-    if weights is None:
-        return None, "none"
-    if isinstance(weights, str):
-        if weights != "area":
-            raise ParameterError(f'unknown weights {weights!r}; use None, "area" or an (n,) array')
-        if faces is None:
-            raise ParameterError('weights="area" needs a mesh with faces')
-        areas = np.asarray(_core.vertex_areas(vertices, faces))
-        # Normalised to mean 1 so ν means the same as unweighted.
-        mean = areas.mean()
-        if not mean > 0:
-            raise MeshError("the mesh has zero total area, so area weights are undefined")
-        return areas / mean, "area"
-    array = _float_array(weights, "weights", 1)
-    if array.shape != (len(vertices),):
-        raise ParameterError(f"weights must have shape ({len(vertices)},), got {array.shape}")
-    return array, "custom"
 
 
 # ---------------------------------------------------------------------------------------
@@ -259,9 +92,12 @@ class SHFit:
     weights : str
         ``"none"``, ``"area"`` or ``"custom"``.
     condition_estimate : float
-        A cheap lower bound on the condition number of the regularised normal matrix,
-        ``(max L_jj / min L_jj)²`` of its Cholesky factor. It can be far below the true
-        value: 66 against 1e11 for the closed mannequin at lmax 60 with ν = 0.
+        The 1-norm condition number of the matrix the solver factored, estimated by
+        Hager–Higham (LAPACK's ``dlacon``) from its Cholesky factor: the regularised normal
+        matrix, or ``K + W⁻¹`` for ``"kernel-form"``. A lower bound, in practice within a
+        factor 3. For ``"pcg"`` (no factor) the upper estimate ``κ(M)·κ(M⁻¹G)`` from its
+        preconditioner and Lanczos values. (The pivot ratio it replaced said 66 where the
+        truth was 1e11.)
     radial_fold_fraction, radial_fold_area_fraction : float
         Share of input faces (by count, by area) that turn their back on the centre; 0 for
         a star-shaped mesh, NaN for a point set.
@@ -271,12 +107,18 @@ class SHFit:
     solver : str
         The route that solved the system.
     solver_info : dict
-        For the ``"pcg"`` route: ``iterations``, ``relative_residual`` (preconditioned,
-        recomputed at the end), ``condition`` (estimated condition number of the
-        preconditioned system; both the worst over the components), ``error_bound`` (the
-        worst component's own product of the two, the certified bound on the relative
-        error), ``preconditioner`` and ``fallback`` (why the dense solve was used instead,
-        or ``""``). Empty for the direct routes.
+        Every route: ``error_bound``, a bound on the coefficients' relative error (2-norm,
+        worst component) against the exact solution of the weighted, regularised
+        least-squares problem, from the points' own residual, so it includes the moment
+        quadrature's rounding and the conditioning (NaN for ``"kernel-form"``, which makes
+        none); ``refinements``, the steps of iterative refinement taken to get there (see
+        docs/performance.md, *Accuracy, end to end*). For the ``"pcg"`` route also:
+        ``iterations``, ``relative_residual`` (preconditioned, recomputed at the end),
+        ``condition`` (estimated condition number of the preconditioned system; both the
+        worst over the components), ``cg_error_bound`` (the worst component's own product
+        of the two: what CG's stop certifies for the system assembled from the moments, in
+        the preconditioner's norm), ``preconditioner`` and ``fallback`` (why the dense
+        solve was used instead, or ``""``).
     method : str
         ``"radial"`` (a radius per direction) or ``"spherical-map"`` (x, y, z per direction
         of a bijective map of the mesh onto the sphere; see ``docs/nonstar.md``).
@@ -413,7 +255,7 @@ class SHFit:
     def fitted_radii(self) -> np.ndarray:
         """(n,) fitted radius at each input vertex (spherical-map fits: distance from ``centre``)."""
         if self.is_cartesian:
-            return np.linalg.norm(self.points - self.signed_residuals - self.centre, axis=1)
+            return lengths(self.points - self.signed_residuals - self.centre)
         return self.radii - self.signed_residuals
 
     def reconstruct(self):
@@ -438,7 +280,7 @@ class SHFit:
         mesh.vertex_attributes["residual"] = self.residuals.copy()
         return mesh
 
-    def remesh(self, sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,
+    def remesh(self, sphere: str = "icosphere", subdivisions: Optional[int] = None, n_lat: Optional[int] = None,
                n_lon: Optional[int] = None):
         """Evaluate the fitted surface on a regular sphere mesh (the paper's Figures 6 and 7).
 
@@ -446,10 +288,11 @@ class SHFit:
         ----------
         sphere : {"icosphere", "uv"}
             The sampling mesh.
-        subdivisions : int, default 4
-            Icosphere level: ``10·4^s + 2`` vertices.
+        subdivisions : int, optional
+            Icosphere level: ``10·4^s + 2`` vertices (default 4). Only for ``"icosphere"``.
         n_lat, n_lon : int, optional
-            UV sphere rings and points per ring (default 64 and 128).
+            UV sphere rings and points per ring (default 64 and 128). Only for ``"uv"``:
+            the arguments of the other sphere are refused, not ignored.
 
         Returns
         -------
@@ -466,7 +309,7 @@ class SHFit:
         vertices = self.surface_points(directions)
         if self.is_cartesian:
             return self._cartesian_remesh(trimesh, vertices, directions, faces)
-        radius = np.linalg.norm(vertices - self.centre, axis=1)
+        radius = lengths(vertices - self.centre)
         signed = np.einsum("ij,ij->i", vertices - self.centre, directions)
         if np.any(signed <= 0):
             warnings.warn(
@@ -561,7 +404,16 @@ class SHFit:
         if not np.all(np.isfinite(vertices)):
             raise SolveError("the remeshed surface has non-finite points; raise nu or lower lmax")
         mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-        mesh.vertex_attributes["radius"] = np.linalg.norm(vertices - self.centre, axis=1)
+        mesh.vertex_attributes["radius"] = lengths(vertices - self.centre)
+        mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser,
+                              "shrs_method": self.method})
+        if len(self.map_points) == 0 or len(self.map_faces) == 0:
+            # A file from before fits kept their map: the surface is all in the coefficients,
+            # but which directions were holes, and the residuals there, are not.
+            warnings.warn("this spherical-map fit was saved without its map (by an older shrs), so the remesh "
+                          "has no filled or residual attributes; fit the mesh again to get them",
+                          MeshQualityWarning, stacklevel=3)
+            return mesh
         mapping = SphericalMap(points=np.zeros((0, 3)), flipped=0, distortion={}, conformal_distortion={}, holes=0,
                                welded_points=self.map_points, faces=self.map_faces,
                                original_faces=int(self.map_original_faces), vertex_map=self.map_vertex_map,
@@ -575,13 +427,11 @@ class SHFit:
             welded[np.asarray(self.map_vertex_map, dtype=np.int64)] = self.residuals
             residual = mapping.interpolate(welded, directions, face)
         mesh.vertex_attributes["residual"] = residual
-        mesh.metadata.update({"shrs_lmax": self.lmax, "shrs_nu": self.nu, "shrs_regulariser": self.regulariser,
-                              "shrs_method": self.method})
         return mesh
 
     # -- persistence ----------------------------------------------------------------
 
-    def save(self, path: PathLike, force: bool = False) -> Path:
+    def save(self, path: PathLike, force: bool = False, compress: bool = False) -> Path:
         """Write the fit to an ``.npz`` file atomically; :meth:`load` reads it back exactly.
 
         Parameters
@@ -590,6 +440,11 @@ class SHFit:
             Output file; ``.npz`` is appended if missing.
         force : bool, default False
             Replace an existing file.
+        compress : bool, default False
+            Deflate the members. On a 130k-vertex fit that halves the file (the integer
+            faces compress; the float arrays hardly do) but makes the write about 17 times
+            slower (``benches/save_speed.py``), so the default stores them. Either file
+            loads the same way.
 
         Returns
         -------
@@ -614,7 +469,7 @@ class SHFit:
         payload["metadata_json"] = np.asarray(json.dumps(self.metadata, default=str))
         with atomic_path(target, force=force) as tmp:
             with open(tmp, "wb") as handle:
-                np.savez_compressed(handle, **payload)
+                (np.savez_compressed if compress else np.savez)(handle, **payload)
         return target
 
     @classmethod
@@ -658,9 +513,7 @@ class SHFit:
                     shown = ", ".join(missing[:6]) + (f" and {len(missing) - 6} more" if len(missing) > 6 else "")
                     raise MeshFileError(f"{p}: is not a shrs fit file: missing keys {shown}")
                 entry = "format_version"
-                version = int(data["format_version"])
-                if version > _FORMAT_VERSION:
-                    raise MeshFileError(f"{p}: written by a newer shrs (format {version}); upgrade shrs to read it")
+                check_format_version(p, _scalar(p, data, "format_version"), _FORMAT_VERSION)
                 present = [name for name in cls._ARRAYS + cls._SCALARS
                            if name in data.files or name not in cls._DEFAULTS]
                 fields = {}
@@ -671,7 +524,7 @@ class SHFit:
                 for name in cls._SCALARS:
                     if name in present:
                         entry = name
-                        fields[name] = data[name].item()
+                        fields[name] = _scalar(p, data, name)
                 entry = "faces"
                 fields["faces"] = np.array(data["faces"]) if bool(data["has_faces"]) else None
                 entry = "metadata_json"
@@ -683,24 +536,35 @@ class SHFit:
                 for name in cls._MAP_SCALARS:
                     if name in data.files:
                         entry = name
-                        fields[name] = data[name].item()
+                        fields[name] = _scalar(p, data, name)
                 if "spherical_map_json" in data.files:
                     entry = "spherical_map_json"
                     fields["spherical_map"] = json.loads(str(data["spherical_map_json"]))
                 if "solver_info_json" in data.files:
                     entry = "solver_info_json"
                     fields["solver_info"] = json.loads(str(data["solver_info_json"]))
-                entry = "lmax"
-                fields["lmax"] = int(fields["lmax"])
         except MeshFileError:
             raise
         except Exception as exc:  # a damaged member: BadZipFile (CRC), zlib.error, EOFError, ValueError, ...
             raise MeshFileError(
                 f"{p}: is truncated or corrupt (entry {entry!r} cannot be read: {_why(exc)}); save the fit again"
             ) from exc
-        if "map_faces" in fields:
-            fields["map_faces"] = fields["map_faces"].astype(np.int64)
-        return cls(**fields)
+        loaded = cls(**fields)
+        check_fields(p, vars(loaded))
+        loaded.lmax = int(loaded.lmax)
+        loaded.map_faces = np.asarray(loaded.map_faces).astype(np.int64)
+        return loaded
+
+
+def _scalar(path: Path, data: Any, name: str) -> Any:
+    """One field of a fit file that holds a single value, as a Python scalar."""
+    from .errors import MeshFileError
+
+    value = data[name]
+    if value.shape != ():
+        raise MeshFileError(f"{path}: field {name} has shape {value.shape}, expected a single value; "
+                            "the file is damaged or not a shrs fit: save the fit again")
+    return value.item()
 
 
 def _check_angles(theta: np.ndarray, phi: np.ndarray) -> None:
@@ -792,10 +656,12 @@ def fit(
         record the choice.
     solver : {"auto", "normal-equations", "gram-moments", "kernel-form", "pcg"}
         The route that solves the system; ``"auto"`` picks the fastest by a cost model
-        (see docs/performance.md). All give the same coefficients to 1e-9 relative.
-        ``"pcg"`` (conjugate gradients) certifies that accuracy or raises
-        :class:`SolveError`; under ``"auto"`` an uncertified CG run falls back to a dense
-        solve, recorded in ``SHFit.solver_info``.
+        (see docs/performance.md). Each bounds its coefficients' error against the exact
+        least-squares solution in ``SHFit.solver_info["error_bound"]``: within 1e-9 where
+        the conditioning allows it in double precision (the direct routes refine against
+        the points' residuals to get there). ``"pcg"`` (conjugate gradients) certifies 1e-9
+        end to end or raises :class:`SolveError`; under ``"auto"`` an uncertified CG run
+        falls back to a dense solve, recorded in ``SHFit.solver_info``.
 
     Returns
     -------
@@ -813,35 +679,42 @@ def fit(
         The normal matrix would not fit in memory.
     """
     lmax = check_lmax(lmax)
-    nu, nu_rule, regulariser = check_fit_options(nu, regulariser, solver, star_check, method)
+    nu, nu_rule, regulariser = check_fit_options(nu, regulariser, solver, star_check, method, lmax)
     vertices, faces, source_mesh = _mesh_arrays(mesh)
+    # The fit runs in units of the mesh's size, an exact power of two, so that no square of a
+    # coordinate (radii, areas, folds, rays) under- or overflows at 1e-300 or 1e307;
+    # _in_mesh_units scales the results back, bit for bit where nothing would have.
+    scale = _core.unit_scale(vertices)
+    if scale != 1.0:
+        vertices = vertices / scale
     point_weights, weights_kind = _weights(weights, vertices, faces)
     # A radial fit of a mesh counts its defects and folds in one pass, below.
     defects_warned = method != "radial" or faces is None
     if defects_warned:
         warn_mesh_defects(vertices, faces, weights_kind)
-    # "auto" measures the folds (and, where they look bad, the winding and the rays) to
-    # choose; a radial choice then reuses them and the centre.
+    # "auto" measures the folds and the rays (and, where the folds look bad, the winding) to
+    # choose; a radial choice then reuses them and the centre. The rays are always cast: nested
+    # shells, or any surface a ray crosses more than once with every face turned outwards, have
+    # no folds at all.
     centre_point, auto_folds, auto_conflicts, auto_crossing = None, None, None, None
     if method != "radial":
         from ._spherical_map import choose_method
 
         fold_area = float("nan")
         if faces is not None and method == "auto":
-            centre_point = _centre(centre, vertices, faces)
-            auto_folds = _core.radial_folds(vertices, faces, centre_point)
+            centre_point = _centre(centre, vertices, faces, scale=scale)
+            star = _star_arrays(vertices, faces, centre_point)
+            auto_folds = (star.fold_face_fraction, star.fold_area_fraction)
+            auto_crossing = star.multi_crossing_fraction
             fold_area = auto_folds[1]
             if fold_area > STAR_TOLERANCE:
                 auto_conflicts = winding_conflicts(faces)
-                if auto_conflicts:
-                    from ._quality import _star_arrays
-
-                    auto_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
-        chosen, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, auto_crossing)
+        chosen, reason = choose_method(method, faces, fold_area, STAR_TOLERANCE, auto_crossing, bool(auto_conflicts))
         if chosen == "spherical-map":
             try:
-                return _fit_spherical_map(vertices, faces, source_mesh, lmax, nu if nu_rule is None else nu_rule,
-                                          regulariser, centre, point_weights, weights_kind, reason, solver)
+                return _in_mesh_units(_fit_spherical_map(vertices, faces, source_mesh, lmax,
+                                                         nu if nu_rule is None else nu_rule, regulariser, centre,
+                                                         point_weights, weights_kind, reason, solver, scale), scale)
             except MeshError as exc:
                 if method != "auto":
                     raise
@@ -854,7 +727,7 @@ def fit(
         reason = "requested"
     _check_fit_memory(len(vertices), lmax, 1, nu if nu_rule is None else nu_rule, regulariser, solver)
     if centre_point is None:
-        centre_point = _centre(centre, vertices, faces)
+        centre_point = _centre(centre, vertices, faces, scale=scale)
     start = time.perf_counter()
     radii, theta, phi = _core.spherical_coordinates(vertices, centre_point)
     fold_fraction, fold_area, multi_crossing = (float("nan"), float("nan"), float("nan"))
@@ -865,11 +738,11 @@ def fit(
             *counts, fold_fraction, fold_area = _core.mesh_survey(vertices, faces, centre_point)
             warn_defect_counts(tuple(counts), weights_kind, stacklevel=3)
         conflicts = 0
+        if auto_crossing is not None:
+            multi_crossing = auto_crossing
         if star_check != "ignore":
-            from ._quality import _star_arrays
-
-            multi_crossing = (auto_crossing if auto_crossing is not None
-                              else _star_arrays(vertices, faces, centre_point).multi_crossing_fraction)
+            if auto_crossing is None:
+                multi_crossing = _star_arrays(vertices, faces, centre_point).multi_crossing_fraction
             if fold_area > STAR_TOLERANCE:
                 conflicts = auto_conflicts if auto_conflicts is not None else winding_conflicts(faces)
         _check_star(fold_fraction, fold_area, star_check, multi_crossing, conflicts)
@@ -886,7 +759,7 @@ def fit(
     seconds = time.perf_counter() - start
     signed = result["residuals"][:, 0]
     metadata = dict(getattr(source_mesh, "metadata", {}) or {})
-    return SHFit(
+    return _in_mesh_units(SHFit(
         coefficients=result["coefficients"][:, 0].copy(),
         lmax=lmax,
         nu=nu,
@@ -912,27 +785,50 @@ def fit(
         seconds=seconds,
         metadata=metadata,
         **search,
-    )
+    ), scale)
+
+
+#: The power of the length unit each rule's score carries: the leave-one-out mean residual
+#: is a length, the GCV score a squared one, the L-curve's curvature (of a log-log curve) none.
+_SCORE_UNITS = {"fixed": 0, "loo": 1, "gcv": 2, "lcurve": 0}
+
+
+def _in_mesh_units(result: SHFit, scale: float) -> SHFit:
+    """A fit made in units of ``scale`` (see :func:`fit`), with its lengths in the mesh's units."""
+    if scale == 1.0:
+        return result
+    with np.errstate(over="ignore"):
+        for name in ("coefficients", "centre", "residuals", "signed_residuals", "radii", "points"):
+            setattr(result, name, np.asarray(getattr(result, name)) * scale)
+        result.msd, result.xsd = result.msd * scale, result.xsd * scale
+        # A GCV score of a mesh near 1e307 is beyond float64 (inf) in the mesh's units.
+        for _ in range(_SCORE_UNITS.get(result.nu_rule, 0)):
+            result.nu_scores = np.asarray(result.nu_scores) * scale
+    if not all(np.isfinite(getattr(result, name)).all() for name in ("coefficients", "centre", "radii", "residuals")):
+        raise MeshError(
+            f"the coordinates are too large: the mesh's size (about {scale:.3g}) makes its fitted coefficients or its "
+            "distances from the centre exceed the largest float64 (about 1.8e308); scale the mesh down before fitting")
+    return result
 
 
 def _check_fit_memory(n: int, lmax: int, ncomp: int, nu: Any, regulariser: str, solver: str) -> None:
     if isinstance(nu, str):
-        # A search for nu eigendecomposes the dense normal matrix, whatever the route.
-        nu, solver = 0.0, "normal-equations"
-    else:
-        _core.check_determined(n, lmax, float(nu), regulariser, solver)
+        # A search for nu assembles and eigendecomposes its own system, whatever the route.
+        _core.check_memory("this fit's nu search", _core.fit_bytes(n, lmax, ncomp, 0.0, regulariser, solver, nu))
+        return
+    _core.check_determined(n, lmax, float(nu), regulariser, solver)
     _core.check_memory("this fit", _core.fit_bytes(n, lmax, ncomp, float(nu), regulariser, solver))
 
 
 def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, centre, point_weights, weights_kind,
-                       reason, solver="auto") -> SHFit:
+                       reason, solver="auto", scale=1.0) -> SHFit:
     from ._spherical_map import fit_cartesian
 
     if faces is None:
         raise no_faces_error(source_mesh, 'method="spherical-map" needs a mesh with faces; '
                                           'a point set can only be fitted radially (method="radial")')
     _check_fit_memory(len(vertices), lmax, 3, nu, regulariser, solver)
-    centre_point = np.asarray(_centre(centre, vertices, faces), dtype=np.float64)
+    centre_point = np.asarray(_centre(centre, vertices, faces, scale=scale), dtype=np.float64)
     start = time.perf_counter()
     mapping, result, theta, phi, fit_seconds = fit_cartesian(vertices, faces, lmax, nu, regulariser, point_weights,
                                                              solver=solver)
@@ -957,7 +853,7 @@ def _fit_spherical_map(vertices, faces, source_mesh, lmax, nu, regulariser, cent
         xsd=float(result["xsd"]),
         theta=theta,
         phi=phi,
-        radii=np.linalg.norm(vertices - centre_point, axis=1),
+        radii=lengths(vertices - centre_point),
         faces=faces,
         weights=weights_kind,
         condition_estimate=float(result["condition_estimate"]),
@@ -986,9 +882,7 @@ def winding_conflicts(faces: np.ndarray) -> int:
     up to three. The star-shape check reads "faces away from the centre" off the winding,
     so where this is not zero only its ray test means anything.
     """
-    edges = np.asarray(faces, dtype=np.int64)[:, [0, 1, 1, 2, 2, 0]].reshape(-1, 2)
-    keys = edges[:, 0] * (int(edges.max(initial=0)) + 1) + edges[:, 1]
-    return int(len(keys) - len(np.unique(keys)))
+    return int(_core.winding_conflicts(np.ascontiguousarray(faces, dtype=np.int64).reshape(-1, 3)))
 
 
 def _check_star(fold_fraction: float, fold_area: float, star_check: str,
@@ -1062,22 +956,13 @@ def uv_sphere(n_lat: int, n_lon: int):
     return _core.uv_sphere(*check_uv(n_lat, n_lon))
 
 
-def check_uv(n_lat: Any, n_lon: Any) -> tuple:
-    """Return a UV sphere's ``(n_lat, n_lon)`` as ints, or raise :class:`ParameterError`."""
-    n_lat, n_lon = check_int(n_lat, "n_lat", 1), check_int(n_lon, "n_lon", 3)
-    if n_lat * n_lon + 2 > 2**32 - 1:
-        raise ParameterError(f"n_lat x n_lon = {n_lat * n_lon} is too many vertices for 32-bit face indices")
-    return n_lat, n_lon
-
-
-def sphere_mesh(sphere: str = "icosphere", subdivisions: int = 4, n_lat: Optional[int] = None,
+def sphere_mesh(sphere: str = "icosphere", subdivisions: Optional[int] = None, n_lat: Optional[int] = None,
                 n_lon: Optional[int] = None):
     """(vertices, faces) of the named sampling sphere; see :meth:`SHFit.remesh`."""
-    if sphere == "icosphere":
-        return icosphere(subdivisions)
-    if sphere == "uv":
-        return uv_sphere(64 if n_lat is None else n_lat, 128 if n_lon is None else n_lon)
-    raise ParameterError(f'unknown sphere {sphere!r}; use "icosphere" or "uv"')
+    spec = check_sphere_args(sphere, subdivisions, n_lat, n_lon)
+    if spec["sphere"] == "icosphere":
+        return icosphere(spec["subdivisions"])
+    return uv_sphere(spec["n_lat"], spec["n_lon"])
 
 
 def real_sh(theta: Any, phi: Any, lmax: int) -> np.ndarray:
@@ -1104,7 +989,7 @@ def real_sh(theta: Any, phi: Any, lmax: int) -> np.ndarray:
     return _core.real_sh(t, p, lmax)
 
 
-def remesh(mesh: Any, lmax: int, nu: float = 0.0, sphere: str = "icosphere", subdivisions: int = 4,
+def remesh(mesh: Any, lmax: int, nu: float = 0.0, sphere: str = "icosphere", subdivisions: Optional[int] = None,
            n_lat: Optional[int] = None, n_lon: Optional[int] = None, **fit_options: Any):
     """Fit ``mesh`` and evaluate the fit on a regular sphere mesh.
 
@@ -1130,29 +1015,3 @@ def auto_subdivisions(n_vertices: int, cap: int = 7) -> int:
     while 10 * 4**level + 2 < n_vertices and level < cap:
         level += 1
     return level
-
-
-def inpaint(mesh: Any, lmax: int, nu: float, subdivisions: Optional[int] = None, **options: Any):
-    """Close a mesh's holes by remeshing its fit onto an icosphere (the paper's §4.4).
-
-    Parameters
-    ----------
-    mesh, lmax, nu
-        As for :func:`fit`. Some ν > 0 keeps the filled regions from ballooning.
-    subdivisions : int, optional
-        Icosphere level; by default the smallest with at least as many vertices as the input
-        (up to level 7).
-    **options
-        Passed to :func:`fit`.
-
-    Returns
-    -------
-    trimesh.Trimesh
-        A watertight genus-0 mesh.
-    """
-    result = fit(mesh, lmax, nu, **options)
-    level = auto_subdivisions(len(result.radii)) if subdivisions is None else subdivisions
-    out = result.remesh("icosphere", subdivisions=level)
-    if not out.is_watertight:
-        raise SolveError("the inpainted mesh is not watertight; this should not happen, please report it")
-    return out

@@ -1,14 +1,17 @@
-"""Mesh files in and out: loading through trimesh, and atomic writes."""
+"""Mesh files in and out: loading (shrs's Rust readers, trimesh for glTF), and atomic writes."""
 
 from __future__ import annotations
 
 import contextlib
+import contextvars
+import errno
 import glob
 import os
+import signal
 import stat
 import tempfile
 from pathlib import Path
-from typing import Iterator, Union
+from typing import Iterator, List, Optional, Union
 
 import numpy as np
 
@@ -20,8 +23,17 @@ PathLike = Union[str, "os.PathLike[str]"]
 MESH_SUFFIXES = (".obj", ".ply", ".off", ".stl", ".glb", ".gltf")
 
 
+#: The formats the Rust readers take (strict, and several times faster than trimesh's);
+#: the others go through trimesh.
+RUST_SUFFIXES = (".obj", ".ply", ".off", ".stl")
+
+
 def load(path: PathLike, merge_vertices: bool = False):
     """Load a triangle mesh from an OBJ, PLY, OFF, STL or glTF file.
+
+    OBJ, PLY (ASCII or binary, triangle strips included), OFF and STL are read by shrs's
+    own strict readers (``shrs._core.read_mesh``): a file that holds less, or more, than it
+    declares is refused, never returned in part. glTF goes through trimesh.
 
     Parameters
     ----------
@@ -36,14 +48,19 @@ def load(path: PathLike, merge_vertices: bool = False):
     trimesh.Trimesh
         The mesh, with ``metadata["file_path"]`` set. A file holding vertices but no faces
         (a point cloud) comes back as a mesh with no faces: :func:`shrs.fit` fits it as a
-        point set (radially), and whatever needs triangles says it has none.
+        point set (radially), and whatever needs triangles says it has none. Polygons are
+        split into triangles as trimesh splits them; an OBJ keeps one vertex per ``v``
+        line (trimesh would split vertices along texture seams).
 
     Raises
     ------
     MeshFileError
-        If the file is missing, a folder, unreadable, of an unknown type, or holds no vertices.
+        If the file is missing, a folder, unreadable, of an unknown type, truncated,
+        malformed, or holds no vertices.
+    MemoryLimitError
+        If the mesh it declares would not fit in the memory budget.
     MeshError
-        If it holds non-triangular faces or invalid indices.
+        If a glTF file holds non-triangular faces.
     """
     import trimesh
 
@@ -59,9 +76,7 @@ def load(path: PathLike, merge_vertices: bool = False):
             f"{p}: unknown mesh file type {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}"
         )
     if not p.exists():
-        if glob.has_magic(str(p)):
-            raise MeshFileError(f"{p}: the pattern matched no files (and no file has this name)")
-        raise MeshFileError(f"{p}: no such file")
+        raise MeshFileError(f"{p}: {_why_missing(p)}")
     if not p.is_file():
         raise MeshFileError(f"{p}: not a regular file")
     try:
@@ -69,6 +84,41 @@ def load(path: PathLike, merge_vertices: bool = False):
             handle.read(1)
     except OSError as exc:
         raise MeshFileError(f"{p}: cannot read it ({exc.strerror or exc})") from exc
+    if suffix in RUST_SUFFIXES:
+        from . import _core
+
+        vertices, faces = _core.read_mesh(str(p))
+        loaded = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    else:
+        loaded = _load_with_trimesh(trimesh, p, suffix)
+    if merge_vertices:
+        # Positions decide: a UV-mapped mesh read by trimesh repeats its seam vertices with
+        # other texture coordinates or normals, and merging only exact (position, UV, normal)
+        # copies would leave those seams open.
+        loaded.merge_vertices(merge_tex=True, merge_norm=True)
+    loaded.metadata["file_path"] = str(p.resolve())
+    return loaded
+
+
+def _why_missing(p: Path) -> str:
+    """Why ``p`` does not exist: no such file, a dangling link, or a loop of links."""
+    if glob.has_magic(str(p)):
+        return "the pattern matched no files (and no file has this name)"
+    if not os.path.lexists(p):
+        return "no such file"
+    try:
+        os.stat(p)
+    except OSError as exc:
+        if exc.errno == errno.ELOOP:
+            return "is a symbolic link loop (the link leads back to itself); point it at a mesh file"
+        if exc.errno == errno.ENOENT:
+            return f"is a broken symbolic link (to {os.readlink(p)!r}, which does not exist); point it at a mesh file"
+        return f"cannot be opened ({exc.strerror or exc})"
+    return "no such file"
+
+
+def _load_with_trimesh(trimesh, p: Path, suffix: str):
+    """A glTF (or other trimesh-only) file as one Trimesh."""
     try:
         loaded = trimesh.load(str(p), process=False, force="mesh")
         if isinstance(loaded, trimesh.Trimesh) and len(loaded.vertices) == 0:
@@ -83,10 +133,6 @@ def load(path: PathLike, merge_vertices: bool = False):
     faces = np.asarray(loaded.faces)
     if faces.ndim != 2 or (faces.size and faces.shape[1] != 3):
         raise MeshError(f"{p}: faces must be triangles, got shape {faces.shape}")
-    _check_declared_counts(p, suffix, len(loaded.vertices), len(faces))
-    if merge_vertices:
-        loaded.merge_vertices()
-    loaded.metadata["file_path"] = str(p.resolve())
     return loaded
 
 
@@ -105,63 +151,6 @@ def _point_cloud(trimesh, raw, empty):
     return trimesh.Trimesh(vertices=points, faces=np.zeros((0, 3), dtype=np.int64), process=False)
 
 
-def _check_declared_counts(path: Path, suffix: str, vertices: int, faces: int) -> None:
-    # trimesh reads an OFF or ASCII PLY file cut off inside its face list without
-    # complaint and returns the faces it found; a fit of such a mesh would quietly
-    # have a hole. Both formats declare their counts in the header, so compare.
-    declared = _declared_counts(path, suffix)
-    if declared is None:
-        return
-    want_vertices, want_faces = declared
-    # Polygons are split into triangles on loading, so more faces than declared is fine.
-    if vertices != want_vertices or faces < want_faces:
-        raise MeshFileError(
-            f"{path}: the header declares {want_vertices} vertices and {want_faces} faces, "
-            f"but the file holds {vertices} vertices and {faces} faces; "
-            "it is truncated or corrupt: export it again"
-        )
-
-
-def _declared_counts(path: Path, suffix: str):
-    try:
-        with open(path, "rb") as handle:
-            head = handle.read(1 << 16)
-    except OSError:
-        return None
-    lines = head.decode("latin-1").splitlines()
-    if suffix == ".off":
-        words = []
-        for line in lines:
-            line = line.split("#", 1)[0].strip()
-            if not line:
-                continue
-            words.extend(line.split())
-            if len(words) >= 3:
-                break
-        if words and words[0].upper().endswith("OFF"):
-            words = words[1:]
-            if len(words) < 2:
-                # The header keyword and counts may share a line ("OFF 8 12 0") or not.
-                return None
-        try:
-            return int(words[0]), int(words[1])
-        except (IndexError, ValueError):
-            return None
-    if suffix == ".ply":
-        counts = {}
-        for line in lines:
-            parts = line.split()
-            if parts[:1] == ["element"] and len(parts) == 3 and parts[2].isdigit():
-                counts[parts[1]] = int(parts[2])
-            if parts[:1] == ["end_header"]:
-                break
-        else:
-            return None
-        if "vertex" in counts and "face" in counts:
-            return counts["vertex"], counts["face"]
-    return None
-
-
 def check_output_folder(target: Path) -> Path:
     """The folder ``target`` would be written in, or :class:`MeshFileError` if it is missing."""
     directory = target.parent if str(target.parent) else Path(".")
@@ -170,12 +159,91 @@ def check_output_folder(target: Path) -> Path:
     return directory
 
 
+_KINDS = ((stat.S_ISFIFO, "a FIFO (named pipe)"), (stat.S_ISCHR, "a character device"),
+          (stat.S_ISBLK, "a block device"), (stat.S_ISSOCK, "a socket"))
+
+
+def output_target(path: PathLike, force: bool = False, protect: tuple = ()) -> Path:
+    """The regular file an output named ``path`` is written to, or a typed error; writes nothing.
+
+    Outputs are written to a temporary file renamed over the target, which would replace
+    whatever the name holds. So only regular files are replaced (with ``force``): a
+    directory is a :class:`MeshFileError`, and a FIFO, a device node or a socket an
+    :class:`OutputExistsError`, whatever ``force`` says (``--force`` must not turn
+    ``/dev/null`` into a file). A symbolic link is written *through*: the file it points
+    to is replaced and the link is kept; a link to nothing is refused. The CLI calls this
+    before a fit, :func:`atomic_path` again before writing.
+
+    Parameters
+    ----------
+    path : str or os.PathLike
+        The output's name.
+    force : bool, default False
+        Replace an existing regular file.
+    protect : tuple of paths
+        Inputs that must never be overwritten, whatever ``force`` says.
+
+    Returns
+    -------
+    pathlib.Path
+        ``path`` itself, or the file a symbolic link at ``path`` points to.
+    """
+    target = Path(path)
+    for other in protect:
+        if other is not None and _same_file(target, Path(other)):
+            raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
+    real = target
+    if target.is_symlink():
+        real = Path(os.path.realpath(target))
+        if not real.exists():
+            raise OutputExistsError(f"{target}: is a symbolic link to {real}, which does not exist; "
+                                    "remove the link or choose another output path")
+    try:
+        mode = os.stat(real).st_mode
+    except FileNotFoundError:
+        mode = None
+    except OSError as exc:
+        raise MeshFileError(f"{target}: cannot inspect the output ({exc.strerror or exc})") from exc
+    if mode is not None:
+        if stat.S_ISDIR(mode):
+            raise MeshFileError(f"{target}: is a directory; give a file name for the output")
+        if not stat.S_ISREG(mode):
+            kind = next((name for test, name in _KINDS if test(mode)), "not a regular file")
+            raise OutputExistsError(f"{target}: is {kind}, not a regular file; shrs replaces only regular files "
+                                    "(even with --force): choose another output path")
+        if not force:
+            raise OutputExistsError(f"{target}: already exists; pass --force (force=True) to replace it")
+    check_output_folder(real)
+    return real
+
+
+#: The outputs completed under :func:`recording_outputs` (per context, so threads of a batch do not mix in).
+_RECORDED: "contextvars.ContextVar[Optional[List[Path]]]" = contextvars.ContextVar("shrs_outputs", default=None)
+
+
+@contextlib.contextmanager
+def recording_outputs() -> Iterator[List[Path]]:
+    """Collect the path of every output :func:`atomic_path` completes inside the block.
+
+    The CLI uses it so that a command stopped by Ctrl-C or SIGTERM can remove what it
+    had already written and say so: a command is then all or nothing, and rerunning it
+    does not trip over its own earlier output.
+    """
+    written: List[Path] = []
+    token = _RECORDED.set(written)
+    try:
+        yield written
+    finally:
+        _RECORDED.reset(token)
+
+
 @contextlib.contextmanager
 def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``.
 
     A run killed at any moment leaves either the old file or the complete new one. On an
-    error the temporary file is removed and ``path`` is untouched.
+    error the temporary file is removed and ``path`` is untouched. What may be replaced is
+    decided by :func:`output_target` (regular files only; symbolic links written through).
 
     Parameters
     ----------
@@ -186,17 +254,16 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
     protect : tuple of paths
         Inputs that must never be overwritten, whatever ``force`` says.
     """
-    target = Path(path)
-    for other in protect:
-        if other is not None and _same_file(target, Path(other)):
-            raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
-    if target.exists() and not force:
-        raise OutputExistsError(f"{target}: already exists; pass --force (force=True) to replace it")
+    target = output_target(path, force=force, protect=protect)
     directory = check_output_folder(target)
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=directory)
-    os.close(fd)
-    tmp = Path(tmp_name)
+    tmp = None
     try:
+        # Ctrl-C or SIGTERM between creating the temporary file and knowing its name would
+        # leave it behind; held, they arrive once ``tmp`` is set, inside this try.
+        with _signals_held():
+            fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=directory)
+            os.close(fd)
+            tmp = Path(tmp_name)
         yield tmp
         # mkstemp made the file 0600; give it the mode the target would have had.
         os.chmod(tmp, _output_mode(target))
@@ -205,9 +272,29 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
         os.replace(tmp, target)
         _fsync_directory(directory)
     except BaseException:
-        with contextlib.suppress(FileNotFoundError):
-            tmp.unlink()
+        if tmp is not None:
+            with contextlib.suppress(FileNotFoundError):
+                tmp.unlink()
         raise
+    written = _RECORDED.get()
+    if written is not None:
+        written.append(Path(path))
+
+
+_HELD = tuple(getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name))
+
+
+@contextlib.contextmanager
+def _signals_held() -> Iterator[None]:
+    """Hold SIGINT and SIGTERM for this thread while the block runs (where the platform can)."""
+    if not hasattr(signal, "pthread_sigmask"):
+        yield
+        return
+    previous = signal.pthread_sigmask(signal.SIG_BLOCK, _HELD)
+    try:
+        yield
+    finally:
+        signal.pthread_sigmask(signal.SIG_SETMASK, previous)
 
 
 def _read_umask() -> "int | None":
@@ -264,7 +351,9 @@ def _fsync_directory(directory: Path) -> None:
 
 
 def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) -> Path:
-    """Write a mesh atomically; the extension picks the format (PLY, OBJ, OFF, STL, GLB).
+    """Write a mesh atomically; the extension picks the format (PLY, OBJ, OFF, STL, GLB, glTF).
+
+    A ``.gltf`` output carries its buffers inside (base64), so it is one file like the others.
 
     Parameters
     ----------
@@ -286,6 +375,10 @@ def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) ->
     suffix = target.suffix.lower()
     if suffix not in MESH_SUFFIXES:
         raise MeshFileError(f"{target}: unknown mesh file type {suffix!r}; use one of {', '.join(MESH_SUFFIXES)}")
+    # A .gltf file refers to its buffers by name, and trimesh writes them as gltf_buffer_N.bin
+    # beside it: every mesh of a batch would overwrite the last one's, outside any atomic or
+    # no-overwrite rule. Embedded (base64) buffers keep the output one file.
+    options = {"embed_buffers": True} if suffix == ".gltf" else {}
     with atomic_path(target, force=force, protect=protect) as tmp:
-        mesh.export(str(tmp), file_type=suffix[1:])
+        mesh.export(str(tmp), file_type=suffix[1:], **options)
     return target

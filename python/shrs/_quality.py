@@ -9,7 +9,7 @@ from typing import Any, Optional
 import numpy as np
 
 from . import _core
-from ._fit import _centre, _mesh_arrays, no_faces_error
+from ._args import _centre, _mesh_arrays, no_faces_error
 from .errors import MeshError
 
 #: Triangles with a smallest angle below this many degrees count as slivers.
@@ -165,6 +165,26 @@ def _topology(vertices: np.ndarray, faces: np.ndarray):
     return watertight, manifold, genus
 
 
+#: Peak bytes of :func:`quality` per face, measured (peak resident memory over an idle
+#: import, icosphere pairs of 20,480 to 327,680 faces each way): while the distances are
+#: measured, about 430 per original face (its BVH, the triangle, centroid and normal arrays,
+#: the reverse queries) and 90 per remesh face; while the remesh's topology is read
+#: (trimesh's edges, their sort and unique, its face adjacency for the components), about
+#: 820 per remesh face with 90 per original face still held.
+_REPORT_BYTES_PER_ORIGINAL_FACE = (430, 90)
+_REPORT_BYTES_PER_REMESH_FACE = (90, 820)
+
+
+def report_bytes(original_faces: int, remesh_faces: int) -> int:
+    """Bytes :func:`quality` needs at its peak for meshes of these face counts.
+
+    The figure it checks against the memory budget (``SHRS_MAX_MEMORY``) before it builds
+    anything; the CLI's ``--report`` checks it before the fit.
+    """
+    return max(o * int(original_faces) + r * int(remesh_faces)
+               for o, r in zip(_REPORT_BYTES_PER_ORIGINAL_FACE, _REPORT_BYTES_PER_REMESH_FACE))
+
+
 def quality(original: Any, remeshed: Any) -> QualityReport:
     """Measure a remesh against the surface it approximates.
 
@@ -184,6 +204,11 @@ def quality(original: Any, remeshed: Any) -> QualityReport:
     """
     ov, of, _ = _faces_of(original, "original")
     rv, rf, source = _faces_of(remeshed, "remeshed")
+    _core.check_memory("the quality report", report_bytes(len(of), len(rf)))
+    # Both in units of the original's size (an exact power of two): every figure is a ratio or
+    # an angle, and the squares inside them would under- or overflow at 1e-160 or 1e155.
+    unit = _core.unit_scale(ov)
+    ov, rv = np.ascontiguousarray(ov / unit), np.ascontiguousarray(rv / unit)
     scale = float(np.linalg.norm(ov.max(axis=0) - ov.min(axis=0)))
     if not scale > 0:
         raise MeshError("the original mesh has a zero bounding box, so relative distances are undefined")
@@ -211,7 +236,7 @@ def quality(original: Any, remeshed: Any) -> QualityReport:
         manifold=manifold,
         genus=genus,
         nonpositive_radius_count=None if signed is None else int(np.sum(np.asarray(signed) <= 0)),
-        bbox_diagonal=scale,
+        bbox_diagonal=scale * unit,
     )
 
 
@@ -271,7 +296,9 @@ def star_shapedness(mesh: Any, centre: Any = "centroid", rays: int = STAR_RAYS) 
         If the mesh has no faces.
     """
     vertices, faces, _ = _faces_of(mesh, "input", needs="star-shapedness needs a mesh with faces")
-    point = _centre("centroid" if centre is None else centre, vertices, faces, warn=False)
+    unit = _core.unit_scale(vertices)  # as fit measures it: the shares are scale-free, the determinants not
+    vertices = np.ascontiguousarray(vertices / unit)
+    point = _centre("centroid" if centre is None else centre, vertices, faces, warn=False, scale=unit)
     return _star_arrays(vertices, faces, point, rays)
 
 

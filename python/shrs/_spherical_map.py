@@ -160,6 +160,20 @@ class SphericalMap:
         return out
 
 
+#: Peak bytes of :func:`spherical_map` (coarse to fine, the default), measured as peak
+#: resident memory over an idle import on icospheres of 10,242 to 163,842 vertices: a fixed
+#: part for the coarse mesh's map and about 830 bytes per vertex for the finer levels'
+#: Laplacians, solves and relaxation.
+_MAP_FIXED_BYTES = 16 << 20
+_MAP_BYTES_PER_VERTEX = 830
+
+
+def map_bytes(n_vertices: int) -> int:
+    """Bytes :func:`spherical_map` needs at its peak for a mesh of ``n_vertices`` vertices:
+    what it checks against the memory budget (``SHRS_MAX_MEMORY``) before it starts."""
+    return _MAP_FIXED_BYTES + _MAP_BYTES_PER_VERTEX * int(n_vertices)
+
+
 def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int = 150,
                   mobius: bool = True, coarse_to_fine_above: Optional[int] = 2000) -> SphericalMap:
     """Map a genus-0 mesh (holes allowed) bijectively onto the unit sphere with balanced area.
@@ -194,6 +208,7 @@ def spherical_map(vertices: np.ndarray, faces: np.ndarray, max_iterations: int =
     """
     if faces is None or len(faces) == 0:
         raise MeshError("the spherical map needs a mesh with faces; a point set can only be fitted radially")
+    _core.check_memory("the spherical map", map_bytes(len(vertices)))
     start = time.perf_counter()
     out = _core.spherical_map(np.ascontiguousarray(vertices, dtype=np.float64),
                               np.ascontiguousarray(faces, dtype=np.int64), max_iterations=int(max_iterations),
@@ -238,27 +253,35 @@ def check_method(method: Any) -> str:
 
 
 def choose_method(method: str, faces: Optional[np.ndarray], fold_area: float, tolerance: float,
-                  crossing: Optional[float] = None):
+                  crossing: Optional[float] = None, winding_inconsistent: bool = False):
     """(method, reason) for ``fit(method=...)``.
 
-    ``fold_area`` is the share of the area facing away from the centre. ``crossing``, given
-    when the faces' winding is inconsistent (so that share means nothing), is the share of
-    rays from the centre that cross the surface more than once, and decides instead.
+    ``fold_area`` is the share of the area facing away from the centre, ``crossing`` (when
+    measured) the share of rays from the centre that cross the surface more than once. Either
+    above ``tolerance`` means not star-shaped: folds show where a ray re-enters through a face
+    turned inwards, the rays also catch surfaces without such faces (nested shells). Where the
+    faces' winding is inconsistent the fold share means nothing and the rays alone decide.
     """
     if check_method(method) != "auto":
         return method, "requested"
     if faces is None:
         return "radial", "auto: a point set has no faces to map onto the sphere, so the radial fit is the only choice"
-    if crossing is not None:
-        share = (f"the faces' winding is inconsistent, so by rays: {100 * crossing:.2f}% of 2000 rays from the centre "
-                 f"cross the surface more than once (tolerance {100 * tolerance:g}%)")
+    rays = "" if crossing is None else (f"{100 * crossing:.2f}% of 2000 rays from the centre cross the surface more "
+                                        f"than once (tolerance {100 * tolerance:g}%)")
+    if winding_inconsistent and crossing is not None:
+        share = f"the faces' winding is inconsistent, so by rays: {rays}"
         if crossing <= tolerance:
             return "radial", f"auto: star-shaped about its centre: {share}"
         return "spherical-map", f"auto: not star-shaped about its centre: {share}"
     share = f"{100 * fold_area:.2f}% of the surface area faces away from the centre (tolerance {100 * tolerance:g}%)"
-    if fold_area <= tolerance:
+    if rays:
+        share = f"{share} and {rays}"
+    crossing_bad = crossing is not None and crossing > tolerance
+    if fold_area <= tolerance and not crossing_bad:
         return "radial", f"auto: star-shaped about its centre: {share}"
-    return "spherical-map", f"auto: not star-shaped about its centre: {share}, so rays would cross the surface more than once"
+    why = ("rays cross the surface more than once (nested shells, or folds wound outwards)" if fold_area <= tolerance
+           else "rays would cross the surface more than once")
+    return "spherical-map", f"auto: not star-shaped about its centre: {share}, so {why}"
 
 
 def fit_cartesian(vertices: np.ndarray, faces: np.ndarray, lmax: int, nu: Union[float, str], regulariser: str,

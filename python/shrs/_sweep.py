@@ -11,7 +11,7 @@ from typing import Any, Sequence
 import numpy as np
 
 from . import _core
-from ._fit import _centre, _mesh_arrays, _weights, check_lmax, check_nu, check_regulariser
+from ._args import _centre, _mesh_arrays, _weights, check_lmax, check_nu, check_regulariser
 from ._io import PathLike, atomic_path
 from .errors import ParameterError, UnsolvedCellsWarning
 
@@ -142,11 +142,15 @@ def sweep(
     nus = _parse_list(nu, lambda v: check_nu(float(v)), "nu")
     regulariser = check_regulariser(regulariser)
     vertices, faces, _ = _mesh_arrays(mesh)
+    # In units of the mesh's size, as shrs.fit works (see there).
+    unit = _core.unit_scale(vertices)
+    vertices = vertices / unit
     w, _ = _weights(weights, vertices, faces)
     _core.check_memory("the normal equations of this sweep", _core.fit_bytes(len(vertices), max(lmaxes), 1))
-    point = _centre(centre, vertices, faces)
+    point = _centre(centre, vertices, faces, scale=unit)
     radii, theta, phi = _core.spherical_coordinates(vertices, point)
     msd, xsd = _core.sweep(theta, phi, radii, lmaxes, nus, regulariser, w)
+    msd, xsd = msd * unit, xsd * unit
     unsolved = [(int(lmaxes[i]), float(nus[j])) for i, j in zip(*np.nonzero(np.isnan(msd)))]
     if unsolved:
         cells = ", ".join(f"(lmax {l}, nu {v:g})" for l, v in unsolved)

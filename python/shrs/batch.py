@@ -18,6 +18,7 @@ pool (``workers=N``, one Rust thread per worker by default), or on a Dask cluste
 from __future__ import annotations
 
 import concurrent.futures
+import contextlib
 import csv
 import glob
 import hashlib
@@ -26,6 +27,7 @@ import math
 import os
 import signal
 import sys
+import threading
 import time
 import traceback
 import warnings
@@ -35,7 +37,8 @@ from typing import Any, Callable, Dict, Iterable, Iterator, List, Optional, Sequ
 
 import numpy as np
 
-from ._fit import SHFit, auto_subdivisions, check_fit_options, check_lmax, check_subdivisions, fit
+from ._args import check_centre, check_fit_options, check_lmax, check_sphere_args, check_subdivisions, parse_sphere_spec
+from ._fit import SHFit, fit
 from ._io import MESH_SUFFIXES, PathLike, atomic_path, load, save_mesh
 from .errors import BatchError, ParameterError, ShrsError
 
@@ -121,15 +124,13 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
     fit_options = {**_FIT_DEFAULTS, **fit_options}
     if not (fit_options["weights"] is None or isinstance(fit_options["weights"], str)):
         raise ParameterError("per-vertex weight arrays cannot be shared by a batch; use None or \"area\"")
+    lmax = check_lmax(lmax)
     nu_value, nu_rule, _ = check_fit_options(nu, fit_options["regulariser"], fit_options["solver"],
-                                             fit_options["star_check"], fit_options["method"])
-    if isinstance(fit_options["centre"], str):
-        if fit_options["centre"] not in ("centroid", "area"):
-            raise ParameterError(f'unknown centre {fit_options["centre"]!r}; use "centroid", "area" or a (3,) point')
-    else:
-        fit_options["centre"] = [float(c) for c in np.asarray(fit_options["centre"], dtype=np.float64).ravel()]
+                                             fit_options["star_check"], fit_options["method"], lmax)
+    centre = check_centre(fit_options["centre"])
+    fit_options["centre"] = centre if isinstance(centre, str) else centre.tolist()
     return {
-        "lmax": check_lmax(lmax),
+        "lmax": lmax,
         "nu": nu_value if nu_rule is None else nu_rule,
         "remesh": _remesh_spec(remesh),
         "inpaint": bool(inpaint),
@@ -138,7 +139,8 @@ def _fit_params(lmax: Any, nu: Any, remesh: Any, inpaint: bool, fit_options: Dic
 
 
 def _remesh_spec(remesh: Any) -> Optional[Dict[str, Any]]:
-    """``None``, an icosphere level, ``"icosphere:S"``, ``"uv:AxB"`` or a dict of :meth:`SHFit.remesh` arguments."""
+    """``None``, an icosphere level, ``"icosphere:S"``, ``"uv:AxB"`` or a dict of :meth:`SHFit.remesh`
+    arguments, checked here as the remesh would check them (so a bad size fails once, before any fit)."""
     if remesh is None or remesh is False:
         return None
     if isinstance(remesh, bool):
@@ -146,20 +148,17 @@ def _remesh_spec(remesh: Any) -> Optional[Dict[str, Any]]:
     if isinstance(remesh, int):
         return {"sphere": "icosphere", "subdivisions": check_subdivisions(remesh)}
     if isinstance(remesh, str):
-        kind, _, rest = remesh.partition(":")
         try:
-            if kind == "icosphere":
-                return {"sphere": "icosphere", "subdivisions": check_subdivisions(int(rest) if rest else 4)}
-            if kind == "uv":
-                n_lat, _, n_lon = rest.lower().partition("x")
-                return {"sphere": "uv", "n_lat": int(n_lat), "n_lon": int(n_lon)}
-        except ValueError:
-            pass
-        raise ParameterError(f"remesh {remesh!r}: use icosphere:S (e.g. icosphere:4) or uv:NLATxNLON (e.g. uv:64x128)")
+            return parse_sphere_spec(remesh)
+        except ParameterError as exc:
+            raise ParameterError(f"remesh {exc}") from None
     if isinstance(remesh, dict):
-        spec = dict(remesh)
-        spec.setdefault("sphere", "icosphere")
-        return spec
+        unknown = set(remesh) - {"sphere", "subdivisions", "n_lat", "n_lon"}
+        if unknown:
+            raise ParameterError(f"remesh: unknown argument(s) {', '.join(sorted(map(str, unknown)))}; "
+                                 "use sphere, subdivisions, n_lat, n_lon")
+        return check_sphere_args(remesh.get("sphere", "icosphere"), remesh.get("subdivisions"),
+                                 remesh.get("n_lat"), remesh.get("n_lon"))
     raise ParameterError(f"remesh must be None, an icosphere level, a spec string or a dict, got {remesh!r}")
 
 
@@ -175,16 +174,17 @@ def _compute(index: int, item: Any, params: Dict[str, Any]) -> BatchResult:
             mesh = load(item) if isinstance(item, (str, os.PathLike)) else item
             if isinstance(mesh, trimesh.Trimesh):
                 result.n_vertices, result.n_faces = len(mesh.vertices), len(mesh.faces)
-            else:
-                result.n_vertices, result.n_faces = int(np.shape(mesh)[0]), 0
+            elif np.ndim(mesh) >= 1:  # else fit says what it is not (42 is no point set)
+                result.n_vertices, result.n_faces = len(mesh), 0
             shfit = fit(mesh, params["lmax"], params["nu"], **params["fit_options"])
             result.fit = shfit
             if params["inpaint"]:
-                level = auto_subdivisions(len(shfit.radii))
-                spec = params["remesh"]
-                if spec is not None and spec.get("sphere") == "icosphere":
-                    level = spec["subdivisions"]
-                result.mesh = shfit.remesh("icosphere", subdivisions=level)
+                # The same path as shrs.inpaint's default: the input kept, each hole patched
+                # with settings chosen for its holes (the batch's lmax and nu are the fit's,
+                # and a rule such as loo never sees a hole).
+                from ._inpaint import inpaint
+
+                result.mesh = inpaint(mesh)
             elif params["remesh"] is not None:
                 spec = dict(params["remesh"])
                 result.mesh = shfit.remesh(spec.pop("sphere"), **spec)
@@ -210,7 +210,59 @@ def _stop_on_sigterm(signum, frame) -> None:
     raise KeyboardInterrupt("terminated (SIGTERM)")
 
 
-def _init_worker(threads: int) -> None:
+#: The signal Linux sends a worker when its parent dies (prctl PR_SET_PDEATHSIG). Not
+#: SIGTERM: Linux sends it when the parent *thread* that started the worker ends, which can
+#: happen with the parent alive, so the handler checks the parent before stopping.
+_PARENT_DEATH_SIGNAL = getattr(signal, "SIGUSR1", None)
+#: Seconds between the watchdog's looks at the parent, and the grace a stopping worker gets
+#: to remove its temporary files before it exits regardless.
+_WATCH_SECONDS, _GRACE_SECONDS = 0.5, 5.0
+
+
+def _parent_gone(parent: int) -> bool:
+    return os.getppid() != parent
+
+
+def _stop_when_parent_died(parent: int):
+    def handler(signum, frame) -> None:
+        if _parent_gone(parent):
+            raise KeyboardInterrupt("the batch's parent process died")
+
+    return handler
+
+
+def _watch_parent(parent: int) -> None:
+    """Exit once the parent is gone (its pid is no longer ours to report to).
+
+    The portable half of "workers die with their parent": a worker blocked on the pool's
+    queue would otherwise wait for work forever after ``kill -9`` of the batch. It first
+    signals its own main thread, so a running fit stops like Ctrl-C and removes its
+    temporary file, then exits after a grace period.
+    """
+    while not _parent_gone(parent):
+        time.sleep(_WATCH_SECONDS)
+    with contextlib.suppress(Exception):
+        os.kill(os.getpid(), _PARENT_DEATH_SIGNAL or signal.SIGTERM)
+    time.sleep(_GRACE_SECONDS)
+    os._exit(1)
+
+
+def _die_with_parent(parent: int) -> None:
+    if _PARENT_DEATH_SIGNAL is not None:
+        signal.signal(_PARENT_DEATH_SIGNAL, _stop_when_parent_died(parent))
+        if sys.platform.startswith("linux"):
+            with contextlib.suppress(Exception):  # no libc, or a sandbox refusing prctl: the watchdog remains
+                import ctypes
+
+                libc = ctypes.CDLL(None, use_errno=True)
+                pr_set_pdeathsig = 1
+                libc.prctl(pr_set_pdeathsig, int(_PARENT_DEATH_SIGNAL), 0, 0, 0)
+    threading.Thread(target=_watch_parent, args=(parent,), name="shrs-parent-watchdog", daemon=True).start()
+    if _parent_gone(parent):  # died before prctl took effect
+        os.kill(os.getpid(), _PARENT_DEATH_SIGNAL or signal.SIGTERM)
+
+
+def _init_worker(threads: int, parent: Optional[int] = None) -> None:
     from . import _core
 
     _core.set_num_threads(threads)
@@ -218,6 +270,8 @@ def _init_worker(threads: int) -> None:
     # like Ctrl-C lets the task's atomic writes remove their temporary files (the Rust
     # core polls for signals between blocks, so a long fit stops too).
     signal.signal(signal.SIGTERM, _stop_on_sigterm)
+    if parent is not None:
+        _die_with_parent(parent)
 
 
 def _resolve_executor(executor: Any, workers: Optional[int]) -> Tuple[Optional[concurrent.futures.Executor], bool, int]:
@@ -249,7 +303,7 @@ def _resolve_executor(executor: Any, workers: Optional[int]) -> Tuple[Optional[c
         max_workers=workers,
         mp_context=multiprocessing.get_context("spawn"),
         initializer=_init_worker,
-        initargs=(max(1, cores // workers),),
+        initargs=(max(1, cores // workers), os.getpid()),
     )
     return pool, True, workers
 
@@ -396,7 +450,8 @@ def fit_many(
         Also evaluate each fit on a sphere mesh: an icosphere level, ``"icosphere:S"``,
         ``"uv:NLATxNLON"``, or a dict of :meth:`SHFit.remesh` arguments.
     inpaint : bool, default False
-        Also make a watertight icosphere remesh sized like the input (see :func:`shrs.inpaint`).
+        Also fill each mesh's holes as :func:`shrs.inpaint` does by default: the input kept,
+        patches with settings chosen on synthetic holes (independent of ``lmax`` and ``nu``).
     executor : concurrent.futures.Executor or dask.distributed.Client, optional
         Where to run the fits. A Dask ``Client`` is used through ``client.get_executor()``.
         The executor is not shut down.
@@ -538,6 +593,9 @@ class BatchSummary:
         Wall time of the whole run.
     failures : list of (str, str)
         ``(path, error)`` of every failed input (the first 1,000).
+    earlier : int
+        Rows of inputs of earlier runs into the same folder, which this run did not name,
+        kept in the tables after this run's rows.
     """
 
     total: int
@@ -548,6 +606,7 @@ class BatchSummary:
     coefficients_table: Path
     seconds: float
     failures: List[Tuple[str, str]]
+    earlier: int = 0
 
     @property
     def rate(self) -> float:
@@ -555,26 +614,34 @@ class BatchSummary:
         return self.total / self.seconds if self.seconds > 0 else float("nan")
 
 
-def expand_inputs(inputs: Iterable[PathLike]) -> Iterator[Path]:
+def expand_inputs(inputs: Iterable[PathLike], exclude: Optional[PathLike] = None) -> Iterator[Path]:
     """Mesh paths from files, folders and glob patterns, in a stable order.
 
     Files are taken as given (an unknown extension then fails in the batch, visibly);
     folders contribute their mesh files (recursively, sorted); patterns are expanded with
     ``**`` support. A name that matches nothing is yielded as is, so it fails visibly.
-    Duplicates (the same resolved file) are dropped.
+    Duplicates (the same file once symbolic links are resolved) are dropped, keeping the
+    first. Nothing inside ``exclude`` is taken, however it was named.
 
     Parameters
     ----------
     inputs : iterable of str or os.PathLike
+    exclude : str or os.PathLike, optional
+        A folder whose contents are never inputs: :func:`run_batch` passes its output
+        folder, so an ``--out`` inside an input folder does not feed the batch its own outputs.
 
     Yields
     ------
     pathlib.Path
     """
     seen = set()
+    skip = None if exclude is None else os.path.normcase(os.path.realpath(exclude))
 
     def once(path: Path):
-        key = os.path.normcase(os.path.abspath(path))
+        # realpath: symbolic links to one file (or through a linked folder) are one input.
+        key = os.path.normcase(os.path.realpath(path))
+        if skip is not None and (key == skip or key.startswith(skip.rstrip(os.sep) + os.sep)):
+            return  # the batch's own outputs (an --out inside an input folder) are never inputs
         if key not in seen:
             seen.add(key)
             yield path
@@ -605,7 +672,8 @@ def _output_name(path: Path) -> str:
     The hash keeps ``a/mesh.obj`` and ``b/mesh.obj`` apart and is stable across runs, which
     resuming needs.
     """
-    digest = hashlib.sha256(os.path.abspath(path).encode()).hexdigest()[:8]
+    # fsencode: a name that is not valid UTF-8 (bytes kept as surrogates) hashes by its bytes.
+    digest = hashlib.sha256(os.fsencode(os.path.abspath(path))).hexdigest()[:8]
     stem = "".join(c if c.isalnum() or c in "-_." else "_" for c in path.name)
     return f"{stem}-{digest}"
 
@@ -636,10 +704,37 @@ def _outputs(job: Dict[str, Any], params: Dict[str, Any]) -> Dict[str, Path]:
     return paths
 
 
-def _up_to_date(sidecar: Dict[str, Any], key: str, paths: Dict[str, Path]) -> bool:
-    if sidecar.get("key") != key or sidecar.get("status") != "ok":
-        return False
-    sizes = sidecar.get("sizes", {})
+def _read_sidecar(path: Path) -> Tuple[Optional[Dict[str, Any]], str]:
+    """(the sidecar, "") when it is well formed; (None, why) when it is damaged; (None, "") when absent.
+
+    A damaged resume record (cut short, hand-edited, JSON ``null`` or a list, a row missing
+    columns) only means "fit this input again": it must never stop the batch.
+    """
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        return None, ""
+    except (OSError, ValueError) as exc:
+        return None, f"cannot read {path.name} ({type(exc).__name__})"
+    try:
+        sidecar = json.loads(text)
+    except ValueError:
+        return None, f"{path.name} is not valid JSON"
+    if not isinstance(sidecar, dict):
+        kind = {type(None): "null", list: "list", str: "string", bool: "boolean"}.get(type(sidecar), "number")
+        return None, f"{path.name} holds a JSON {kind}, not a record"
+    row, sizes = sidecar.get("row"), sidecar.get("sizes")
+    if not (isinstance(sidecar.get("key"), str) and isinstance(row, dict) and isinstance(sizes, dict)):
+        return None, f"{path.name} lacks its key, row or sizes"
+    missing = [c for c in RESULT_COLUMNS if c not in row]
+    if missing:
+        return None, f"{path.name}'s row lacks {', '.join(missing[:3])}"
+    return sidecar, ""
+
+
+def _intact(sidecar: Dict[str, Any], paths: Dict[str, Path]) -> bool:
+    """Whether every output the sidecar recorded is there with its recorded size."""
+    sizes = sidecar["sizes"]
     for name, path in paths.items():
         if name == "sidecar":
             continue
@@ -649,6 +744,21 @@ def _up_to_date(sidecar: Dict[str, Any], key: str, paths: Dict[str, Path]) -> bo
         except OSError:
             return False
     return True
+
+
+def _recorded_coefficients(sidecar: Dict[str, Any], fit_path: Path, lmax: int) -> Tuple[Optional[np.ndarray], str]:
+    """(the coefficients of a recorded fit, "") or (None, why the fit file cannot be reused).
+
+    The file has the recorded size, but a flipped bit (a bad CRC) or a foreign file of that
+    size is only found by reading it, which :meth:`SHFit.load` does field by field.
+    """
+    try:
+        recorded = SHFit.load(fit_path)
+    except ShrsError as exc:
+        return None, str(exc)
+    if recorded.lmax != lmax or recorded.method != sidecar["row"].get("method"):
+        return None, f"{fit_path.name} does not hold the recorded fit (lmax {recorded.lmax}, {recorded.method})"
+    return recorded.coefficients, ""
 
 
 def _file_task(index: int, job: Dict[str, Any], params: Dict[str, Any]) -> Dict[str, Any]:
@@ -663,18 +773,14 @@ def _file_task(index: int, job: Dict[str, Any], params: Dict[str, Any]) -> Dict[
         key = hashlib.sha256((_file_digest(path) + params["run_key"]).encode()).hexdigest()
     except OSError:
         key = None  # unreadable: _compute reports why
+    damaged = ""
     if key is not None and not params["force"]:
-        try:
-            sidecar = json.loads(paths["sidecar"].read_text())
-        except (OSError, ValueError):
-            sidecar = {}
-        if _up_to_date(sidecar, key, paths):
-            try:
-                with np.load(paths["fit"], allow_pickle=False) as data:
-                    coefficients = np.array(data["coefficients"])
+        sidecar, damaged = _read_sidecar(paths["sidecar"])
+        if (sidecar is not None and sidecar["key"] == key and sidecar.get("status") == "ok"
+                and sidecar["row"].get("status") == "ok" and _intact(sidecar, paths)):
+            coefficients, damaged = _recorded_coefficients(sidecar, paths["fit"], params["lmax"])
+            if coefficients is not None:
                 return dict(sidecar["row"], resumed=True, coefficients=coefficients)
-            except (OSError, KeyError, ValueError):
-                pass  # damaged: fit again
     result = _compute(index, str(path), params)
     coefficients = None
     if result.ok:
@@ -686,6 +792,9 @@ def _file_task(index: int, job: Dict[str, Any], params: Dict[str, Any]) -> Dict[
         except (ShrsError, OSError) as exc:
             result.status, result.error, result.error_type = "failed", f"cannot write outputs: {exc}", type(exc).__name__
     row = _row_of(result, job, params, coefficients, resumed=False)
+    if damaged:
+        note = f"resume record damaged ({damaged}); fitted again"
+        row["warnings"] = note + (f" | {row['warnings']}" if row["warnings"] else "")
     if key is not None:
         sidecar = {"key": key, "status": row["status"], "row": {k: v for k, v in row.items() if k != "coefficients"},
                    "sizes": {name: p.stat().st_size for name, p in paths.items() if name != "sidecar" and p.exists()}}
@@ -790,7 +899,9 @@ class _TableWriter:
         self._context = atomic_path(path, force=True)
         self.tmp = self._context.__enter__()
         if fmt == "csv":
-            self.handle = open(self.tmp, "w", newline="")
+            # surrogateescape: a file name that is not valid UTF-8 is written as its own bytes,
+            # and read_table reads it back the same way, so the path column round-trips.
+            self.handle = open(self.tmp, "w", newline="", encoding="utf-8", errors="surrogateescape")
             self.csv = csv.writer(self.handle, lineterminator="\n")
             self.csv.writerow(columns)
         else:
@@ -811,7 +922,7 @@ class _TableWriter:
 
     def _flush(self) -> None:
         if self.buffer:
-            arrays = {c: [r[c] for r in self.buffer] for c in self.columns}
+            arrays = {c: [utf8_text(r[c]) for r in self.buffer] for c in self.columns}
             self.parquet.write_table(self.pa.table(arrays, schema=self.schema))
             self.buffer = []
 
@@ -830,6 +941,20 @@ class _TableWriter:
                 self._context.__exit__(None, None, None)
             else:
                 self._context.__exit__(RuntimeError, RuntimeError("aborted"), None)
+
+
+def utf8_text(value: Any) -> Any:
+    """``value`` with the bytes of a file name that is not valid UTF-8 spelled ``\\xNN``.
+
+    Python keeps such bytes as lone surrogates, which UTF-8 text (a Parquet column, the
+    terminal) cannot hold. Other values pass through.
+    """
+    if isinstance(value, str):
+        try:
+            value.encode("utf-8")
+        except UnicodeEncodeError:
+            return value.encode("utf-8", "surrogateescape").decode("utf-8", "backslashreplace")
+    return value
 
 
 def _csv_cell(value: Any) -> Any:
@@ -902,7 +1027,10 @@ def run_batch(
     of :func:`coefficient_columns`: ``path`` and aicsshparam's ``shcoeffs_L{l}M{m}C/S``
     columns (see :func:`to_aics_row`), and with ``method`` other than ``"radial"`` also
     ``method`` and ``x_``/``y_``/``z_``-prefixed columns for spherical-map fits. Both
-    tables list the inputs in order and are replaced atomically at the end.
+    tables list the inputs in order, then the rows of inputs that earlier runs into
+    ``outdir`` fitted and this run did not name (the tables describe the folder), and are
+    replaced atomically at the end. A damaged resume record means that input is fitted
+    again. Nothing inside ``outdir`` is taken as an input.
 
     Parameters
     ----------
@@ -918,7 +1046,7 @@ def run_batch(
     table : {"parquet", "csv"}, optional
         Table format; default Parquet when pyarrow is importable, else CSV.
     mesh_format : str, default "ply"
-        Extension of remeshed outputs (ply, obj, off, stl, glb).
+        Extension of remeshed outputs (ply, obj, off, stl, glb, gltf; a gltf file holds its buffers).
 
     Returns
     -------
@@ -935,7 +1063,7 @@ def run_batch(
         (out / sub).mkdir(parents=True, exist_ok=True)
     params.update(outdir=str(out), force=bool(force), mesh_format=mesh_format)
     params["run_key"] = _run_key(params)
-    paths = list(expand_inputs(inputs))
+    paths = list(expand_inputs(inputs, exclude=out))
     total = len(paths)
     jobs = ({"path": str(p), "name": _output_name(p)} for p in paths)
 
@@ -952,10 +1080,13 @@ def run_batch(
     counts = {"fitted": 0, "resumed": 0, "failed": 0}
     failures: List[Tuple[str, str]] = []
     seen = 0
+    names = set()
+    earlier = 0
     ok = False
     try:
         for row in _stream(jobs, _file_task, params, executor, workers, window):
             seen += 1
+            names.add(row["name"])
             results.write(row)
             if row["status"] == "ok":
                 counts["resumed" if row["resumed"] else "fitted"] += 1
@@ -965,13 +1096,48 @@ def run_batch(
                 if len(failures) < 1000:
                     failures.append((row["path"], row["error"]))
             bar.update(row, row["status"] == "ok")
+        for row, fitted in _earlier_rows(out, names, params["lmax"], columns):
+            earlier += 1
+            results.write(row)
+            if fitted is not None:
+                coefficients.write(_coefficient_row(dict(row, coefficients=fitted), params["lmax"], columns))
         ok = True
     finally:
         bar.close()
         results.close(ok)
         coefficients.close(ok)
     return BatchSummary(total=seen, results_table=results_path, coefficients_table=coefficients_path,
-                        seconds=time.perf_counter() - start, failures=failures, **counts)
+                        seconds=time.perf_counter() - start, failures=failures, earlier=earlier, **counts)
+
+
+def _earlier_rows(out: Path, names: set, lmax: int, columns: List[str]) -> Iterator[Tuple[Dict[str, Any], Any]]:
+    """The rows of inputs that earlier runs into ``out`` fitted and this run did not name.
+
+    The tables describe the whole folder, so a second batch into it (other inputs, say)
+    does not lose the first one's rows. Each comes from its sidecar, sorted by path, as
+    its run recorded it; with its coefficients when they fit this run's columns (the same
+    lmax, and a radial fit or a table with the spherical-map columns), else ``None``.
+    A row whose outputs are gone, or whose sidecar is damaged, is left out.
+    """
+    found = []
+    for sidecar_path in sorted((out / _SIDECAR_DIR).glob("*.json")):
+        name = sidecar_path.stem
+        if name in names:
+            continue
+        sidecar, _ = _read_sidecar(sidecar_path)
+        if sidecar is None:
+            continue
+        row = {c: sidecar["row"][c] for c in RESULT_COLUMNS}
+        outputs = [row["fit_file"], row["mesh_file"]] if row["status"] == "ok" else []
+        if not all((out / f).is_file() for f in outputs if f):
+            continue
+        found.append((str(row["path"]), name, sidecar, row))
+    for _, name, sidecar, row in sorted(found, key=lambda item: item[:2]):
+        fitted = None
+        fits_columns = ("x_shcoeffs_L0M0C" if row["method"] == "spherical-map" else "shcoeffs_L0M0C") in columns
+        if row["status"] == "ok" and row["lmax"] == lmax and fits_columns:
+            fitted, _ = _recorded_coefficients(sidecar, out / row["fit_file"], lmax)
+        yield row, fitted
 
 
 def read_table(path: PathLike):
@@ -992,7 +1158,7 @@ def read_table(path: PathLike):
 
         table = pq.read_table(str(p))
         return {name: table.column(name).to_numpy(zero_copy_only=False) for name in table.column_names}
-    with open(p, newline="") as handle:
+    with open(p, newline="", encoding="utf-8", errors="surrogateescape") as handle:
         reader = csv.reader(handle)
         header = next(reader)
         columns: List[List[str]] = [[] for _ in header]

@@ -6,6 +6,7 @@ import argparse
 import sys
 from typing import Any
 
+from ._cli_options import add_fit_options
 from .errors import BatchError, ParameterError
 
 
@@ -19,7 +20,6 @@ def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
     common : argparse.ArgumentParser
         The options every command shares (``--debug``).
     """
-    from .cli import add_fit_options
     p = sub.add_parser(
         "batch", parents=[common],
         help="fit many meshes (files, folders, globs) into an output folder; resumable, local or on Dask",
@@ -37,7 +37,7 @@ def add_batch_parser(sub: Any, common: argparse.ArgumentParser) -> None:
                                     "warn: the message goes to its warnings column; error: the mesh fails)")
     p.add_argument("--remesh", metavar="SPHERE", help="also write a remesh: icosphere:S or uv:NLATxNLON")
     p.add_argument("--inpaint", action="store_true",
-                   help="also write a watertight icosphere remesh sized like the input (level from --remesh icosphere:S if given)")
+                   help="also write the input with its holes filled, as shrs inpaint does (settings chosen per mesh)")
     p.add_argument("--mesh-format", default="ply", help="extension of the remeshed outputs (default ply)")
     p.add_argument("--workers", type=int, default=None,
                    help="local worker processes (default: one process, Rust threads on every core; 0: one per core)")
@@ -63,7 +63,11 @@ def _dask_client(address: str):
             raise ParameterError(f"--dask {address!r}: use local or local:N") from None
         cluster = LocalCluster(n_workers=n, threads_per_worker=1, processes=True, dashboard_address=None)
         return Client(cluster), cluster
-    return Client(address), None
+    try:
+        return Client(address), None
+    except Exception as exc:  # distributed raises ValueError, OSError, TimeoutError, ... for a bad address
+        raise ParameterError(f"--dask {address!r}: cannot connect to a Dask scheduler there ({type(exc).__name__}: "
+                             f"{exc}); give its address (tcp://host:8786) or local[:N]") from None
 
 
 def run(args: argparse.Namespace) -> int:
@@ -84,7 +88,7 @@ def run(args: argparse.Namespace) -> int:
     BatchError
         When some inputs failed (exit code 8); the others are done and recorded.
     """
-    from .batch import run_batch
+    from .batch import run_batch, utf8_text
 
     if args.dask and args.workers is not None:
         raise ParameterError("use either --workers or --dask, not both")
@@ -99,7 +103,8 @@ def run(args: argparse.Namespace) -> int:
             detail += f" nu {row['nu']:.3g} by {row['nu_rule']}"
         if row["status"] == "ok" and args.method != "radial":
             detail += f" method {row['method']}"
-        print(f"[{done}/{total}] {row['path']} {what}{detail}", flush=True)
+        # A file name that is not valid UTF-8 is shown with \xNN escapes, never a UnicodeEncodeError.
+        print(utf8_text(f"[{done}/{total}] {row['path']} {what}{detail}"), flush=True)
 
     progress: Any = (not args.quiet) if tty else line
     client = cluster = None
@@ -118,9 +123,10 @@ def run(args: argparse.Namespace) -> int:
             client.close()
         if cluster is not None:
             cluster.close()
-    print(f"{summary.total} inputs: {summary.fitted} fitted, {summary.resumed} up to date, {summary.failed} failed "
-          f"in {summary.seconds:.1f} s ({summary.rate:.2f} meshes/s); tables {summary.results_table}, "
-          f"{summary.coefficients_table}")
+    kept = f"; {summary.earlier} rows of earlier runs kept" if summary.earlier else ""
+    print(utf8_text(f"{summary.total} inputs: {summary.fitted} fitted, {summary.resumed} up to date, "
+                    f"{summary.failed} failed in {summary.seconds:.1f} s ({summary.rate:.2f} meshes/s); tables "
+                    f"{summary.results_table}, {summary.coefficients_table}{kept}"))
     if summary.failed:
         if tty and not args.quiet:
             for path, error in summary.failures[:20]:

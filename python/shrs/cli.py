@@ -9,6 +9,7 @@ Both signals stop the work the same way, so partial outputs' temporary files are
 from __future__ import annotations
 
 import argparse
+import contextlib
 import json
 import signal
 import sys
@@ -18,56 +19,19 @@ import warnings
 from pathlib import Path
 from typing import List, Optional
 
-from ._fit import NU_RULES, REGULARISERS, STAR_CHECKS
-from ._spherical_map import METHODS
+from ._cli_options import _centre, _float, _nonnegative_int, _nu, add_fit_options  # noqa: F401
+from .batch_cli import add_batch_parser, run as run_batch_command
 from .errors import EXIT_CODES, ParameterError, ShrsError, StarShapeWarning
 
 
 def _sphere_spec(text: str) -> dict:
-    """Parse ``icosphere:S`` or ``uv:NLATxNLON``, checked as the remesh will check them (so a
-    bad level fails before the fit, not after it)."""
-    from ._fit import check_subdivisions, check_uv
+    """``--sphere``: :func:`shrs._args.parse_sphere_spec`, as a usage error."""
+    from ._args import parse_sphere_spec
 
-    kind, _, rest = text.partition(":")
     try:
-        if kind == "icosphere":
-            return {"sphere": "icosphere", "subdivisions": check_subdivisions(int(rest) if rest else 4)}
-        if kind == "uv":
-            n_lat, _, n_lon = rest.lower().partition("x")
-            n_lat, n_lon = check_uv(int(n_lat), int(n_lon))
-            return {"sphere": "uv", "n_lat": n_lat, "n_lon": n_lon}
+        return parse_sphere_spec(text)
     except ParameterError as exc:
-        raise argparse.ArgumentTypeError(f"{text!r}: {exc}") from None
-    except ValueError:
-        pass
-    raise argparse.ArgumentTypeError(f"{text!r}: use icosphere:S (e.g. icosphere:4) or uv:NLATxNLON (e.g. uv:64x128)")
-
-
-def _centre(text: str):
-    if text in ("centroid", "area"):
-        return text
-    try:
-        values = [float(v) for v in text.split(",")]
-    except ValueError:
-        values = []
-    if len(values) != 3:
-        raise argparse.ArgumentTypeError(f"{text!r}: use centroid, area or X,Y,Z")
-    return values
-
-
-def _nonnegative_int(text: str) -> int:
-    try:
-        value = int(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not an integer") from None
-    return value
-
-
-def _float(text: str) -> float:
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r} is not a number") from None
+        raise argparse.ArgumentTypeError(str(exc)) from None
 
 
 class _Parser(argparse.ArgumentParser):
@@ -75,52 +39,6 @@ class _Parser(argparse.ArgumentParser):
 
     def error(self, message: str):
         self.exit(2, f"shrs: error: {message} (usage: {self.prog} --help)\n")
-
-
-def _nu(text: str):
-    """``--nu``: a number, or the name of a rule that chooses ν (:data:`shrs._fit.NU_RULES`)."""
-    if text in NU_RULES:
-        return text
-    try:
-        return float(text)
-    except ValueError:
-        raise argparse.ArgumentTypeError(f"{text!r}: use a number >= 0, {', '.join(NU_RULES[:-1])} or {NU_RULES[-1]}") from None
-
-
-def add_fit_options(parser: argparse.ArgumentParser, *, star_check_default: str = "warn",
-                    star_check_help: str = "") -> None:
-    """Add the options of a fit (``--lmax``, ``--nu``, ..., ``--method``, ``--solver``) to ``parser``.
-
-    One definition for ``shrs fit``, ``remesh``, ``inpaint``, ``plot`` and ``shrs batch``,
-    so the flags, their choices and their parsing are the same everywhere.
-
-    Parameters
-    ----------
-    parser : argparse.ArgumentParser
-        A command's parser, or a parent parser.
-    star_check_default : {"warn", "error", "ignore"}, default "warn"
-        The default of ``--star-check`` (``shrs batch`` records the figure instead: ignore).
-    star_check_help : str, optional
-        Appended to ``--star-check``'s help.
-    """
-    parser.add_argument("--lmax", type=_nonnegative_int, required=True, help="highest SH degree L (k = (L+1)^2 coefficients)")
-    parser.add_argument("--nu", type=_nu, default=0.0,
-                        help="regularisation weight nu >= 0 (default 0: least squares), or "
-                             f"{' / '.join(NU_RULES)} to choose it")
-    parser.add_argument("--regulariser", default="laplace-beltrami",
-                        help=f"{REGULARISERS[0]} (default), {', '.join(REGULARISERS[1:-1])} or {REGULARISERS[-1]}")
-    parser.add_argument("--centre", type=_centre, default="centroid", help="centroid (default), area, or X,Y,Z")
-    parser.add_argument("--weights", choices=["none", "area"], default="none", help="per-vertex weights (default none)")
-    others = ", ".join(c for c in STAR_CHECKS if c != star_check_default)
-    parser.add_argument("--star-check", choices=list(STAR_CHECKS), default=star_check_default,
-                        help=f"when the mesh is far from star-shaped: {star_check_default} (default), {others}"
-                             f"{star_check_help}")
-    parser.add_argument("--method", choices=list(METHODS), default="radial",
-                        help="radial (default: radius along rays from the centre), spherical-map (x, y, z over a "
-                             "bijective map onto the sphere; for genus-0 meshes that are not star-shaped), or auto")
-    parser.add_argument("--solver", default="auto",
-                        help="auto (default: the fastest exact route for the problem's size) or a route by name, "
-                             "as listed under shrs.fit's solver")
 
 
 def _parser() -> argparse.ArgumentParser:
@@ -156,11 +74,19 @@ def _parser() -> argparse.ArgumentParser:
                    help="print the quality report: distances both ways, crumpled faces, triangle quality, topology")
     p.add_argument("--plot", help="write the input and the remesh side by side (PNG) here")
 
-    p = sub.add_parser("inpaint", parents=[common, fit_opts, out_opts], help="close a mesh's holes by remeshing its fit")
+    inpaint_opts = argparse.ArgumentParser(add_help=False)
+    add_fit_options(inpaint_opts, lmax_required=False)
+    inpaint_opts.add_argument("--merge-vertices", action="store_true", help="merge duplicate vertices when loading")
+    p = sub.add_parser("inpaint", parents=[common, inpaint_opts, out_opts],
+                       help="fill a mesh's holes with SH-shaped patches, keeping the input (--remesh: remesh the whole fit)")
     p.add_argument("mesh", help="input mesh")
     p.add_argument("out", help="output mesh, watertight")
+    p.add_argument("--nu-scaled", type=_float, default=None,
+                   help="scale-free nu instead of --nu (the same smoothing on any vertex count; see docs/inpainting.md)")
+    p.add_argument("--remesh", action="store_true",
+                   help="the paper's mode: remesh the whole fit onto an icosphere instead of keeping the input")
     p.add_argument("--subdivisions", type=_nonnegative_int, default=None,
-                   help="icosphere level (default: enough vertices to match the input, at most 7)")
+                   help="with --remesh: icosphere level (default: enough vertices to match the input, at most 7)")
 
     p = sub.add_parser("sweep", parents=[common], help="msd and xsd over a grid of lmax x nu (the paper's Tables 1-2)")
     p.add_argument("mesh", help="input mesh")
@@ -172,8 +98,6 @@ def _parser() -> argparse.ArgumentParser:
     p.add_argument("--csv", help="write the grid as CSV here")
     p.add_argument("--plot", help="write msd/xsd heat maps (PNG) here")
     p.add_argument("--force", action="store_true", help="replace existing outputs")
-
-    from .batch_cli import add_batch_parser
 
     add_batch_parser(sub, common)
     p = sub.add_parser("plot", parents=[common, fit_opts],
@@ -188,6 +112,7 @@ def _parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("demo", parents=[common], help="run the main job on a mesh shrs generates itself")
     p.add_argument("outdir", nargs="?", default="shrs-demo", help="output folder (default ./shrs-demo)")
+    p.add_argument("--force", action="store_true", help="replace the outputs of an earlier demo in the folder")
     return parser
 
 
@@ -213,7 +138,7 @@ def _cmd_fit(args) -> int:
     from ._fit import fit
 
     if args.plot:
-        _check_png(args.plot, args.force)
+        _check_png(args.plot, args.force, protect=(args.mesh,))
     start = time.perf_counter()
     if args.output:
         _check_output(args, args.output, suffixes=(".npz",))
@@ -266,8 +191,14 @@ def _cmd_remesh(args) -> int:
 
     _check_output(args)
     if args.plot:
-        _check_png(args.plot, args.force)
+        _check_png(args.plot, args.force, protect=(args.mesh,))
     original = _load(args)
+    if args.report and len(getattr(original, "faces", ())):
+        from . import _core
+        from ._quality import report_bytes
+
+        # Weighed before the fit: a report refused after it would waste the fit and leave its mesh.
+        _core.check_memory("the quality report", report_bytes(len(original.faces), _remesh_faces(args.sphere)))
     result = fit(original, args.lmax, **_fit_kwargs(args))
     spec = dict(args.sphere)
     out = result.remesh(spec.pop("sphere"), **spec)
@@ -290,22 +221,27 @@ def _cmd_remesh(args) -> int:
     return 0
 
 
-def _check_png(path: str, force: bool) -> None:
-    from ._io import check_output_folder
-    from .errors import MeshFileError, OutputExistsError
+def _remesh_faces(spec: dict) -> int:
+    """Faces of the remesh a ``--sphere`` spec asks for (icosphere 20·4^s, UV 2·n_lat·n_lon)."""
+    if spec["sphere"] == "icosphere":
+        return 20 * 4 ** int(spec["subdivisions"])
+    return 2 * int(spec["n_lat"]) * int(spec["n_lon"])
+
+
+def _check_png(path: str, force: bool, protect: tuple = ()) -> None:
+    from ._io import output_target
+    from .errors import MeshFileError
 
     if Path(path).suffix.lower() != ".png":  # plots are written as PNG whatever the name says
         raise MeshFileError(f"{path}: plots are PNG images; name the file .png")
-    if Path(path).exists() and not force:
-        raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
-    check_output_folder(Path(path))
+    output_target(path, force=force, protect=protect)
 
 
 def _cmd_plot(args) -> int:
     from ._fit import check_lmax, fit
     from .plot import plot_meshes, plot_residuals
 
-    _check_png(args.out, args.force)
+    _check_png(args.out, args.force, protect=(args.mesh,))
     mesh = _load(args)
     if args.kind == "residuals":
         plot_residuals(fit(mesh, args.lmax, **_fit_kwargs(args)), args.out, force=args.force)
@@ -322,11 +258,20 @@ def _cmd_plot(args) -> int:
 
 
 def _cmd_inpaint(args) -> int:
-    from ._fit import inpaint
+    from ._inpaint import describe, inpaint
     from ._io import save_mesh
 
     _check_output(args)
-    out = inpaint(_load(args), args.lmax, subdivisions=args.subdivisions, **_fit_kwargs(args))
+    if args.remesh:
+        if args.lmax is None or args.nu is None:
+            raise ParameterError("--remesh needs --lmax and --nu (the whole-surface remesh has no hole to tune them on)")
+        out = inpaint(_load(args), args.lmax, subdivisions=args.subdivisions, keep_input=False, **_fit_kwargs(args))
+    else:
+        if args.subdivisions is not None:
+            raise ParameterError("--subdivisions applies to --remesh; patch mode spaces its vertices like each hole's boundary")
+        kwargs = _fit_kwargs(args)
+        out = inpaint(_load(args), args.lmax, kwargs.pop("nu"), nu_scaled=args.nu_scaled, **kwargs)
+        print(describe(out))
     save_mesh(out, args.out, force=args.force, protect=_protect(args))
     print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, watertight={out.is_watertight}")
     return 0
@@ -334,33 +279,27 @@ def _cmd_inpaint(args) -> int:
 
 def _check_output(args, path=None, suffixes=None) -> None:
     """Refuse a bad output before the (possibly long) fit, not after it."""
-    from ._io import MESH_SUFFIXES, _same_file, check_output_folder
-    from .errors import MeshFileError, OutputExistsError
+    from ._io import MESH_SUFFIXES, output_target
+    from .errors import MeshFileError
 
     target = Path(args.out if path is None else path)
     allowed = MESH_SUFFIXES if suffixes is None else suffixes
     if target.suffix.lower() not in allowed:
         raise MeshFileError(f"{target}: unknown output file type {target.suffix!r}; use one of {', '.join(allowed)}")
-    if _same_file(target, Path(args.mesh)):
-        raise OutputExistsError(f"{target}: refusing to overwrite the input file; choose another output path")
-    if target.exists() and not args.force:
-        raise OutputExistsError(f"{target}: already exists; pass --force to replace it")
-    check_output_folder(target)
+    output_target(target, force=args.force, protect=(args.mesh,))
 
 
 def _cmd_sweep(args) -> int:
+    from ._io import output_target
     from ._sweep import sweep
 
-    from ._io import _same_file
-    from .errors import OutputExistsError
     if args.csv and args.plot and Path(args.csv).resolve() == Path(args.plot).resolve():
         raise ParameterError("--csv and --plot name the same file; give them different paths")
-
-    for path in (args.csv, args.plot):
-        if path and _same_file(Path(path), Path(args.mesh)):
-            raise OutputExistsError(f"{path}: refusing to overwrite the input file; choose another output path")
-        if path and Path(path).exists() and not args.force:
-            raise OutputExistsError(f"{path}: already exists; pass --force to replace it")
+    # Before the sweep, which can take minutes: a missing folder or an existing file.
+    if args.csv:
+        output_target(args.csv, force=args.force, protect=(args.mesh,))
+    if args.plot:
+        output_target(args.plot, force=args.force, protect=(args.mesh,))
     result = sweep(_load(args), lmax=args.lmax, nu=args.nu, regulariser=args.regulariser, centre=args.centre,
                    weights=None if args.weights == "none" else args.weights)
     text = result.to_csv(args.csv, force=args.force) if args.csv else result.to_csv()
@@ -373,14 +312,12 @@ def _cmd_sweep(args) -> int:
 def _cmd_demo(args) -> int:
     from .demo import run_demo
 
-    run_demo(args.outdir)
+    run_demo(args.outdir, force=args.force)
     return 0
 
 
 def _cmd_batch(args) -> int:
-    from .batch_cli import run
-
-    return run(args)
+    return run_batch_command(args)
 
 
 COMMANDS = {"fit": _cmd_fit, "remesh": _cmd_remesh, "inpaint": _cmd_inpaint, "sweep": _cmd_sweep, "plot": _cmd_plot,
@@ -443,19 +380,44 @@ def main(argv: Optional[List[str]] = None) -> int:
             signal.signal(signal.SIGTERM, previous)
 
 
+def _stopped(command: str, written: List[Path]) -> str:
+    """What a stopped command leaves behind, exactly.
+
+    A batch keeps every finished input's outputs (a rerun resumes from them). Any other
+    command is all or nothing: the outputs it had completed (say the mesh, before the
+    ``--report`` or ``--plot`` the signal stopped) are removed, so the same command can be
+    run again without tripping over them (exit 7). Temporary files are always removed.
+    """
+    if command == "batch":
+        return "finished inputs' outputs are kept and a rerun resumes from them; temporary files were removed"
+    removed = []
+    for path in written:
+        with contextlib.suppress(FileNotFoundError):
+            path.unlink()
+            removed.append(str(path))
+    if not removed:
+        return "no output was written"
+    return f"removed the outputs it had written: {', '.join(removed)} (the command did not finish)"
+
+
 def _run(args, debug: bool) -> int:
+    from ._io import recording_outputs
+
+    written: List[Path] = []
     try:
-        code = COMMANDS[args.command](args)
+        with recording_outputs() as written:
+            code = COMMANDS[args.command](args)
     except KeyboardInterrupt:
         # The Rust core reports any signal handler's exception as a plain KeyboardInterrupt,
         # so SIGTERM is told apart by the flag its handler set.
         if debug and not _terminated:
             raise
+        what = _stopped(args.command, written)
         if _terminated:
-            print("shrs: error: terminated (SIGTERM); partial outputs were removed", file=sys.stderr)
+            print(f"shrs: error: terminated (SIGTERM); {what}", file=sys.stderr)
             code = 143
         else:
-            print("shrs: error: interrupted", file=sys.stderr)
+            print(f"shrs: error: interrupted; {what}", file=sys.stderr)
             code = 130
     except ShrsError as error:
         if debug:

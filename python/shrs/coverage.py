@@ -56,8 +56,11 @@ def remesh_attributes(fit: Any, directions: np.ndarray, neighbours: int = 8) -> 
         return {}
     directions = np.ascontiguousarray(directions, dtype=np.float64)
     faces = np.ascontiguousarray(fit.faces, dtype=np.int64)
-    face, weights = _core.ray_coverage(np.ascontiguousarray(input_vertices(fit)), faces,
-                                       np.asarray(fit.centre, dtype=np.float64), directions, int(neighbours))
+    # In units of the mesh's size, as the fit was made: the ray tests' determinants are cubes.
+    points = input_vertices(fit)
+    unit = _core.unit_scale(points)
+    face, weights = _core.ray_coverage(np.ascontiguousarray(points / unit), faces,
+                                       np.asarray(fit.centre, dtype=np.float64) / unit, directions, int(neighbours))
     filled = face < 0
     corners = faces[np.where(filled, 0, face)]
     residual = np.einsum("ij,ij->i", weights, np.asarray(fit.residuals)[corners])

@@ -10,8 +10,9 @@ from typing import Optional
 
 import numpy as np
 
-from ._fit import fit, icosphere, inpaint
-from ._io import PathLike, atomic_path, save_mesh
+from ._fit import fit, icosphere
+from ._inpaint import inpaint
+from ._io import PathLike, atomic_path, output_target, save_mesh
 from .errors import MeshFileError, OutputExistsError, StarShapeWarning
 
 
@@ -77,6 +78,10 @@ def _output_folder(out: Path) -> Path:
     return out
 
 
+_OUTPUTS = ("demo_input.ply", "demo_reconstructed.ply", "demo_remeshed.ply", "demo_inpainted.ply", "demo_fit.npz",
+            "demo.png", "report.json")
+
+
 def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5, force: bool = True,
              quiet: bool = False) -> dict:
     """Fit, report, remesh and inpaint the demo mesh; write the meshes and a picture.
@@ -88,7 +93,8 @@ def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5
     lmax, nu : int, float
         Fit degree and Laplace–Beltrami weight.
     force : bool, default True
-        Replace earlier demo outputs.
+        Replace earlier demo outputs (``shrs demo`` passes its ``--force``, default off).
+        Without it, existing outputs are refused before any work.
     quiet : bool, default False
         Print nothing.
 
@@ -100,13 +106,20 @@ def run_demo(outdir: Optional[PathLike] = None, lmax: int = 24, nu: float = 1e-5
     Raises
     ------
     OutputExistsError
-        If ``outdir`` is an existing file.
+        If ``outdir`` is an existing file, or holds earlier outputs and ``force`` is False.
     MeshFileError
         If ``outdir`` cannot be created (a parent is a file, no permission, ...).
     """
     from .plot import plot_meshes
 
     out = _output_folder(Path("shrs-demo" if outdir is None else outdir))
+    # Before the work: an earlier demo's outputs are refused without force, all named at once.
+    existing = [name for name in _OUTPUTS if (out / name).exists() or (out / name).is_symlink()]
+    if existing and not force:
+        raise OutputExistsError(f"{out}: already holds {', '.join(existing)} from an earlier demo; "
+                                "pass --force (force=True) to replace them, or choose another folder")
+    for name in _OUTPUTS:
+        output_target(out / name, force=force)
     say = (lambda *a: None) if quiet else print
     mesh = demo_mesh()
     say(f"demo mesh: {len(mesh.vertices)} vertices, {len(mesh.faces)} faces, watertight={mesh.is_watertight}")

@@ -22,7 +22,8 @@ Ctrl-C raises the usual ``KeyboardInterrupt`` (CLI exit 130); the CLI stops the 
 Two warnings flag inputs that are fitted anyway: :class:`StarShapeWarning` (the radial
 function folds) and :class:`MeshQualityWarning` (degenerate faces, duplicate or unreferenced
 vertices; see docs/reliability.md for what each does to a fit). A third,
-:class:`UnsolvedCellsWarning`, names the cells of a sweep that had no unique fit.
+:class:`UnsolvedCellsWarning`, names the cells of a sweep that had no unique fit;
+:class:`InpaintWarning` says when inpainting overrode ν = 0 or left crossing faces.
 """
 
 from __future__ import annotations
@@ -43,6 +44,7 @@ __all__ = [
     "StarShapeWarning",
     "MeshQualityWarning",
     "UnsolvedCellsWarning",
+    "InpaintWarning",
     "EXIT_CODES",
 ]
 
@@ -97,6 +99,10 @@ class MeshQualityWarning(UserWarning):
 
 class UnsolvedCellsWarning(UserWarning):
     """Some cells of a sweep had no unique fit; they are NaN and the rest of the grid stands."""
+
+
+class InpaintWarning(UserWarning):
+    """Inpainting overrode a setting that would balloon the holes, or left crossing faces."""
 
 
 #: CLI exit code of each error class (checked most specific first).

@@ -129,7 +129,9 @@ pub fn width_for(tolerance: f64) -> Result<usize> {
 
 /// Bytes of one transform at degree `lmax` on grids of `cells` cells.
 fn transform_bytes(lmax: usize, cells: usize, n: usize, ncomp: usize, spread: bool) -> u64 {
-    let grids = if spread { parallel::num_threads() as u64 + 1 } else { 1 };
+    // The spread's strips of rows add up to about one more grid (`nufft::Nufft::spread`),
+    // whatever the thread count, so the layout chosen from this does not depend on it.
+    let grids = if spread { 2 } else { 1 };
     let side = (2 * lmax + 1) as u64;
     grids * ncomp as u64 * 8 * cells as u64 + 16 * side * side * ncomp as u64 * 3 + memory::f64_bytes(n as u128 * (2 * ncomp as u128 + 3))
 }
@@ -152,7 +154,7 @@ pub fn adjoint_layout(n: usize, lmax: usize, ncomp: usize, tolerance: f64) -> Re
         n as f64 * kernel::Kernel::taps_per_point(width) as f64 * cost::SPREAD_PER_TAP + cells as f64 * cost::SPREAD_PER_CELL
     };
     let cheaper = seconds(wide.0, wide_cells) < seconds(narrow.0, narrow_cells);
-    let fits = || transform_bytes(lmax, wide_cells, n, ncomp, true) <= memory::budget().0;
+    let fits = || transform_bytes(lmax, wide_cells, n, ncomp, true) <= memory::budget().map_or(0, |(bytes, _)| bytes);
     Ok(if cheaper && fits() { wide } else { narrow })
 }
 
@@ -362,6 +364,28 @@ pub fn auto_synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: 
 pub fn auto_adjoint(theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, lmax: usize, interrupt: Interrupt<'_>) -> Result<Vec<f64>> {
     let tolerance = if prefer_fast(theta.len(), lmax) { DEFAULT_TOLERANCE } else { 0.0 };
     adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt)
+}
+
+/// Bytes [`auto_adjoint`] needs for `n` points of `ncomp` components at degree `lmax`:
+/// what its route checks against the budget, so a caller can weigh the whole job first.
+pub fn auto_adjoint_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
+    if prefer_fast(n, lmax) {
+        let width = kernel::Kernel::width_for(DEFAULT_TOLERANCE);
+        transform_bytes(lmax, nufft::Layout::new(lmax, width, Oversampling::Two).cells(), n, ncomp, true)
+    } else {
+        crate::routes::batch::adjoint_bytes(lmax, ncomp)
+    }
+}
+
+/// Bytes [`auto_adjoint_blocks`] needs for a fit's moments (degree `2·lmax`, one
+/// component) and right-hand sides (`lmax`, `ncomp` components) at `n` points.
+pub fn moments_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
+    if prefer_fast(n, 2 * lmax) && prefer_fast(n, lmax) {
+        let (width, oversampling) = adjoint_layout(n, 2 * lmax, 1 + ncomp, DEFAULT_TOLERANCE).unwrap_or((MAX_WIDTH, Oversampling::Four));
+        transform_bytes(2 * lmax, nufft::Layout::new(2 * lmax, width, oversampling).cells(), n, 1 + ncomp, true)
+    } else {
+        auto_adjoint_bytes(n, 2 * lmax, 1).max(auto_adjoint_bytes(n, lmax, ncomp))
+    }
 }
 
 #[cfg(test)]

@@ -25,6 +25,11 @@ use crate::parallel::{bucket_starts, SharedSlice};
 /// Points per parallel work item of the gather.
 const CHUNK: usize = 2048;
 
+/// Sorted points per part of the spread ([`Nufft::spread`]): enough that a part's strip
+/// of rows (a few bands of 8, plus the kernel's width) is small beside its taps, few
+/// enough that 10,000 points still make three parts.
+const SPREAD_PART: usize = 4096;
+
 /// The NUFFT plan for one degree and kernel width.
 pub struct Nufft {
     lmax: usize,
@@ -316,31 +321,49 @@ impl Nufft {
     }
 
     /// Type 1: the padded grids of `ncomp` components spread from the values at every
-    /// point (row-major `n × ncomp`, original order). Each thread spreads a contiguous
-    /// run of the sorted points into its own grids; the grids are summed at the end.
+    /// point (row-major `n × ncomp`, original order).
+    ///
+    /// The sorted points go in fixed parts of `SPREAD_PART`; each part spreads into its
+    /// own strip of rows (the points are sorted by bands of rows, so a part's strip is a
+    /// few bands plus the kernel's reach), and the strips are added into the grid in part
+    /// order. The parts depend on `n` alone, so the sums have the same bits for any
+    /// thread count; per-thread grids summed as the threads finish did not.
     pub fn spread(&self, values: &[f64], ncomp: usize, points: &Points) -> Vec<Vec<f64>> {
         let n = points.len();
-        let parts = rayon::current_num_threads().max(1).min(n.div_ceil(CHUNK).max(1));
-        let size = self.cells();
-        (0..parts)
+        let (cols, rows) = (self.cols, self.rows);
+        let width = self.kernel.width();
+        let first_row = |x: f64| (x - 0.5 * width as f64).ceil() as i64 - self.row_lo;
+        let strips: Vec<(usize, usize, Vec<Vec<f64>>)> = (0..n.div_ceil(SPREAD_PART))
             .into_par_iter()
             .map(|part| {
-                let (start, end) = (part * n / parts, (part + 1) * n / parts);
-                let mut grids = vec![vec![0.0; size]; ncomp];
+                let (start, end) = (part * SPREAD_PART, ((part + 1) * SPREAD_PART).min(n));
+                let xs = &points.x[start..end];
+                let (low, high) = xs.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(a, b), &x| (a.min(x), b.max(x)));
+                let top = first_row(low).clamp(0, rows as i64) as usize;
+                let bottom = (first_row(high) + width as i64).clamp(top as i64, rows as i64) as usize;
+                let mut grids = vec![vec![0.0; (bottom - top) * cols]; ncomp];
                 let mut local = Vec::with_capacity((end - start) * ncomp);
                 for &i in &points.order[start..end] {
                     local.extend_from_slice(&values[i * ncomp..(i + 1) * ncomp]);
                 }
-                spread_dispatch(self, &mut grids, &points.x[start..end], &points.y[start..end], &local);
-                grids
+                spread_dispatch(self, &mut grids, xs, &points.y[start..end], &local, self.row_lo + top as i64);
+                (top, bottom, grids)
             })
-            .reduce_with(|mut a, b| {
-                for (ga, gb) in a.iter_mut().zip(&b) {
-                    ga.iter_mut().zip(gb).for_each(|(x, y)| *x += y);
-                }
-                a
+            .collect();
+        (0..ncomp)
+            .map(|c| {
+                let mut grid = vec![0.0; self.cells()];
+                grid.par_chunks_mut(cols).enumerate().for_each(|(row, out)| {
+                    for (top, bottom, strip) in &strips {
+                        if (*top..*bottom).contains(&row) {
+                            let from = &strip[c][(row - top) * cols..(row - top + 1) * cols];
+                            out.iter_mut().zip(from).for_each(|(x, y)| *x += y);
+                        }
+                    }
+                });
+                grid
             })
-            .unwrap_or_else(|| vec![vec![0.0; size]; ncomp])
+            .collect()
     }
 }
 
@@ -404,13 +427,14 @@ fn spread_body<const W: usize, const P: usize, const FMA: bool>(
     xs: &[f64],
     ys: &[f64],
     values: &[f64],
+    row_lo: i64,
 ) {
     let ncomp = grids.len();
     let cols = plan.cols;
     for (i, (&x, &y)) in xs.iter().zip(ys).enumerate() {
         let (fx, kx) = weights::<W, P, FMA>(&plan.kernel, x);
         let (fy, ky) = weights::<W, P, FMA>(&plan.kernel, y);
-        let r0 = (fx - plan.row_lo) as usize;
+        let r0 = (fx - row_lo) as usize;
         let c0 = (fy - plan.col_lo) as usize;
         for (c, grid) in grids.iter_mut().enumerate() {
             let v = values[i * ncomp + c];
@@ -466,7 +490,7 @@ macro_rules! width_dispatch {
 }
 
 width_dispatch!(gather_dispatch, gather_body, gather_avx2, (grids: &[Vec<f64>], xs: &[f64], ys: &[f64], out: &mut [f64]));
-width_dispatch!(spread_dispatch, spread_body, spread_avx2, (grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64]));
+width_dispatch!(spread_dispatch, spread_body, spread_avx2, (grids: &mut [Vec<f64>], xs: &[f64], ys: &[f64], values: &[f64], row_lo: i64));
 
 #[cfg(test)]
 mod tests {

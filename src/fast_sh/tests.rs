@@ -203,3 +203,31 @@ fn the_adjoint_spreads_onto_the_wider_grid_only_for_many_points() {
     assert_eq!(adjoint_layout(40_000, 40, 1, DEFAULT_TOLERANCE).unwrap().1, Oversampling::Four);
     assert_eq!(adjoint_layout(1_000, 40, 1, DEFAULT_TOLERANCE).unwrap().1, Oversampling::Two);
 }
+
+/// Every degree a user can ask for up to 320, not only round ones: the FFT plans change
+/// kind with the ring count (radix, Rader, Bluestein), and a scratch buffer sized for one
+/// kind once panicked at 37 degrees up to 400. Few points keep it cheap; both grids
+/// (`adjoint_blocks` spreads on the four-times grid for many points) are covered by the
+/// tests above.
+#[test]
+fn every_degree_to_320_synthesises_and_adjoints_to_the_bound() {
+    let (theta, phi) = directions(12, 7);
+    let n = theta.len();
+    for lmax in 0..=320usize {
+        let k = sh::num_coefficients(lmax);
+        let x = random(k, 1000 + lmax as u64);
+        let v = random(n, 2000 + lmax as u64);
+        let exact = batch::synthesize(&theta, &phi, &x, 1, lmax);
+        let got = synthesize(&theta, &phi, &x, 1, lmax, DEFAULT_TOLERANCE).unwrap();
+        let scale = bound_scale(&x, 1, 0, k);
+        let worst = exact.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst <= DEFAULT_TOLERANCE * scale, "synthesis at lmax {lmax}: {worst:e} > {:e}", DEFAULT_TOLERANCE * scale);
+
+        let exact = batch::adjoint(&theta, &phi, &v, 1, lmax, &fit::never).unwrap();
+        let got = adjoint(&theta, &phi, &v, 1, lmax, DEFAULT_TOLERANCE, &fit::never).unwrap();
+        let l1: f64 = v.iter().map(|a| a.abs()).sum();
+        let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
+        let worst = exact.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
+        assert!(worst <= DEFAULT_TOLERANCE * scale, "adjoint at lmax {lmax}: {worst:e} > {:e}", DEFAULT_TOLERANCE * scale);
+    }
+}

@@ -25,6 +25,10 @@ use rustfft::{Fft, FftPlanner};
 use crate::routes::batch::{self, Lanes, LANES};
 use crate::sh::{self, Legendre};
 
+/// Ring batches per run of the adjoint's ordered sum: two halve the zeroing and adding of
+/// the `k × ncomp` sums against one, and still give lmax 60 four runs.
+const BATCHES_PER_RUN: usize = 2;
+
 /// The torus transform for one degree.
 pub struct Torus {
     lmax: usize,
@@ -99,7 +103,9 @@ impl Torus {
             .map(|c| {
                 let mut modes = vec![Complex64::new(0.0, 0.0); side * side];
                 modes.par_chunks_mut(side).enumerate().for_each_init(
-                    || (vec![Complex64::new(0.0, 0.0); n], vec![Complex64::new(0.0, 0.0); n]),
+                    // A plan's scratch is not its length: Rader and Bluestein plans (prime and
+                    // awkward ring counts, e.g. 2·82 + 2 = 166) need more.
+                    || (vec![Complex64::new(0.0, 0.0); n], vec![Complex64::new(0.0, 0.0); self.forward.get_inplace_scratch_len()]),
                     |(buffer, scratch), (row, out)| {
                         let q = row as i64 - lmax as i64;
                         let m = q.unsigned_abs() as usize;
@@ -142,7 +148,7 @@ impl Torus {
             // H_q(θ_s) = (1/N) Σ_p h_pq e^{ipθ_s}, the adjoint of the scaled forward FFT.
             let mut samples = vec![Complex64::new(0.0, 0.0); side * n];
             samples.par_chunks_mut(n).zip(component.par_chunks(side)).for_each_init(
-                || vec![Complex64::new(0.0, 0.0); n],
+                || vec![Complex64::new(0.0, 0.0); self.inverse.get_inplace_scratch_len()],
                 |scratch, (buffer, row)| {
                     for (col, &h) in row.iter().enumerate() {
                         let p = col as i64 - lmax as i64;
@@ -168,47 +174,40 @@ impl Torus {
             }
         }
         let k = sh::num_coefficients(lmax);
-        amplitudes
-            .par_chunks(stride * LANES)
-            .enumerate()
-            .fold(
-                || (vec![0.0; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1]),
-                |(mut acc, mut scratch, mut spare), (batch, amp)| {
-                    let count = amp.len() / stride;
-                    let theta = self.lane_thetas(batch, count);
-                    batch::for_each_column(&self.legendre, &theta, &mut scratch, &mut spare, |m, column| {
-                        let norm = if m == 0 { 1.0 } else { SQRT_2 };
-                        for c in 0..ncomp {
-                            let (mut a, mut b) = ([0.0; LANES], [0.0; LANES]);
-                            for t in 0..count {
-                                a[t] = norm * amp[t * stride + (m * 2) * ncomp + c];
-                                b[t] = norm * amp[t * stride + (m * 2 + 1) * ncomp + c];
+        // Runs of ring batches summed in run order, not a rayon fold's splits: the same
+        // bits on any thread count.
+        let batches = amplitudes.len().div_ceil(stride * LANES);
+        crate::parallel::ordered_sum(batches.div_ceil(BATCHES_PER_RUN), k * ncomp, |run| {
+            let (mut acc, mut scratch, mut spare) = (vec![0.0; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1]);
+            for batch in run * BATCHES_PER_RUN..((run + 1) * BATCHES_PER_RUN).min(batches) {
+                let amp = &amplitudes[batch * stride * LANES..((batch + 1) * stride * LANES).min(amplitudes.len())];
+                let count = amp.len() / stride;
+                let theta = self.lane_thetas(batch, count);
+                batch::for_each_column(&self.legendre, &theta, &mut scratch, &mut spare, |m, column| {
+                    let norm = if m == 0 { 1.0 } else { SQRT_2 };
+                    for c in 0..ncomp {
+                        let (mut a, mut b) = ([0.0; LANES], [0.0; LANES]);
+                        for t in 0..count {
+                            a[t] = norm * amp[t * stride + (m * 2) * ncomp + c];
+                            b[t] = norm * amp[t * stride + (m * 2 + 1) * ncomp + c];
+                        }
+                        for (i, row) in column.iter().enumerate() {
+                            let centre = (m + i) * (m + i + 1);
+                            let (mut sa, mut sb) = (0.0, 0.0);
+                            for t in 0..LANES {
+                                sa += row[t] * a[t];
+                                sb += row[t] * b[t];
                             }
-                            for (i, row) in column.iter().enumerate() {
-                                let centre = (m + i) * (m + i + 1);
-                                let (mut sa, mut sb) = (0.0, 0.0);
-                                for t in 0..LANES {
-                                    sa += row[t] * a[t];
-                                    sb += row[t] * b[t];
-                                }
-                                acc[(centre + m) * ncomp + c] += sa;
-                                if m > 0 {
-                                    acc[(centre - m) * ncomp + c] += sb;
-                                }
+                            acc[(centre + m) * ncomp + c] += sa;
+                            if m > 0 {
+                                acc[(centre - m) * ncomp + c] += sb;
                             }
                         }
-                    });
-                    (acc, scratch, spare)
-                },
-            )
-            .map(|(acc, _, _)| acc)
-            .reduce(
-                || vec![0.0; k * ncomp],
-                |mut a, b| {
-                    a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                    a
-                },
-            )
+                    }
+                });
+            }
+            acc
+        })
     }
 
     /// The polar angles of rings `batch·LANES ..` (`count` of them); spare lanes get a

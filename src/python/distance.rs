@@ -3,7 +3,7 @@
 use numpy::{PyArray1, PyReadonlyArray2};
 use pyo3::prelude::*;
 
-use super::{array2, checked_faces, rows, run};
+use super::{array2, checked_faces, rows, run_plain};
 use crate::distance::{self, Bvh};
 
 /// Closest points on the mesh (vertices (V, 3), faces (F, 3)) to (Q, 3) queries:
@@ -16,7 +16,7 @@ fn closest_points<'py>(
     queries: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<i64>>, Bound<'py, PyAny>)> {
     let (v, f, q) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?, rows::<3, f64>(&queries, "queries")?);
-    let found = run(py, |_| {
+    let found = run_plain(py, |_| {
         let bvh = Bvh::new(v, &checked_faces(v, f)?)?;
         distance::closest_points(&bvh, q)
     })?;
@@ -37,7 +37,7 @@ fn ray_crossings<'py>(
     directions: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray1<u32>>> {
     let (v, f, d) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?, rows::<3, f64>(&directions, "directions")?);
-    let counts = run(py, |_| {
+    let counts = run_plain(py, |_| {
         let bvh = Bvh::new(v, &checked_faces(v, f)?)?;
         distance::ray_crossing_counts(&bvh, origin, d)
     })?;

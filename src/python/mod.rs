@@ -24,6 +24,8 @@ use crate::{geometry, memory, parallel, sh, sphere};
 
 mod coverage;
 mod distance;
+mod inpaint;
+mod mesh_io;
 mod nu_select;
 mod reliability;
 mod spherical_map;
@@ -32,6 +34,7 @@ pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     let message = error.to_string();
     let class = match error.kind() {
         ErrorKind::Mesh => "MeshError",
+        ErrorKind::MeshFile => "MeshFileError",
         ErrorKind::Parameter => "ParameterError",
         ErrorKind::Solve => "SolveError",
         ErrorKind::Memory => "MemoryLimitError",
@@ -44,15 +47,55 @@ pub(crate) fn to_pyerr(error: ShrsError) -> PyErr {
     })
 }
 
+/// Refuse an unreadable `SHRS_MAX_MEMORY` or `SHRS_NUM_THREADS` before any work, and have
+/// the thread pool running in this process (again, after a `fork()`); when the system
+/// allowed fewer threads than asked for, say so with a `RuntimeWarning`.
+pub(crate) fn environment(py: Python<'_>) -> PyResult<()> {
+    memory::check_environment().map_err(to_pyerr)?;
+    if let Some(notice) = parallel::ready().map_err(to_pyerr)? {
+        let message = std::ffi::CString::new(notice).unwrap_or_default();
+        PyErr::warn(py, &py.get_type::<pyo3::exceptions::PyRuntimeWarning>(), &message, 1)?;
+    }
+    Ok(())
+}
+
 /// Run `work` with the GIL released, interruptible by signals, with panics contained.
+///
+/// `work` runs on the caller's thread, where Python delivers signals: a poll made there
+/// asks Python and, on a pending signal, raises a flag that polls from other threads read.
+/// Polls made only inside the pool while the caller waits would never see a signal; such
+/// work goes through [`run_watched`] instead.
 pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
-    let outcome = py.detach(|| {
-        let interrupt = || Python::attach(|py| py.check_signals().is_err());
-        // On this thread, not inside the pool: Python runs signal handlers only on the
-        // main thread, so `interrupt` polled from a pool worker would never see Ctrl-C.
-        // The kernels enter the pool themselves (`parallel::install`).
+    use std::sync::atomic::{AtomicBool, Ordering};
+    environment(py)?;
+    finish(py.detach(|| {
+        let caller = std::thread::current().id();
+        let stop = AtomicBool::new(false);
+        let interrupt = || {
+            if std::thread::current().id() == caller && !stop.load(Ordering::Relaxed) && Python::attach(|py| py.check_signals().is_err()) {
+                stop.store(true, Ordering::Relaxed);
+            }
+            stop.load(Ordering::Relaxed)
+        };
         std::panic::catch_unwind(AssertUnwindSafe(|| work(&interrupt)))
-    });
+    }))
+}
+
+/// [`run`] for work that polls its interrupt from inside the pool (the spherical map),
+/// on a helper thread while the caller's thread watches for signals (see [`watched`]).
+/// The helper costs a spawn and two hand-overs per call, so only such work uses it.
+pub(crate) fn run_watched<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
+    environment(py)?;
+    finish(py.detach(|| watched(work)))
+}
+
+/// [`run`] for work that never polls for interrupts.
+pub(crate) fn run_plain<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> PyResult<T> {
+    environment(py)?;
+    finish(py.detach(|| std::panic::catch_unwind(AssertUnwindSafe(|| work(&fit::never)))))
+}
+
+fn finish<T>(outcome: std::thread::Result<crate::Result<T>>) -> PyResult<T> {
     match outcome {
         Ok(result) => result.map_err(to_pyerr),
         Err(panic) => {
@@ -66,6 +109,53 @@ pub(crate) fn run<T: Send>(py: Python<'_>, work: impl FnOnce(fit::Interrupt<'_>)
             Err(to_pyerr(ShrsError::Internal(what)))
         }
     }
+}
+
+/// How often the caller's thread asks Python for a pending signal while `work` runs.
+const SIGNAL_POLL: std::time::Duration = std::time::Duration::from_millis(20);
+
+/// Run `work` on a helper thread while this thread, the caller's, asks Python every
+/// [`SIGNAL_POLL`] whether a signal is pending, and raises a flag that `work`'s polls
+/// read. Python runs signal handlers only on its main thread, so a poll that asked Python
+/// itself would see Ctrl-C only when made on the caller's thread, never from inside the
+/// pool, where the spherical map and other phases poll; the flag is seen from any thread,
+/// without the GIL. Panics are caught on the helper thread.
+fn watched<T: Send>(work: impl FnOnce(fit::Interrupt<'_>) -> crate::Result<T> + Send) -> std::thread::Result<crate::Result<T>> {
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::mpsc;
+    let stop = AtomicBool::new(false);
+    let flagged = || stop.load(Ordering::Relaxed);
+    let pending = std::sync::Mutex::new(Some(work));
+    let take = || pending.lock().unwrap_or_else(|p| p.into_inner()).take();
+    std::thread::scope(|scope| {
+        let (sender, receiver) = mpsc::channel::<()>();
+        let spawned = std::thread::Builder::new()
+            // The caller's own thread would have the main thread's 8 MiB.
+            .stack_size(8 << 20)
+            .name("shrs-call".into())
+            .spawn_scoped(scope, || {
+                let outcome = std::panic::catch_unwind(AssertUnwindSafe(|| match take() {
+                    Some(work) => work(&flagged),
+                    None => Err(crate::ShrsError::Internal("the call's work was taken twice".into())),
+                }));
+                drop(sender);
+                outcome
+            });
+        let Ok(helper) = spawned else {
+            // No thread to spare (a process limit): poll Python directly, on this thread.
+            let interrupt = || Python::attach(|py| py.check_signals().is_err());
+            return std::panic::catch_unwind(AssertUnwindSafe(|| match take() {
+                Some(work) => work(&interrupt),
+                None => Err(crate::ShrsError::Internal("the call's work was taken twice".into())),
+            }));
+        };
+        while let Err(mpsc::RecvTimeoutError::Timeout) = receiver.recv_timeout(SIGNAL_POLL) {
+            if !stop.load(Ordering::Relaxed) && Python::attach(|py| py.check_signals().is_err()) {
+                stop.store(true, Ordering::Relaxed);
+            }
+        }
+        helper.join().unwrap_or_else(Err)
+    })
 }
 
 pub(crate) fn slice<'a>(array: &'a PyReadonlyArray1<'_, f64>, name: &'static str) -> PyResult<&'a [f64]> {
@@ -87,7 +177,7 @@ pub(crate) fn array2<'py>(py: Python<'py>, data: Vec<f64>, shape: [usize; 2]) ->
     Ok(PyArray1::from_vec(py, data).reshape(shape)?.into_any())
 }
 
-fn mesh_out<'py>(py: Python<'py>, mesh: sphere::TriMesh) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
+pub(crate) fn mesh_out<'py>(py: Python<'py>, mesh: sphere::TriMesh) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
     let nv = mesh.vertices.len();
     let nf = mesh.faces.len();
     let vertices = array2(py, mesh.vertices.into_flattened(), [nv, 3])?;
@@ -106,7 +196,7 @@ fn real_sh<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let (t, p) = (slice(&theta, "theta")?, slice(&phi, "phi")?);
     let n = t.len();
-    let data = run(py, |_| fit::basis_matrix(t, p, lmax))?;
+    let data = run_plain(py, |_| fit::basis_matrix(t, p, lmax))?;
     array2(py, data, [n, sh::num_coefficients(lmax)])
 }
 
@@ -127,7 +217,7 @@ fn synthesize<'py>(
     let ncomp = coefficients.shape()[1];
     let c = coefficients.as_slice().map_err(|_| to_pyerr(ShrsError::param("coefficients", "must be C-contiguous")))?;
     let n = t.len();
-    let data = run(py, |_| fit::synthesize_with(t, p, c, ncomp, lmax, tolerance))?;
+    let data = run_plain(py, |_| fit::synthesize_with(t, p, c, ncomp, lmax, tolerance))?;
     array2(py, data, [n, ncomp])
 }
 
@@ -216,10 +306,13 @@ pub(crate) fn fit_result<'py>(
         info.set_item("iterations", it.iterations)?;
         info.set_item("relative_residual", it.relative_residual)?;
         info.set_item("condition", it.condition)?;
-        info.set_item("error_bound", it.error_bound)?;
+        info.set_item("cg_error_bound", it.error_bound)?;
         info.set_item("preconditioner", it.preconditioner)?;
         info.set_item("fallback", it.fallback.clone().unwrap_or_default())?;
     }
+    // Every route's: the bound on the coefficients' error against the exact solution.
+    info.set_item("error_bound", result.error_bound)?;
+    info.set_item("refinements", result.refinements)?;
     out.set_item("solver_info", info)?;
     Ok(out)
 }
@@ -258,7 +351,7 @@ fn spherical_coordinates<'py>(
     centre: [f64; 3],
 ) -> PyResult<(Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>, Bound<'py, PyArray1<f64>>)> {
     let pts = rows::<3, f64>(&points, "points")?;
-    let s = run(py, |_| geometry::spherical_coordinates(pts, centre))?;
+    let s = run_plain(py, |_| geometry::spherical_coordinates(pts, centre))?;
     Ok((PyArray1::from_vec(py, s.r), PyArray1::from_vec(py, s.theta), PyArray1::from_vec(py, s.phi)))
 }
 
@@ -267,7 +360,7 @@ fn spherical_coordinates<'py>(
 fn validate_mesh<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<()> {
     let v = rows::<3, f64>(&vertices, "vertices")?;
     let f = rows::<3, i64>(&faces, "faces")?;
-    run(py, |_| {
+    run_plain(py, |_| {
         geometry::validate_points(v, "mesh")?;
         geometry::check_faces(f, v.len())
     })
@@ -294,15 +387,21 @@ fn vertex_areas<'py>(
     faces: PyReadonlyArray2<'py, i64>,
 ) -> PyResult<Bound<'py, PyArray1<f64>>> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let areas = run(py, |_| Ok(geometry::vertex_areas(v, &checked_faces(v, f)?)))?;
+    let areas = run_plain(py, |_| Ok(geometry::vertex_areas(v, &checked_faces(v, f)?)))?;
     Ok(PyArray1::from_vec(py, areas))
+}
+
+/// A power of two near the largest |value| of an (n, 3) array: the unit a fit works in.
+#[pyfunction]
+fn unit_scale(values: PyReadonlyArray2<'_, f64>) -> PyResult<f64> {
+    Ok(fit::unit_scale(values.as_array().iter().copied()))
 }
 
 /// Mean of the vertices (the paper's centre), independent of the thread count.
 #[pyfunction]
 fn vertex_centroid<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>) -> PyResult<[f64; 3]> {
     let v = rows::<3, f64>(&vertices, "vertices")?;
-    run(py, |_| {
+    run_plain(py, |_| {
         geometry::validate_points(v, "mesh")?;
         Ok(geometry::vertex_centroid(v))
     })
@@ -312,7 +411,7 @@ fn vertex_centroid<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>) -
 #[pyfunction]
 fn area_centroid<'py>(py: Python<'py>, vertices: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<[f64; 3]> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    run(py, |_| Ok(geometry::area_centroid(v, &checked_faces(v, f)?)))
+    run_plain(py, |_| Ok(geometry::area_centroid(v, &checked_faces(v, f)?)))
 }
 
 /// (face fraction, area fraction) of faces whose orientation flips under radial projection.
@@ -324,7 +423,7 @@ fn radial_folds<'py>(
     centre: [f64; 3],
 ) -> PyResult<(f64, f64)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let folds = run(py, |_| Ok(geometry::radial_folds(v, checked_in_place(v, f)?, centre)))?;
+    let folds = run_plain(py, |_| Ok(geometry::radial_folds(v, checked_in_place(v, f)?, centre)))?;
     Ok((folds.face_fraction, folds.area_fraction))
 }
 
@@ -335,14 +434,14 @@ fn icosphere<'py>(py: Python<'py>, subdivisions: i64) -> PyResult<(Bound<'py, Py
         return Err(to_pyerr(ShrsError::param("subdivisions", format!("{subdivisions}: must be >= 0"))));
     }
     let level = u32::try_from(subdivisions).unwrap_or(u32::MAX);
-    let mesh = run(py, |_| sphere::icosphere(level))?;
+    let mesh = run_plain(py, |_| sphere::icosphere(level))?;
     mesh_out(py, mesh)
 }
 
 /// Unit UV sphere (vertices (V, 3), faces (F, 3)).
 #[pyfunction]
 fn uv_sphere<'py>(py: Python<'py>, n_lat: usize, n_lon: usize) -> PyResult<(Bound<'py, PyAny>, Bound<'py, PyAny>)> {
-    let mesh = run(py, |_| sphere::uv_sphere(n_lat, n_lon))?;
+    let mesh = run_plain(py, |_| sphere::uv_sphere(n_lat, n_lon))?;
     mesh_out(py, mesh)
 }
 
@@ -357,36 +456,66 @@ fn radial_surface<'py>(
 ) -> PyResult<Bound<'py, PyAny>> {
     let c = slice(&coefficients, "coefficients")?;
     let d = rows::<3, f64>(&directions, "directions")?;
-    let points = run(py, |_| crate::remesh::radial_surface(c, lmax, centre, d))?;
+    let points = run_plain(py, |_| crate::remesh::radial_surface(c, lmax, centre, d))?;
     let n = points.len();
     array2(py, points.into_flattened(), [n, 3])
 }
 
 /// Refuse `what` if it needs more than the memory budget.
 #[pyfunction]
-fn check_memory(what: String, requested: u64) -> PyResult<()> {
+fn check_memory(py: Python<'_>, what: String, requested: u64) -> PyResult<()> {
+    environment(py)?;
     memory::check(what, requested).map_err(to_pyerr)
 }
 
 /// (bytes, source) of the memory budget.
 #[pyfunction]
-fn memory_budget() -> (u64, &'static str) {
-    memory::budget()
+fn memory_budget() -> PyResult<(u64, &'static str)> {
+    memory::budget().map_err(to_pyerr)
 }
 
 /// Bytes a fit needs by `solver`, or by the route the dispatcher would take for
-/// `solver="auto"`.
+/// `solver="auto"`; with a `nu_rule` ("loo", "gcv", "lcurve") the bytes of the ν search,
+/// which assembles and eigendecomposes its own system whatever the solver. This is the
+/// figure the fit checks against the memory budget before it allocates.
 #[pyfunction]
-#[pyo3(signature = (n, lmax, ncomp, nu=0.0, regulariser="none", solver="normal-equations"))]
-fn fit_bytes(n: usize, lmax: usize, ncomp: usize, nu: f64, regulariser: &str, solver: &str) -> PyResult<u64> {
+#[pyo3(signature = (n, lmax, ncomp, nu=0.0, regulariser="none", solver="normal-equations", nu_rule=None))]
+#[allow(clippy::too_many_arguments)]
+fn fit_bytes(
+    py: Python<'_>,
+    n: usize,
+    lmax: usize,
+    ncomp: usize,
+    nu: f64,
+    regulariser: &str,
+    solver: &str,
+    nu_rule: Option<&str>,
+) -> PyResult<u64> {
+    // The estimate counts per-thread buffers, so the pool must be known.
+    environment(py)?;
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
+    if let Some(rule) = nu_rule {
+        let criterion = crate::nu_select::Criterion::from_name(rule).map_err(to_pyerr)?;
+        return Ok(crate::nu_select::bytes(n, lmax, ncomp, regulariser, criterion, NU_GRID_POINTS).saturating_add(wrapper_bytes(n, ncomp)));
+    }
     let options = FitOptions { lmax, nu, regulariser };
     let route = match crate::routes::Route::from_name(solver).map_err(to_pyerr)? {
         Some(route) => route,
         None => crate::routes::choose(n, &options, ncomp),
     };
-    Ok(route.bytes(n, lmax, ncomp))
+    Ok(route.bytes(n, lmax, ncomp).saturating_add(wrapper_bytes(n, ncomp)))
 }
+
+/// Bytes of the per-point arrays `shrs.fit` holds beside the route's own work: the
+/// coordinates and their centred copy, θ, φ and the weights, the values, and the fitted
+/// values and residuals it returns. Without them the figure was a third under the peak
+/// at 200,000 points (pcg, lmax 100).
+fn wrapper_bytes(n: usize, ncomp: usize) -> u64 {
+    crate::memory::f64_bytes(n as u128 * (9 + 3 * ncomp as u128))
+}
+
+/// The ν grid every ν search records (as `shrs.fit` passes it to `fit_auto_nu`).
+const NU_GRID_POINTS: usize = 30;
 
 /// Raise `shrs.ParameterError` if `solver` cannot solve this fit, then `shrs.SolveError`
 /// if an unregularised fit of `n` points cannot determine its coefficients. Fits call it
@@ -410,14 +539,15 @@ fn set_num_threads(threads: usize) -> PyResult<()> {
 
 /// The number of worker threads.
 #[pyfunction]
-fn get_num_threads() -> usize {
-    parallel::num_threads()
+fn get_num_threads(py: Python<'_>) -> PyResult<usize> {
+    environment(py)?;
+    Ok(parallel::num_threads())
 }
 
 /// Panic on purpose, to test that panics become `shrs.InternalError`.
 #[pyfunction]
 fn _panic_for_test(py: Python<'_>) -> PyResult<()> {
-    run(py, |_| -> crate::Result<()> { panic!("deliberate test panic") })
+    run_plain(py, |_| -> crate::Result<()> { panic!("deliberate test panic") })
 }
 
 #[pymodule]
@@ -433,6 +563,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(validate_mesh, m)?)?;
     m.add_function(wrap_pyfunction!(vertex_areas, m)?)?;
     m.add_function(wrap_pyfunction!(area_centroid, m)?)?;
+    m.add_function(wrap_pyfunction!(unit_scale, m)?)?;
     m.add_function(wrap_pyfunction!(vertex_centroid, m)?)?;
     m.add_function(wrap_pyfunction!(radial_folds, m)?)?;
     m.add_function(wrap_pyfunction!(icosphere, m)?)?;
@@ -450,5 +581,7 @@ fn _core(m: &Bound<'_, PyModule>) -> PyResult<()> {
     spherical_map::register(m)?;
     nu_select::register(m)?;
     distance::register(m)?;
+    inpaint::register(m)?;
+    mesh_io::register(m)?;
     Ok(())
 }

@@ -6,7 +6,7 @@ use std::sync::{Mutex, Once};
 use numpy::PyReadonlyArray2;
 use pyo3::prelude::*;
 
-use super::{checked_in_place, rows, run};
+use super::{checked_in_place, rows, run_plain};
 use crate::quality;
 
 /// (degenerate faces, duplicate vertices, unreferenced vertices) of a mesh.
@@ -17,7 +17,7 @@ fn mesh_defects<'py>(
     faces: PyReadonlyArray2<'py, i64>,
 ) -> PyResult<(usize, usize, usize)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let d = run(py, |_| Ok(quality::mesh_defects(v, checked_in_place(v, f)?)))?;
+    let d = run_plain(py, |_| Ok(quality::mesh_defects(v, checked_in_place(v, f)?)))?;
     Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices))
 }
 
@@ -31,9 +31,22 @@ fn mesh_survey<'py>(
     centre: [f64; 3],
 ) -> PyResult<(usize, usize, usize, f64, f64)> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
-    let (d, folds) = run(py, |_| Ok(quality::mesh_survey(v, checked_in_place(v, f)?, Some(centre))))?;
+    let (d, folds) = run_plain(py, |_| Ok(quality::mesh_survey(v, checked_in_place(v, f)?, Some(centre))))?;
     let folds = folds.unwrap_or_default();
     Ok((d.degenerate_faces, d.duplicate_vertices, d.unreferenced_vertices, folds.face_fraction, folds.area_fraction))
+}
+
+/// Directed edges that more than one face uses in the same direction; see
+/// [`quality::winding_conflicts`]. Indices are checked against the largest one, so a
+/// negative index is an error rather than skipped.
+#[pyfunction]
+fn winding_conflicts<'py>(py: Python<'py>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<usize> {
+    let f = rows::<3, i64>(&faces, "faces")?;
+    run_plain(py, |_| {
+        let n_vertices = f.iter().flatten().copied().max().map_or(0, |m| m.max(-1) + 1) as usize;
+        crate::geometry::check_faces(f, n_vertices)?;
+        Ok(quality::winding_conflicts(f, n_vertices))
+    })
 }
 
 /// The last panic's message and location, recorded by the hook for [`take_panic`].
@@ -75,5 +88,6 @@ pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     install_panic_hook();
     m.add_function(wrap_pyfunction!(mesh_defects, m)?)?;
     m.add_function(wrap_pyfunction!(mesh_survey, m)?)?;
+    m.add_function(wrap_pyfunction!(winding_conflicts, m)?)?;
     Ok(())
 }

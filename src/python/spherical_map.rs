@@ -4,7 +4,7 @@ use numpy::{PyArray1, PyArrayMethods, PyReadonlyArray2};
 use pyo3::prelude::*;
 use pyo3::types::PyDict;
 
-use super::{array2, rows, run, to_pyerr};
+use super::{array2, rows, run_plain, run_watched, to_pyerr};
 use crate::geometry;
 use crate::spherical_map::{self as map, locate::Locator, AreaDistortion, MapOptions};
 
@@ -45,7 +45,7 @@ fn spherical_map<'py>(
 ) -> PyResult<Bound<'py, PyDict>> {
     let (v, f) = (rows::<3, f64>(&vertices, "vertices")?, rows::<3, i64>(&faces, "faces")?);
     let options = MapOptions { max_iterations, stiffness_exponent, boundary_scale, passes, mobius, coarse_to_fine_above };
-    let result = run(py, |interrupt| map::spherical_map(v, &faces_u32(v, f)?, &options, interrupt))?;
+    let result = run_watched(py, |interrupt| map::spherical_map(v, &faces_u32(v, f)?, &options, interrupt))?;
     let out = PyDict::new(py);
     let n = result.points.len();
     out.set_item("points", array2(py, result.points.into_flattened(), [n, 3])?)?;
@@ -79,7 +79,7 @@ fn area_distortion<'py>(
     if s.len() != v.len() {
         return Err(to_pyerr(crate::ShrsError::LengthMismatch { what: "sphere", got: s.len(), expected: v.len() }));
     }
-    let d = run(py, |_| Ok(map::area_distortion(v, s, &faces_u32(v, f)?)))?;
+    let d = run_plain(py, |_| Ok(map::area_distortion(v, s, &faces_u32(v, f)?)))?;
     Ok((d.p5, d.p95, d.mean_abs_log))
 }
 
@@ -87,7 +87,7 @@ fn area_distortion<'py>(
 #[pyfunction]
 fn flipped_faces<'py>(py: Python<'py>, sphere: PyReadonlyArray2<'py, f64>, faces: PyReadonlyArray2<'py, i64>) -> PyResult<usize> {
     let (s, f) = (rows::<3, f64>(&sphere, "sphere")?, rows::<3, i64>(&faces, "faces")?);
-    run(py, |_| Ok(map::flipped_faces(s, &faces_u32(s, f)?)))
+    run_plain(py, |_| Ok(map::flipped_faces(s, &faces_u32(s, f)?)))
 }
 
 /// For each query direction, the index of the spherical-mesh face that contains it.
@@ -99,7 +99,7 @@ fn locate_on_sphere<'py>(
     queries: PyReadonlyArray2<'py, f64>,
 ) -> PyResult<Bound<'py, PyArray1<i64>>> {
     let (s, f, q) = (rows::<3, f64>(&sphere, "sphere")?, rows::<3, i64>(&faces, "faces")?, rows::<3, f64>(&queries, "queries")?);
-    let found = run(py, |_| {
+    let found = run_plain(py, |_| {
         let faces = faces_u32(s, f)?;
         geometry::validate_points(q, "query directions")?;
         Ok(Locator::new(s, &faces).locate_all(q))

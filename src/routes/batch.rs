@@ -22,6 +22,10 @@ use std::f64::consts::{PI, SQRT_2};
 
 /// Directions per batch.
 pub const LANES: usize = 8;
+
+/// Batches of [`LANES`] points per parallel run of the adjoint: its accumulators are
+/// zeroed and summed once per run, about 3% of the run's multiply-adds at 16.
+const BATCHES_PER_RUN: usize = 16;
 /// One value per lane.
 pub type Lanes = [f64; LANES];
 
@@ -480,6 +484,15 @@ fn synthesize_batch(
     synthesize_batch_generic(legendre, th, ph, coefficients, ncomp, scratch, spare, acc)
 }
 
+/// Bytes [`adjoint`] needs at degree `lmax` for `ncomp` components: each run in flight
+/// (one per thread) holds its lane accumulators, and the fixed-order sum (`ordered_sum`)
+/// holds at most 16 partial sums beside the total and the j-ordered output.
+pub fn adjoint_bytes(lmax: usize, ncomp: usize) -> u64 {
+    let k = sh::num_coefficients(lmax) as u128;
+    let threads = parallel::num_threads() as u128;
+    memory::f64_bytes((threads * LANES as u128 + 18) * k * ncomp as u128)
+}
+
 /// `Aᵀ V`: for row-major `n × ncomp` values `V`, the row-major `k × ncomp` sums
 /// `Σ_i Y_j(θ_i, φ_i) V_ic`, in parallel, without forming `A`; polls `interrupt` between
 /// blocks of points.
@@ -493,8 +506,7 @@ pub fn adjoint(theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, lmax: u
         )));
     }
     let k = sh::num_coefficients(lmax);
-    let threads = parallel::num_threads();
-    memory::check("the adjoint accumulators", memory::f64_bytes((threads as u128 * LANES as u128 + 2) * (k * ncomp) as u128))?;
+    memory::check("the adjoint accumulators", adjoint_bytes(lmax, ncomp))?;
     let legendre = Legendre::new(lmax);
     let offsets = order_offsets(lmax);
     let (order, batches) = hemisphere_batches(theta);
@@ -508,40 +520,34 @@ pub fn adjoint(theta: &[f64], phi: &[f64], values: &[f64], ncomp: usize, lmax: u
             return Err(ShrsError::Interrupted);
         }
         let last = (first + OUTER).min(batches.len());
+        // Fixed runs of batches, each summed into its own accumulators and added in run
+        // order: the bits do not depend on the threads (a rayon fold's splits do).
+        let runs = (last - first).div_ceil(BATCHES_PER_RUN);
         let partial = parallel::install(|| {
-            batches[first..last]
-                .par_iter()
-                .with_min_len(16)
-                .fold(
-                    || (vec![[0.0; LANES]; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1], vec![[0.0; LANES]; 2 * ncomp]),
-                    |(mut acc, mut scratch, mut spare, mut weighted), &(start, len, southern)| {
-                        let pad = if southern { 0.75 * PI } else { 0.25 * PI };
-                        let (mut th, mut ph) = ([pad; LANES], [0.0; LANES]);
-                        let mut value = vec![[0.0; LANES]; ncomp];
-                        for t in 0..len {
-                            let p = order[start + t];
-                            th[t] = theta[p];
-                            ph[t] = phi[p];
-                            for c in 0..ncomp {
-                                value[c][t] = values[p * ncomp + c];
-                            }
+            parallel::ordered_sum(runs, k * ncomp, |run| {
+                let (mut acc, mut scratch, mut spare, mut weighted) =
+                    (vec![[0.0; LANES]; k * ncomp], vec![[0.0; LANES]; lmax + 1], vec![0.0; lmax + 1], vec![[0.0; LANES]; 2 * ncomp]);
+                let (from, to) = (first + run * BATCHES_PER_RUN, (first + (run + 1) * BATCHES_PER_RUN).min(last));
+                for &(start, len, southern) in &batches[from..to] {
+                    let pad = if southern { 0.75 * PI } else { 0.25 * PI };
+                    let (mut th, mut ph) = ([pad; LANES], [0.0; LANES]);
+                    let mut value = vec![[0.0; LANES]; ncomp];
+                    for t in 0..len {
+                        let p = order[start + t];
+                        th[t] = theta[p];
+                        ph[t] = phi[p];
+                        for c in 0..ncomp {
+                            value[c][t] = values[p * ncomp + c];
                         }
-                        if ncomp == 1 {
-                            accumulate_single(&legendre, &offsets, &th, &ph, &value[0], southern, &mut acc, &mut scratch, &mut spare);
-                        } else {
-                            accumulate_batch(&legendre, &offsets, &th, &ph, &value, &mut acc, &mut scratch, &mut spare, &mut weighted);
-                        }
-                        (acc, scratch, spare, weighted)
-                    },
-                )
-                .map(|(acc, ..)| acc.iter().map(|lanes| pairwise_sum(lanes)).collect::<Vec<f64>>())
-                .reduce(
-                    || vec![0.0; k * ncomp],
-                    |mut a, b| {
-                        a.iter_mut().zip(&b).for_each(|(x, y)| *x += y);
-                        a
-                    },
-                )
+                    }
+                    if ncomp == 1 {
+                        accumulate_single(&legendre, &offsets, &th, &ph, &value[0], southern, &mut acc, &mut scratch, &mut spare);
+                    } else {
+                        accumulate_batch(&legendre, &offsets, &th, &ph, &value, &mut acc, &mut scratch, &mut spare, &mut weighted);
+                    }
+                }
+                acc.iter().map(pairwise_sum).collect()
+            })
         });
         total.iter_mut().zip(&partial).for_each(|(x, y)| *x += y);
     }

@@ -12,9 +12,7 @@
 //! `c`; then `x₁ = D₁⁻¹ A₁ᵀ c`. This is a spherical smoothing spline (Wahba 1981)
 //! truncated at lmax. Points with zero weight do not enter the system at all.
 
-use faer::reborrow::ReborrowMut;
-use faer::{Mat, MatMut};
-use rayon::prelude::*;
+use faer::Mat;
 
 use crate::error::{Result, ShrsError};
 use crate::fit::{FitOptions, Interrupt, Regulariser, Samples, Solution};
@@ -29,12 +27,14 @@ pub fn applies(options: &FitOptions) -> bool {
     options.is_regularised()
 }
 
-/// Bytes the kernel form needs for `n` weighted points.
+/// Bytes the kernel form needs for `n` weighted points: the larger of its two phases, the
+/// `n × n` kernel (factored in place) and, once that is freed, the adjoint that maps the
+/// dual variables to coefficients, which at high degree needs more than a small kernel.
 pub fn bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
-    let n = n as u128;
     let k = sh::num_coefficients(lmax) as u128;
-    let threads = parallel::num_threads() as u128;
-    memory::f64_bytes(n * n + n * (6 + 2 * ncomp as u128) + (threads + 2) * k * ncomp as u128)
+    let vectors = memory::f64_bytes(n as u128 * (6 + 2 * ncomp as u128) + k * ncomp as u128);
+    let kernel = memory::f64_bytes(n as u128 * n as u128);
+    kernel.max(crate::fast_sh::auto_adjoint_bytes(n, lmax, ncomp)).saturating_add(vectors)
 }
 
 /// Solve the penalised fit of `samples` in kernel form.
@@ -77,43 +77,42 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'
         return Err(ShrsError::Interrupted);
     }
 
-    let mut storage = vec![0.0; n * n];
-    parallel::install(|| {
-        // Column j of the lower triangle is contiguous in column-major storage.
-        storage.par_chunks_mut(n).enumerate().for_each(|(j, column)| {
-            let uj = directions[j];
-            let rows = &mut column[j..];
-            for (tile, out) in rows.chunks_mut(TILE).enumerate() {
-                let start = j + tile * TILE;
-                let mut x = [0.0; TILE];
-                for (t, xv) in x.iter_mut().enumerate().take(out.len()) {
-                    let ui = directions[start + t];
-                    *xv = (ui[0] * uj[0] + ui[1] * uj[1] + ui[2] * uj[2]).clamp(-1.0, 1.0);
-                }
-                kernel_tile(&coefficient, &x, out);
+    // The lower triangle only: the blocked factorisation reads nothing else and leaves the
+    // strict upper triangle as it was, zero, so its result is the factor itself.
+    let mut system = Mat::<f64>::zeros(n, n);
+    super::fill_columns(system.as_mut(), lmax + 1, interrupt, |j, column| {
+        let uj = directions[j];
+        let rows = &mut column[j..];
+        for (tile, out) in rows.chunks_mut(TILE).enumerate() {
+            let start = j + tile * TILE;
+            let mut x = [0.0; TILE];
+            for (t, xv) in x.iter_mut().enumerate().take(out.len()) {
+                let ui = directions[start + t];
+                *xv = (ui[0] * uj[0] + ui[1] * uj[1] + ui[2] * uj[2]).clamp(-1.0, 1.0);
             }
-        })
-    });
-    let mut system = MatMut::from_column_major_slice_mut(&mut storage, n, n);
+            kernel_tile(&coefficient, &x, out);
+        }
+    })?;
     for (i, &p) in kept.iter().enumerate() {
         system[(i, i)] += samples.weights.map_or(1.0, |w| 1.0 / w[p]);
     }
+    // The 1-norm of the matrix, for the condition estimate, before the factor overwrites it.
+    let norm1 = super::symmetric_norm1(system.as_ref());
+    let factor = crate::fit::cholesky_with(system, interrupt, |pivot| ShrsError::NotPositiveDefinite { pivot, degree: 0, k: n })?;
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let (factor, residual_weights, ratios) = parallel::install(|| -> Result<(Mat<f64>, Mat<f64>, Vec<f64>)> {
+    let (condition, residual_weights, ratios) = parallel::install(|| -> Result<(f64, Mat<f64>, Vec<f64>)> {
         let par = parallel::faer_par();
-        super::cholesky_in_place(system.rb_mut(), par).map_err(|pivot| ShrsError::NotPositiveDefinite { pivot, degree: 0, k: n })?;
-        // Only the lower triangle is the factor; the upper still holds nothing useful.
-        let factor = Mat::from_fn(n, n, |i, j| if i >= j { system[(i, j)] } else { 0.0 });
+        let factor = factor.as_ref();
         let mut y = Mat::from_fn(n, ncomp, |i, c| samples.values[kept[i] * ncomp + c]);
-        super::cholesky_solve_in_place(&factor, y.as_mut(), par);
+        super::cholesky_solve_in_place(factor, y.as_mut(), par);
         let mut ratios = vec![0.0; ncomp];
         if constant_free {
             // Block elimination with T = Y₀₀·1 and z = M⁻¹1: c = y − (Y₀₀x₀) z, and Tᵀc = 0
             // fixes Y₀₀x₀ = 1ᵀy / 1ᵀz.
             let mut z = Mat::from_fn(n, 1, |_, _| 1.0);
-            super::cholesky_solve_in_place(&factor, z.as_mut(), par);
+            super::cholesky_solve_in_place(factor, z.as_mut(), par);
             let tz: f64 = (0..n).map(|i| z[(i, 0)]).sum();
             for c in 0..ncomp {
                 let ty: f64 = (0..n).map(|i| y[(i, c)]).sum();
@@ -124,8 +123,10 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'
                 }
             }
         }
-        Ok((factor, y, ratios))
+        Ok((super::condition_estimate(factor, norm1), y, ratios))
     })?;
+    // Freed before the adjoint: the route's memory estimate counts on it.
+    drop(factor);
     let c: Vec<f64> = (0..n).flat_map(|i| (0..ncomp).map(move |cc| (i, cc))).map(|(i, cc)| residual_weights[(i, cc)]).collect();
     let mut coefficients = super::adjoint(&theta, &phi, &c, ncomp, lmax, interrupt)?;
     for j in 0..k {
@@ -145,7 +146,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'
     if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
         return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
     }
-    Ok(Solution { coefficients, condition_estimate: super::condition_estimate(&factor), iterative: None })
+    Ok(Solution { coefficients, condition_estimate: condition, iterative: None, factor: None })
 }
 
 const TILE: usize = 64;
@@ -226,6 +227,23 @@ mod tests {
         let want = primal(&samples, &options);
         let got = solve(&samples, &options, &fit::never).unwrap().coefficients;
         assert!(relative_difference(&got, &want) < 1e-9);
+    }
+
+    #[test]
+    fn kernel_form_stops_when_interrupted_while_filling_or_factorising() {
+        // 600 points at lmax 40: poll 0 is before the fill, 1 inside it, and 2 to 5 are in
+        // the blocked factorisation's three panels.
+        let (theta, phi) = directions(600, 3);
+        let radii = radii(&theta, &phi);
+        let samples = Samples::radial(&theta, &phi, &radii);
+        let options = FitOptions { lmax: 40, nu: 1e-4, regulariser: Regulariser::LaplaceBeltrami };
+        let uninterrupted = solve(&samples, &options, &fit::never).unwrap();
+        for stop_at in 0..6 {
+            let polls = std::sync::atomic::AtomicUsize::new(0);
+            let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= stop_at;
+            assert_eq!(solve(&samples, &options, &interrupt).unwrap_err(), ShrsError::Interrupted, "poll {stop_at}");
+        }
+        assert!(uninterrupted.coefficients.iter().all(|v| v.is_finite()));
     }
 
     #[test]

@@ -18,6 +18,9 @@
 //! that applies; [`fit()`] runs it and reports which it took.
 
 pub mod batch;
+pub(crate) mod certify;
+#[cfg(test)]
+mod determinism;
 pub mod kernel;
 pub mod moments;
 pub mod pcg;
@@ -25,7 +28,7 @@ pub mod quadrature;
 
 use faer::dyn_stack::{MemBuffer, MemStack};
 use faer::reborrow::ReborrowMut;
-use faer::{Mat, MatMut, Par};
+use faer::{MatMut, MatRef, Par};
 
 use crate::error::{Result, ShrsError};
 use crate::fast_sh;
@@ -36,6 +39,7 @@ use crate::sh;
 /// `Aᵀ V` (moments, right-hand sides): the fast route past its crossover, the exact
 /// batched recurrence below it ([`crate::fast_sh::auto_adjoint`]).
 pub use crate::fast_sh::auto_adjoint as adjoint;
+pub use certify::certify;
 
 /// The weights' moments `Σ_i w_i Y_j` up to degree `2·lmax` (they determine `AᵀWA`) and
 /// the right-hand sides `AᵀWb` at `lmax`. When the fast route serves both degrees they
@@ -54,6 +58,12 @@ pub fn moments_and_rhs(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<
     let mut both = fast_sh::auto_adjoint_blocks(samples.theta, samples.phi, &blocks, interrupt)?;
     let rhs = both.pop().expect("two blocks");
     Ok((both.pop().expect("two blocks"), rhs))
+}
+
+/// Bytes of the per-point vectors every route keeps beside its own work: weights, the
+/// weighted values, the sorted points of a fast transform, the fitted values and residuals.
+fn point_bytes(n: usize, ncomp: usize) -> u64 {
+    crate::memory::f64_bytes(n as u128 * (6 + 3 * ncomp as u128))
 }
 
 /// One way of solving the fit's linear system.
@@ -100,10 +110,16 @@ impl Route {
     pub fn bytes(self, n: usize, lmax: usize, ncomp: usize) -> u64 {
         match self {
             Route::NormalEquations => fit::normal_equations_bytes(n, lmax, ncomp),
-            Route::GramFromMoments => moments::bytes(lmax, ncomp),
+            // The moments' transform runs before the tables are built and is freed with its
+            // grids; the point vectors (angles, values, residuals) outlive both.
+            Route::GramFromMoments => {
+                moments::bytes(lmax, ncomp).max(fast_sh::moments_bytes(n, lmax, ncomp)).saturating_add(point_bytes(n, ncomp))
+            }
             Route::KernelForm => kernel::bytes(n, lmax, ncomp),
             // A fallback to the dense solve checks its own memory when it happens.
-            Route::ConjugateGradient => pcg::bytes(lmax, ncomp),
+            Route::ConjugateGradient => {
+                pcg::bytes(lmax, ncomp).max(fast_sh::moments_bytes(n, lmax, ncomp)).saturating_add(point_bytes(n, ncomp))
+            }
         }
     }
 
@@ -228,7 +244,9 @@ pub fn estimated_seconds(route: Route, n: usize, options: &FitOptions, ncomp: us
 /// coefficients or a penalty: when `AᵀWA` is nearly singular its cheaper rounding
 /// (relative to `‖AᵀWA‖`, not entry by entry) could show in the coefficients.
 pub fn choose(n: usize, options: &FitOptions, ncomp: usize) -> Route {
-    let threads = parallel::num_threads();
+    // Every estimate divides by the threads, so the choice does not need them; one thread
+    // keeps it (and so the result's bits) exactly independent of the pool's size.
+    let threads = 1;
     let k = sh::num_coefficients(options.lmax);
     let regularised = options.is_regularised();
     Route::ALL
@@ -278,13 +296,14 @@ pub fn fit_with(
     };
     let fell_back = solution.iterative.as_ref().is_some_and(|i| i.fallback.is_some());
     let route = if fell_back { Route::GramFromMoments } else { route };
-    Ok((fit::finish(samples, options, solution, interrupt)?, route))
+    Ok((certify(samples, options, solution, interrupt)?, route))
 }
 
 /// Iterations after which CG, if it has not certified its answer, would have cost more
 /// than the dense moment solve it falls back to (at least twice the assumed count).
 fn cg_budget(n: usize, options: &FitOptions, ncomp: usize) -> usize {
-    let threads = parallel::num_threads();
+    // A ratio of costs that all divide by the threads: one thread, as in `choose`.
+    let threads = 1;
     let direct = estimated_seconds(Route::GramFromMoments, n, options, ncomp, threads).unwrap_or(0.0);
     let cg = estimated_seconds(Route::ConjugateGradient, n, options, ncomp, threads).unwrap_or(0.0);
     let (expected, per_iteration) = cg_model(options, ncomp);
@@ -318,7 +337,7 @@ pub fn assemble_normal_equations(samples: &Samples<'_>, lmax: usize, interrupt: 
 /// Whether the moment assembly of `AᵀWA` is cheaper than the row assembly: only the two
 /// routes that form the matrix compete (CG never forms it), with [`choose`]'s `2k` rule.
 fn assembles_by_moments(n: usize, probe: &FitOptions, ncomp: usize) -> bool {
-    let threads = parallel::num_threads();
+    let threads = 1; // as in `choose`
     let cost = |r| estimated_seconds(r, n, probe, ncomp, threads).unwrap_or(f64::INFINITY);
     n >= 2 * sh::num_coefficients(probe.lmax) && cost(Route::GramFromMoments) < cost(Route::NormalEquations)
 }
@@ -335,23 +354,117 @@ pub(crate) fn cholesky_in_place(matrix: MatMut<'_, f64>, par: Par) -> std::resul
     })
 }
 
-/// Solve `L Lᵀ X = B` in place for a factor from [`cholesky_in_place`].
-pub(crate) fn cholesky_solve_in_place(factor: &Mat<f64>, rhs: MatMut<'_, f64>, par: Par) {
-    use faer::linalg::triangular_solve;
-    let mut rhs = rhs;
-    triangular_solve::solve_lower_triangular_in_place(factor.as_ref(), rhs.rb_mut(), par);
-    triangular_solve::solve_upper_triangular_in_place(factor.as_ref().transpose(), rhs.rb_mut(), par);
+/// Kernel terms evaluated between two interrupt polls while a matrix is filled: under a
+/// second even for the ν search's scalar recurrence on a loaded machine (measured 3 s at
+/// four times this), so Ctrl-C is heard promptly at any size.
+const FILL_TERMS_PER_POLL: usize = 1 << 25;
+
+/// Fill `matrix` column by column in parallel, `fill(j, column)` writing column `j` (any of
+/// its rows), polling `interrupt` between groups of columns. `terms_per_entry` is roughly
+/// the work of one entry (the series length), which sizes the groups. Each column is
+/// computed on its own, so the grouping never changes the result.
+pub(crate) fn fill_columns(
+    mut matrix: MatMut<'_, f64>,
+    terms_per_entry: usize,
+    interrupt: Interrupt<'_>,
+    fill: impl Fn(usize, &mut [f64]) + Sync,
+) -> Result<()> {
+    use rayon::prelude::*;
+    let (rows, columns) = (matrix.nrows(), matrix.ncols());
+    let step = (FILL_TERMS_PER_POLL / (rows.max(1) * terms_per_entry.max(1))).clamp(1, columns.max(1));
+    let mut start = 0;
+    while start < columns {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
+        }
+        let width = step.min(columns - start);
+        parallel::install(|| {
+            matrix.rb_mut().subcols_mut(start, width).par_col_iter_mut().enumerate().for_each(|(offset, column)| {
+                fill(start + offset, column.try_as_col_major_mut().expect("a faer Mat's columns are contiguous").as_slice_mut())
+            })
+        });
+        start += width;
+    }
+    Ok(())
 }
 
-/// `(max L_jj / min L_jj)²` of a Cholesky factor (see [`Solution::condition_estimate`]).
-pub(crate) fn condition_estimate(factor: &Mat<f64>) -> f64 {
-    let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
-    for j in 0..factor.nrows() {
-        let d = factor[(j, j)];
-        lo = lo.min(d);
-        hi = hi.max(d);
+/// Solve `L Lᵀ X = B` in place for a factor from [`cholesky_in_place`].
+pub(crate) fn cholesky_solve_in_place(factor: MatRef<'_, f64>, rhs: MatMut<'_, f64>, par: Par) {
+    use faer::linalg::triangular_solve;
+    let mut rhs = rhs;
+    triangular_solve::solve_lower_triangular_in_place(factor, rhs.rb_mut(), par);
+    triangular_solve::solve_upper_triangular_in_place(factor.transpose(), rhs.rb_mut(), par);
+}
+
+/// The 1-norm of the symmetric matrix whose lower triangle `matrix` holds (its strict
+/// upper triangle is not read).
+pub(crate) fn symmetric_norm1(matrix: MatRef<'_, f64>) -> f64 {
+    let n = matrix.nrows();
+    let mut sums = vec![0.0f64; n];
+    for j in 0..n {
+        sums[j] += matrix[(j, j)].abs();
+        for i in j + 1..n {
+            let a = matrix[(i, j)].abs();
+            sums[j] += a;
+            sums[i] += a;
+        }
     }
-    (hi / lo).powi(2)
+    sums.into_iter().fold(0.0, f64::max)
+}
+
+/// An estimate of `κ₁(A) = ‖A‖₁ ‖A⁻¹‖₁` for the SPD matrix `A = L Lᵀ` with Cholesky
+/// factor `factor` (lower triangle) and 1-norm `norm1` (see [`Solution::condition_estimate`]).
+///
+/// `‖A⁻¹‖₁` is estimated by Hager's method with Higham's refinements (as LAPACK's
+/// `dlacon`): at most five pairs of solves with the factor, stopped when the estimate no
+/// longer grows, and Higham's alternating vector as a second lower bound. The result
+/// never exceeds `κ₁(A)` and is almost always within a factor 3 of it; it costs a few
+/// `O(k²)` solves next to the `O(k³)` factorisation. The pivot ratio `(max L_jj /
+/// min L_jj)²` it replaces said 66 where the truth was 1e11 (issue 17).
+pub(crate) fn condition_estimate(factor: MatRef<'_, f64>, norm1: f64) -> f64 {
+    if factor.nrows() == 0 {
+        return 1.0;
+    }
+    norm1 * inverse_norm1(factor)
+}
+
+/// Hager–Higham's estimate of `‖A⁻¹‖₁` for `A = L Lᵀ` (see [`condition_estimate`]).
+pub(crate) fn inverse_norm1(factor: MatRef<'_, f64>) -> f64 {
+    let n = factor.nrows();
+    if n == 0 {
+        return 0.0;
+    }
+    // One column at a time, sequentially: the same bits on any pool.
+    let solve = |v: &mut Vec<f64>| cholesky_solve_in_place(factor, MatMut::from_column_major_slice_mut(v, n, 1), Par::Seq);
+    let abs_sum = |v: &[f64]| v.iter().map(|x| x.abs()).sum::<f64>();
+    let mut x = vec![1.0 / n as f64; n];
+    let (mut inverse_norm, mut last) = (0.0f64, usize::MAX);
+    for _ in 0..5 {
+        let mut y = x.clone();
+        solve(&mut y);
+        let norm = abs_sum(&y);
+        if !(norm > inverse_norm) {
+            inverse_norm = inverse_norm.max(norm);
+            break;
+        }
+        inverse_norm = norm;
+        // A is symmetric, so A⁻ᵀ sign(y) is one more solve.
+        let mut z: Vec<f64> = y.iter().map(|&v| if v >= 0.0 { 1.0 } else { -1.0 }).collect();
+        solve(&mut z);
+        let (j, largest) = z.iter().enumerate().fold((0, 0.0f64), |(bj, bz), (i, &v)| if v.abs() > bz { (i, v.abs()) } else { (bj, bz) });
+        let along: f64 = z.iter().zip(&x).map(|(a, b)| a * b).sum();
+        if largest <= along || j == last {
+            break;
+        }
+        x = vec![0.0; n];
+        x[j] = 1.0;
+        last = j;
+    }
+    let mut alternating: Vec<f64> =
+        (0..n).map(|i| if i % 2 == 0 { 1.0 } else { -1.0 } * (1.0 + i as f64 / (n.max(2) - 1) as f64)).collect();
+    solve(&mut alternating);
+    let alternative = 2.0 * abs_sum(&alternating) / (3.0 * n as f64);
+    inverse_norm.max(alternative)
 }
 
 #[cfg(test)]
@@ -420,8 +533,48 @@ pub(crate) mod test_support {
 
 #[cfg(test)]
 mod tests {
+    use faer::Mat;
+
     use super::test_support::*;
     use super::*;
+
+    /// `κ₁` of an SPD matrix from its explicit inverse (solves with the identity's columns).
+    fn explicit_condition(a: &Mat<f64>) -> f64 {
+        let n = a.nrows();
+        let mut factor = a.clone();
+        cholesky_in_place(factor.as_mut(), Par::Seq).unwrap();
+        let mut inverse = Mat::<f64>::identity(n, n);
+        cholesky_solve_in_place(factor.as_ref(), inverse.as_mut(), Par::Seq);
+        let norm1 = |m: &Mat<f64>| (0..n).map(|j| (0..n).map(|i| m[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        norm1(a) * norm1(&inverse)
+    }
+
+    #[test]
+    fn the_condition_estimate_is_within_a_factor_3_of_the_explicit_inverse() {
+        // B Bᵀ + δI with B random: κ from about 10 to 1e12 as δ shrinks; a graded
+        // diagonal (1 to 1e8) with a small symmetric perturbation; and the 8 × 8 Hilbert matrix.
+        let n = 60;
+        let b = random(n * n, 3);
+        let mut cases = Vec::new();
+        for delta in [1e1, 1e-2, 1e-6, 1e-10] {
+            cases.push(Mat::from_fn(n, n, |i, j| {
+                (0..n / 2).map(|t| b[i * n + t] * b[j * n + t]).sum::<f64>() + if i == j { delta } else { 0.0 }
+            }));
+        }
+        cases.push(Mat::from_fn(8, 8, |i, j| 1.0 / (i + j + 1) as f64));
+        cases.push(Mat::from_fn(
+            n,
+            n,
+            |i, j| if i == j { 10f64.powf(8.0 * i as f64 / n as f64) } else { 0.0 } + 1e-3 * b[i * n + j] * b[j * n + i],
+        ));
+        for a in cases {
+            let truth = explicit_condition(&a);
+            let mut factor = a.clone();
+            cholesky_in_place(factor.as_mut(), Par::Seq).unwrap();
+            let estimate = condition_estimate(factor.as_ref(), symmetric_norm1(a.as_ref()));
+            assert!(estimate <= truth * (1.0 + 1e-3) && estimate >= truth / 3.0, "estimate {estimate:e}, truth {truth:e}");
+        }
+    }
 
     #[test]
     fn adjoint_equals_transposed_basis_matrix() {

@@ -57,7 +57,7 @@ pub fn assemble(samples: &Samples<'_>, lmax: usize, interrupt: Interrupt<'_>) ->
     if interrupt() {
         return Err(ShrsError::Interrupted);
     }
-    let gram = gram_from_moments(&moments, lmax);
+    let gram = gram_from_moments(&moments, lmax, interrupt)?;
     let k = sh::num_coefficients(lmax);
     let rhs = Mat::from_fn(k, ncomp, |j, c| rhs[j * ncomp + c]);
     Ok(NormalEquations::from_parts(lmax, ncomp, gram, rhs, effective_points))
@@ -139,7 +139,11 @@ impl GramPtr {
 
 /// The full symmetric `k × k` matrix `∫ Y_a Y_b μ dΩ` for moments `s` of degree `2·lmax`
 /// (j-ordered, `(2·lmax + 1)²` of them).
-pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
+pub fn gram_from_moments(moments: &[f64], lmax: usize, interrupt: Interrupt<'_>) -> Result<Mat<f64>> {
+    gram_polling_every(moments, lmax, interrupt, GRAM_FLOPS_PER_POLL)
+}
+
+fn gram_polling_every(moments: &[f64], lmax: usize, interrupt: Interrupt<'_>, flops_per_poll: usize) -> Result<Mat<f64>> {
     let k = sh::num_coefficients(lmax);
     let top = 2 * lmax;
     debug_assert_eq!(moments.len(), sh::num_coefficients(top));
@@ -167,9 +171,44 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
 
     let mut gram = Mat::<f64>::zeros(k, k);
     let target = GramPtr { data: gram.as_ptr_mut(), col_stride: gram.col_stride() };
+    // Orders in groups of about GRAM_FLOPS_PER_POLL, polled between groups on the caller's
+    // thread (at lmax 200 the whole assembly is minutes on a loaded machine). Each order's
+    // blocks are computed on their own, so the grouping never changes the result.
+    let order_flops = |m1: usize| 8 * (lmax + 1 - m1) * count * (0..=m1).map(|m2| lmax + 1 - m2).sum::<usize>();
+    let mut first = 0;
+    while first <= lmax {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
+        }
+        let (mut end, mut flops) = (first, 0);
+        while end <= lmax && (end == first || flops + order_flops(end) <= flops_per_poll) {
+            flops += order_flops(end);
+            end += 1;
+        }
+        assemble_orders(first..end, &tables, &ring_weights, &cos_integral, &sin_integral, lmax, count, &target);
+        first = end;
+    }
+    Ok(gram)
+}
+
+/// Work of the moment Gram assembly between two interrupt polls.
+const GRAM_FLOPS_PER_POLL: usize = 2_000_000_000;
+
+/// The Gram blocks of orders `orders` (as the first order of each pair), in parallel.
+#[allow(clippy::too_many_arguments)]
+fn assemble_orders(
+    orders: std::ops::Range<usize>,
+    tables: &[Mat<f64>],
+    ring_weights: &[f64],
+    cos_integral: &(dyn Fn(usize, i64) -> f64 + Sync),
+    sin_integral: &(dyn Fn(usize, i64) -> f64 + Sync),
+    lmax: usize,
+    count: usize,
+    target: &GramPtr,
+) {
     parallel::install(|| {
         // Low orders carry the most work; rayon's stealing balances the rest.
-        (0..=lmax).into_par_iter().for_each_init(
+        orders.into_par_iter().for_each_init(
             || (vec![0.0; count], Mat::<f64>::zeros(lmax + 1, count), Mat::<f64>::zeros(lmax + 1, lmax + 1)),
             |(f, scaled, block), m1| {
                 let p1 = tables[m1].as_ref();
@@ -219,7 +258,6 @@ pub fn gram_from_moments(moments: &[f64], lmax: usize) -> Mat<f64> {
             },
         )
     });
-    gram
 }
 
 #[cfg(test)]
@@ -244,10 +282,33 @@ mod tests {
         g
     }
 
+    #[test]
+    fn the_gram_assembly_polls_between_groups_of_orders_and_stops_when_interrupted() {
+        let lmax = 12;
+        let (theta, phi) = directions(500, 5);
+        let weights = vec![1.0; theta.len()];
+        let moments = crate::routes::adjoint(&theta, &phi, &weights, 1, 2 * lmax, &fit::never).unwrap();
+        let whole = gram_from_moments(&moments, lmax, &fit::never).unwrap();
+        let polls = std::sync::atomic::AtomicUsize::new(0);
+        let counting = || {
+            polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed);
+            false
+        };
+        // A budget below one order's work: one group, and a poll, per order.
+        let grouped = gram_polling_every(&moments, lmax, &counting, 1).unwrap();
+        assert_eq!(polls.load(std::sync::atomic::Ordering::Relaxed), lmax + 1);
+        assert_eq!(grouped, whole);
+        for stop_at in [0, 5, lmax] {
+            let polls = std::sync::atomic::AtomicUsize::new(0);
+            let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= stop_at;
+            assert_eq!(gram_polling_every(&moments, lmax, &interrupt, 1).unwrap_err(), ShrsError::Interrupted);
+        }
+    }
+
     fn gram_difference(theta: &[f64], phi: &[f64], weights: &[f64], lmax: usize) -> f64 {
         let k = sh::num_coefficients(lmax);
         let moments = crate::routes::adjoint(theta, phi, weights, 1, 2 * lmax, &fit::never).unwrap();
-        let got = gram_from_moments(&moments, lmax);
+        let got = gram_from_moments(&moments, lmax, &fit::never).unwrap();
         let want = direct_gram(theta, phi, weights, lmax);
         let scale = want.iter().fold(0.0f64, |m, v| m.max(v.abs()));
         let mut worst = 0.0f64;

@@ -469,8 +469,11 @@ fn penalty(options: &FitOptions, j: usize) -> f64 {
 /// indices and Cholesky factors) and the exact diagonal everywhere else.
 struct Inverse {
     blocks: Vec<(Vec<usize>, Mat<f64>)>,
-    /// `1 / (AᵀWA + νR)_jj` for coefficients in no block.
+    /// `1 / (AᵀWA + νR)_jj` for coefficients in no block (0 for those in a block).
     diagonal: Vec<f64>,
+    /// An estimate of `M`'s smallest eigenvalue: the diagonal's least entry, or a block's
+    /// `1 / ‖B⁻¹‖₁` (Hager–Higham).
+    lambda_min: f64,
 }
 
 impl Inverse {
@@ -478,7 +481,7 @@ impl Inverse {
     /// it can be built while the operator is ([`Inverse::build`] takes it).
     fn low_block(moments: &[f64], low: usize, options: &FitOptions) -> Result<(Vec<usize>, Mat<f64>)> {
         let indices: Vec<usize> = (0..sh::num_coefficients(low)).collect();
-        let mut block = super::moments::gram_from_moments(&moments[..sh::num_coefficients(2 * low)], low);
+        let mut block = super::moments::gram_from_moments(&moments[..sh::num_coefficients(2 * low)], low, &crate::fit::never)?;
         for &j in &indices {
             block[(j, j)] += penalty(options, j);
         }
@@ -535,8 +538,8 @@ impl Inverse {
         let parts = parts.into_iter().collect::<Result<Vec<_>>>()?;
         let mut diagonal = vec![0.0; k];
         let mut blocks = Vec::new();
-        // Pivots of a principal block bracket the spectrum of the whole SPD matrix, so their
-        // spread is a lower bound on its condition number, like the dense route's estimate.
+        // M's spectrum is the union of its blocks' and its diagonal's: the end-to-end bound
+        // needs its smallest eigenvalue, and κ(M) scales CG's κ(M⁻¹G) to an estimate of κ(G).
         let (mut lo, mut hi) = (f64::INFINITY, 0.0f64);
         for (indices, factor, is_factor) in parts {
             if !is_factor {
@@ -545,19 +548,42 @@ impl Inverse {
                     if !(d > 0.0) {
                         return Err(not_positive(j));
                     }
-                    lo = lo.min(d.sqrt());
-                    hi = hi.max(d.sqrt());
+                    lo = lo.min(d);
+                    hi = hi.max(d);
                     diagonal[j] = 1.0 / d;
                 }
             } else {
-                for i in 0..factor.nrows() {
-                    lo = lo.min(factor[(i, i)]);
-                    hi = hi.max(factor[(i, i)]);
-                }
+                lo = lo.min(1.0 / super::inverse_norm1(factor.as_ref()));
+                let n = factor.nrows();
+                let column = (0..n).map(|j| (j..n).map(|i| factor[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+                let row = (0..n).map(|i| (0..=i).map(|j| factor[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+                // ‖B‖₂ = ‖L‖₂² ≤ ‖L‖₁ ‖L‖∞.
+                hi = hi.max(column * row);
                 blocks.push((indices, factor));
             }
         }
-        Ok((Inverse { blocks, diagonal }, (hi / lo).powi(2)))
+        Ok((Inverse { blocks, diagonal, lambda_min: lo }, hi / lo))
+    }
+
+    /// `xᵀ M x` of each column of row-major `x`.
+    fn norm_squared(&self, x: &[f64], ncomp: usize) -> Vec<f64> {
+        let mut out = vec![0.0; ncomp];
+        for (i, &v) in x.iter().enumerate() {
+            let d = self.diagonal[i / ncomp];
+            if d > 0.0 {
+                out[i % ncomp] += v * v / d;
+            }
+        }
+        for (indices, factor) in &self.blocks {
+            let n = indices.len();
+            for (c, out) in out.iter_mut().enumerate() {
+                for i in 0..n {
+                    let t: f64 = (i..n).map(|j| factor[(j, i)] * x[indices[j] * ncomp + c]).sum();
+                    *out += t * t;
+                }
+            }
+        }
+        out
     }
 
     fn apply(&self, r: &[f64], ncomp: usize) -> Vec<f64> {
@@ -570,7 +596,7 @@ impl Inverse {
                 .par_iter()
                 .map(|(indices, factor)| {
                     let mut rhs = Mat::from_fn(indices.len(), ncomp, |i, c| r[indices[i] * ncomp + c]);
-                    super::cholesky_solve_in_place(factor, rhs.as_mut(), Par::Seq);
+                    super::cholesky_solve_in_place(factor.as_ref(), rhs.as_mut(), Par::Seq);
                     rhs
                 })
                 .collect()
@@ -943,25 +969,27 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
     };
     let mut used = first.name();
     let outcome = Inverse::build(&op, low_block, &unregularised, first)
-        .and_then(|(inverse, condition)| run(&inverse, None, probe).map(|o| (o, condition)));
+        .and_then(|(inverse, condition)| run(&inverse, None, probe).map(|o| (o, condition, inverse)));
     let outcome = match outcome {
-        Ok((probed, _)) if probed.handover => {
+        Ok((probed, _, _)) if probed.handover => {
             used = "low-degree-dense after jacobi";
             let block = Inverse::low_block(&moments, dense_degree(lmax), &unregularised);
             Inverse::build(&op, Some(block), &unregularised, Preconditioner::LowDegreeDense).and_then(|(inverse, condition)| {
-                run(&inverse, Some(&probed.x), None).map(|o| (Outcome { iterations: probed.iterations + o.iterations, ..o }, condition))
+                run(&inverse, Some(&probed.x), None)
+                    .map(|o| (Outcome { iterations: probed.iterations + o.iterations, ..o }, condition, inverse))
             })
         }
         other => other,
     };
-    let (outcome, condition_estimate) = match outcome {
-        Ok(pair) => pair,
+    let (mut outcome, preconditioner_condition, inverse) = match outcome {
+        Ok(triple) => triple,
         Err(ShrsError::NotPositiveDefinite { .. }) if settings.fallback => {
             let info = IterativeInfo {
                 iterations: 0,
                 relative_residual: f64::NAN,
                 condition: f64::NAN,
                 error_bound: f64::NAN,
+                end_to_end_bound: f64::NAN,
                 preconditioner: used,
                 fallback: Some("a preconditioner block was not positive definite".into()),
             };
@@ -969,14 +997,30 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         }
         Err(e) => return Err(e),
     };
+    let mut end_to_end_bound = f64::NAN;
+    if outcome.failure.is_none() {
+        if let Some(index) = outcome.x.iter().position(|v| !v.is_finite()) {
+            return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
+        }
+        end_to_end_bound = end_to_end(samples, &unregularised, &inverse, &rhs, &outcome.x, outcome.condition, interrupt)?;
+        if !(end_to_end_bound <= PROMISE) {
+            outcome.failure = Some(format!(
+                "the end-to-end bound {end_to_end_bound:.1e} on the coefficients' error (from the points' own residual) \
+                 is not within the promised 1e-9"
+            ));
+        }
+    }
     let info = IterativeInfo {
         iterations: outcome.iterations,
         relative_residual: outcome.relative_residual,
         condition: outcome.condition,
         error_bound: outcome.error_bound,
+        end_to_end_bound,
         preconditioner: used,
         fallback: None,
     };
+    // κ(G) ≤ κ(M) · κ(M⁻¹G): an upper estimate (the dense routes' is a lower one).
+    let condition_estimate = preconditioner_condition * outcome.condition;
     if let Some(reason) = outcome.failure {
         if settings.fallback {
             let info = IterativeInfo { fallback: Some(reason), ..info };
@@ -984,10 +1028,68 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         }
         return Err(ShrsError::NotConverged { iterations: outcome.iterations, relative_residual: outcome.relative_residual, reason });
     }
-    if let Some(index) = outcome.x.iter().position(|v| !v.is_finite()) {
-        return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
+    Ok(Solution { coefficients: outcome.x, condition_estimate, iterative: Some(info), factor: None })
+}
+
+/// The relative error every route promises; the end-to-end bound must be within it.
+pub const PROMISE: f64 = 1e-9;
+
+/// An end-to-end bound on the 2-norm relative error of CG's `x̃` (worst column) against
+/// the exact least-squares solution `x`, `G x = AᵀWb`, `G = AᵀWA + νR`.
+///
+/// CG's own certificate is for the system from the moments, whose rounding (amplified by
+/// κ) it cannot see, and in the preconditioner's norm. Here the residual is the points'
+/// own, `s = AᵀW(b − A x̃) − νR x̃` (one synthesis, one adjoint), so `e = x̃ − x = −G⁻¹ s`
+/// and, as for CG's stop, `‖e‖_M / ‖x‖_M ≤ κ(M⁻¹G) ‖s‖_M⁻¹ / ‖b‖_M⁻¹`. The 2-norm
+/// follows from `‖e‖₂ ≤ ‖e‖_M / √λ_min(M)`, with `‖x‖_M` and `‖x‖₂` measured on `x̃`.
+///
+/// The residual's own rounding `δs = AᵀW δr` is added as the dense routes add it
+/// ([`super::certify`]), in the same norms: with `‖W^½ δr‖ ≤ u ‖W^½ A x̃‖ + eps ‖W^½ b‖`
+/// (`u` the synthesis' rounding), `‖M^-½AᵀW^½‖ ≤ √λ_max(M⁻¹G)` and
+/// `‖W^½ A x̃‖ ≤ √λ_max(M⁻¹G) ‖x̃‖_M`, its share of `‖e‖_M / ‖x‖_M` is at most
+/// `(u + eps) · κ(M⁻¹G) · max(1, ‖W^½ b‖ / ‖W^½ A x̃‖)`: the floor below which `s` is
+/// rounding, not error. (Through `√(κ(M) · κ(M⁻¹G))` in the 2-norm it was 100 times larger.)
+fn end_to_end(
+    samples: &Samples<'_>,
+    options: &FitOptions,
+    inverse: &Inverse,
+    rhs: &[f64],
+    x: &[f64],
+    condition: f64,
+    interrupt: Interrupt<'_>,
+) -> Result<f64> {
+    let (ncomp, lmax) = (samples.ncomp, options.lmax);
+    let fitted = crate::fit::synthesize(samples.theta, samples.phi, x, ncomp, lmax)?;
+    let u = super::certify::synthesis_rounding(samples, x, &fitted, lmax)? + f64::EPSILON;
+    let weighted: Vec<f64> =
+        samples.values.iter().zip(&fitted).enumerate().map(|(i, (b, f))| (b - f) * samples.weights.map_or(1.0, |w| w[i / ncomp])).collect();
+    // ‖W^½ b‖² and ‖W^½ A x̃‖² per component, for the rounding floor.
+    let (mut bw, mut fw) = (vec![0.0; ncomp], vec![0.0; ncomp]);
+    for (i, (b, f)) in samples.values.iter().zip(&fitted).enumerate() {
+        let w = samples.weights.map_or(1.0, |w| w[i / ncomp]);
+        bw[i % ncomp] += w * b * b;
+        fw[i % ncomp] += w * f * f;
     }
-    Ok(Solution { coefficients: outcome.x, condition_estimate, iterative: Some(info) })
+    let mut s = super::adjoint(samples.theta, samples.phi, &weighted, ncomp, lmax, interrupt)?;
+    for (i, v) in s.iter_mut().enumerate() {
+        *v -= penalty(options, i / ncomp) * x[i];
+    }
+    let column_dot = |a: &[f64], b: &[f64]| {
+        let mut out = vec![0.0; ncomp];
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            out[i % ncomp] += x * y;
+        }
+        out
+    };
+    let (ss, bb) = (column_dot(&s, &inverse.apply(&s, ncomp)), column_dot(rhs, &inverse.apply(rhs, ncomp)));
+    let (xmx, xx) = (inverse.norm_squared(x, ncomp), column_dot(x, x));
+    Ok((0..ncomp)
+        .map(|c| {
+            let floor = u * condition * if fw[c] > 0.0 { (bw[c] / fw[c]).sqrt().max(1.0) } else { 1.0 };
+            let relative_m = if ss[c] > 0.0 { condition * (ss[c] / bb[c]).sqrt() } else { 0.0 };
+            (relative_m + floor) * (xmx[c] / inverse.lambda_min / xx[c]).sqrt()
+        })
+        .fold(0.0, f64::max))
 }
 
 /// The dense solve from the same moments, for when CG cannot certify its answer.
@@ -1003,7 +1105,7 @@ fn direct(
     interrupt: Interrupt<'_>,
 ) -> Result<Solution> {
     let k = sh::num_coefficients(lmax);
-    let gram = super::moments::gram_from_moments(moments, lmax);
+    let gram = super::moments::gram_from_moments(moments, lmax, interrupt)?;
     let rhs = Mat::from_fn(k, ncomp, |j, c| rhs[j * ncomp + c]);
     let system = NormalEquations::from_parts(lmax, ncomp, gram, rhs, effective);
     let solution = system.solve_interruptible(options, interrupt)?;
@@ -1030,7 +1132,7 @@ mod tests {
         let weights: Vec<f64> = (0..700).map(|i| 0.3 + ((i * 11) % 7) as f64 / 3.0).collect();
         for lmax in [0usize, 1, 2, 7, 30] {
             let moments = moments_of(&theta, &phi, &weights, lmax);
-            let gram = super::super::moments::gram_from_moments(&moments, lmax);
+            let gram = super::super::moments::gram_from_moments(&moments, lmax, &crate::fit::never).unwrap();
             let op = GramOperator::new(&moments, lmax);
             let k = sh::num_coefficients(lmax);
             for ncomp in [1usize, 3] {
@@ -1056,7 +1158,7 @@ mod tests {
         let weights = vec![1.0; 300];
         let lmax = 100;
         let moments = moments_of(&theta, &phi, &weights, lmax);
-        let gram = super::super::moments::gram_from_moments(&moments, lmax);
+        let gram = super::super::moments::gram_from_moments(&moments, lmax, &crate::fit::never).unwrap();
         let op = GramOperator::new(&moments, lmax);
         let k = sh::num_coefficients(lmax);
         let x = test_vector(k, 1);
@@ -1072,7 +1174,7 @@ mod tests {
         let weights: Vec<f64> = (0..500).map(|i| 1.0 + (i % 3) as f64).collect();
         let lmax = 9;
         let moments = moments_of(&theta, &phi, &weights, lmax);
-        let gram = super::super::moments::gram_from_moments(&moments, lmax);
+        let gram = super::super::moments::gram_from_moments(&moments, lmax, &crate::fit::never).unwrap();
         let op = GramOperator::new(&moments, lmax);
         let scale = (0..gram.nrows()).map(|j| gram[(j, j)]).fold(0.0, f64::max);
         for m in 0..=lmax {

@@ -15,9 +15,9 @@ fn solver_error(what: impl std::fmt::Debug) -> ShrsError {
 }
 
 /// Systems at least this large get a supernodal factor (see [`Cholesky::new`]).
-pub(super) const SUPERNODAL_UNKNOWNS: usize = 20_000;
+pub(crate) const SUPERNODAL_UNKNOWNS: usize = 20_000;
 
-pub(super) struct Cholesky {
+pub(crate) struct Cholesky {
     symbolic: SymbolicCholesky<usize>,
     values: Vec<f64>,
     memory: MemBuffer,
@@ -26,7 +26,7 @@ pub(super) struct Cholesky {
 
 impl Cholesky {
     /// Analyse the lower-triangular pattern `pattern` for solves with `rhs_columns` columns.
-    pub(super) fn new(pattern: SymbolicSparseColMatRef<'_, usize>, rhs_columns: usize) -> Result<Self> {
+    pub(crate) fn new(pattern: SymbolicSparseColMatRef<'_, usize>, rhs_columns: usize) -> Result<Self> {
         // faer's own choice is simplicial for these planar Laplacians (about 23 non-zeros
         // per column). On the armadillo (43k unknowns) supernodal made the map ~20% faster
         // (8.2–10.0 s against 11.4–12.3 s, alternating runs); on cheburashka (6.7k) it was
@@ -46,7 +46,7 @@ impl Cholesky {
     }
 
     /// Factorise `matrix` (lower triangle, the analysed pattern).
-    pub(super) fn factor(&mut self, matrix: SparseColMatRef<'_, usize, f64>) -> Result<()> {
+    pub(crate) fn factor(&mut self, matrix: SparseColMatRef<'_, usize, f64>) -> Result<()> {
         self.symbolic
             .factorize_numeric_llt(
                 &mut self.values,
@@ -62,7 +62,7 @@ impl Cholesky {
     }
 
     /// Solve with the last factor, in place.
-    pub(super) fn solve(&mut self, rhs: MatMut<'_, f64>) {
+    pub(crate) fn solve(&mut self, rhs: MatMut<'_, f64>) {
         LltRef::new(&self.symbolic, &self.values).solve_in_place_with_conj(Conj::No, rhs, self.par, MemStack::new(&mut self.memory));
     }
 }

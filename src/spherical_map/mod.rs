@@ -37,7 +37,7 @@
 // `!(x > 0.0)` is deliberate throughout: NaN must count as degenerate.
 #![allow(clippy::neg_cmp_op_on_partial_ord)]
 
-mod cholesky;
+pub(crate) mod cholesky;
 mod coarsen;
 pub mod locate;
 mod relax;

@@ -55,38 +55,9 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     }
     let original_faces = out.len();
     let half_edges = half_edge_counts(&out)?;
-    // A boundary half-edge has no twin; its loop continues from its head.
-    let mut next: HashMap<u32, u32> = HashMap::new();
-    let boundary = if half_edges.is_closed() { None } else { Some(half_edges.unpaired()) };
-    for (a, b) in boundary.into_iter().flatten() {
-        if next.insert(a, b).is_some() {
-            return Err(ShrsError::NonManifoldMesh {
-                vertex_a: a as usize,
-                vertex_b: b as usize,
-                faces: 1,
-                reason: "two boundary loops touch at this vertex",
-            });
-        }
-    }
-    let mut holes = 0;
-    let mut starts: Vec<u32> = next.keys().copied().collect();
-    starts.sort_unstable();
-    let mut visited = std::collections::HashSet::new();
-    for start in starts {
-        if visited.contains(&start) {
-            continue;
-        }
-        let mut ring = vec![start];
-        visited.insert(start);
-        let mut v = next[&start];
-        while v != start {
-            if !visited.insert(v) {
-                return Err(ShrsError::Internal(format!("boundary loop through vertex {v} does not close")));
-            }
-            ring.push(v);
-            v = *next.get(&v).ok_or_else(|| ShrsError::Internal(format!("boundary vertex {v} has no successor")))?;
-        }
-        holes += 1;
+    let rings = loops_of(&half_edges)?;
+    let holes = rings.len();
+    for mut ring in rings {
         // A fan's diagonals must not duplicate an edge the mesh already has (that would
         // make it non-manifold), so pick an apex whose diagonals are all new.
         let k = ring.len();
@@ -104,6 +75,53 @@ pub fn close(faces: &[[u32; 3]], n_vertices: usize) -> Result<Closed> {
     // Without fillers the boundary was just found empty; with them it must be looked for again.
     check_sphere(&closed, &half_edges, n_vertices, holes > 0)?;
     Ok(closed)
+}
+
+/// The boundary loops of a mesh, each as the vertices along its unpaired half-edges
+/// (so the faces beside a loop run the other way along it), in order of their smallest
+/// start vertex. Faces with a repeated vertex are ignored; a vertex on two loops, or a
+/// half-edge used twice, is a [`ShrsError::NonManifoldMesh`].
+pub fn boundary_loops(faces: &[[u32; 3]]) -> Result<Vec<Vec<u32>>> {
+    let proper: Vec<[u32; 3]> = faces.iter().copied().filter(|f| f[0] != f[1] && f[1] != f[2] && f[2] != f[0]).collect();
+    loops_of(&half_edge_counts(&proper)?)
+}
+
+/// The loops of the unpaired half-edges: a boundary half-edge has no twin, and its loop
+/// continues from its head.
+fn loops_of(half_edges: &HalfEdges) -> Result<Vec<Vec<u32>>> {
+    let mut next: HashMap<u32, u32> = HashMap::new();
+    let boundary = if half_edges.is_closed() { None } else { Some(half_edges.unpaired()) };
+    for (a, b) in boundary.into_iter().flatten() {
+        if next.insert(a, b).is_some() {
+            return Err(ShrsError::NonManifoldMesh {
+                vertex_a: a as usize,
+                vertex_b: b as usize,
+                faces: 1,
+                reason: "two boundary loops touch at this vertex",
+            });
+        }
+    }
+    let mut starts: Vec<u32> = next.keys().copied().collect();
+    starts.sort_unstable();
+    let mut visited = std::collections::HashSet::new();
+    let mut rings = Vec::new();
+    for start in starts {
+        if visited.contains(&start) {
+            continue;
+        }
+        let mut ring = vec![start];
+        visited.insert(start);
+        let mut v = next[&start];
+        while v != start {
+            if !visited.insert(v) {
+                return Err(ShrsError::Internal(format!("boundary loop through vertex {v} does not close")));
+            }
+            ring.push(v);
+            v = *next.get(&v).ok_or_else(|| ShrsError::Internal(format!("boundary vertex {v} has no successor")))?;
+        }
+        rings.push(ring);
+    }
+    Ok(rings)
 }
 
 /// The directed edges of a mesh, each at most once, bucketed by tail vertex (heads
