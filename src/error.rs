@@ -124,7 +124,7 @@ pub enum ShrsError {
         index: usize,
     },
     /// The conjugate-gradient solver could not certify a 1e-9 accurate answer.
-    #[error("the \"pcg\" solver did not converge after {iterations} iterations (relative residual {relative_residual:.2e}): {reason}; use solver=\"auto\" (which then solves directly), a direct solver, or raise nu")]
+    #[error("the \"pcg\" solver could not certify a 1e-9 answer after {iterations} iterations (relative residual {relative_residual:.2e}): {reason}; use solver=\"auto\" (which then solves directly), a direct solver, or raise nu")]
     NotConverged {
         /// Iterations run.
         iterations: usize,

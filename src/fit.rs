@@ -523,6 +523,8 @@ pub struct IterativeInfo {
     /// points themselves, so it includes the moment quadrature's rounding
     /// ([`crate::routes::pcg`]); NaN where CG did not give the answer.
     pub end_to_end_bound: f64,
+    /// Correction solves against the points' own residual taken to get that bound.
+    pub refinements: usize,
     /// The preconditioner's name.
     pub preconditioner: &'static str,
     /// Why the answer came from the dense solve instead, if it did.

@@ -492,9 +492,7 @@ impl Spectrum {
                 let k = sh::num_coefficients(lmax);
                 let penalised = k - first;
                 let legendre = sh::Legendre::new(lmax);
-                // Rows per poll: main's memory-sized block, and few enough that one block's
-                // products (`block · k · rank` each) take a fraction of a second.
-                let block = loo_block(k, rows.keep.len()).min((LOO_PRODUCT_PER_POLL / (k * rank).max(1)).max(64));
+                let block = loo_block(k, rows.keep.len(), rank);
                 memory::check("the leave-one-out rows", memory::f64_bytes(block as u128 * (k + 2 * rank + (nc + 1) * grid) as u128))?;
                 let mut basis = vec![0.0; block * k];
                 let mut u = Mat::<f64>::zeros(block, rank);
@@ -734,7 +732,7 @@ pub fn bytes(n: usize, lmax: usize, ncomp: usize, regulariser: Regulariser, crit
         // the map to the points' rows, built once the standard form is dropped.
         let spectrum = gram.saturating_add(memory::f64_bytes(2 * m2)).saturating_add(evd);
         let rows = if loo {
-            let block = loo_block(k, n) as u128;
+            let block = loo_block(k, n, m) as u128;
             gram.saturating_add(memory::f64_bytes(m2 + block * (k128 + 2 * m as u128 + (nc + 1) * grid)))
         } else {
             0
@@ -744,9 +742,11 @@ pub fn bytes(n: usize, lmax: usize, ncomp: usize, regulariser: Regulariser, crit
     phases[0].max(phases[1]).saturating_add(points)
 }
 
-/// Points per block of the leave-one-out rows (about 64 MiB of basis rows, no more than there are points).
-fn loo_block(k: usize, n: usize) -> usize {
-    ((64usize << 20) / (8 * k.max(1))).clamp(256, 8192).min(n.max(1))
+/// Points per block of the leave-one-out rows of rank `rank`: about 64 MiB of basis rows, no
+/// more than there are points, and few enough that one block's products take a fraction of
+/// a second between interrupt polls. [`bytes`] counts the same block.
+fn loo_block(k: usize, n: usize, rank: usize) -> usize {
+    ((64usize << 20) / (8 * k.max(1))).clamp(256, 8192).min(n.max(1)).min((LOO_PRODUCT_PER_POLL / (k * rank).max(1)).max(64))
 }
 
 /// Choose ν for the degree-`lmax` fit by `criterion`, recording the criterion on

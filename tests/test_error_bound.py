@@ -119,3 +119,52 @@ def test_the_bound_holds_on_ill_conditioned_caps(cap, lmax, nu, weighted, solver
         assert bound <= 1e-9, (fit["solver"], bound, error, fit["solver_info"])
     else:
         assert bound == np.inf or solver == "pcg", (fit["solver"], bound, error)
+
+
+@pytest.mark.parametrize(
+    "n, lmax, nu, regulariser, cap, weighted",
+    [
+        (600, 30, 1e-4, "laplace-beltrami", 1.0, False),
+        (600, 30, 1e-3, "laplace-beltrami", 1.0, True),
+        (900, 40, 1e-5, "laplace-beltrami", 0.6, True),
+        (500, 25, 1e-3, "identity", 1.0, False),
+        (700, 30, 1e-2, "identity", 0.5, True),
+    ],
+)
+def test_the_kernel_form_bounds_its_error_from_the_penalty(n, lmax, nu, regulariser, cap, weighted):
+    # Fewer points than coefficients: the kernel (dual) form keeps no factor of G, so its
+    # bound comes from the penalty's floor under G's spectrum. It must hold, and it must be
+    # a number (it was NaN).
+    theta, phi = cap_directions(n, cap, seed=n + lmax)
+    radii = 1 + 0.2 * np.cos(theta) ** 2 + 0.05 * np.sin(3 * phi) * np.sin(theta)
+    weights = np.random.default_rng(2).uniform(0.2, 2.0, n) if weighted else np.ones(n)
+    fit = shrs._core.fit_directions(theta, phi, radii[:, None], lmax, nu, regulariser, weights, "kernel-form")
+    a = shrs.real_sh(theta, phi, lmax)
+    degrees = np.concatenate([[l] * (2 * l + 1) for l in range(lmax + 1)]).astype(float)
+    p = nu * ((degrees * (degrees + 1)) ** 2 if regulariser == "laplace-beltrami" else np.ones_like(degrees))
+    rows = np.vstack([np.sqrt(weights)[:, None] * a, np.diag(np.sqrt(p))])
+    rhs = np.concatenate([np.sqrt(weights) * radii, np.zeros(len(p))])
+    want = np.linalg.lstsq(rows, rhs, rcond=None)[0][:, None]
+    error = relative_error(fit["coefficients"], want)
+    bound = fit["solver_info"]["error_bound"]
+    assert np.isfinite(bound) and bound >= error, (bound, error, fit["solver_info"])
+    assert bound <= 1e-6, (bound, error)
+
+
+@pytest.mark.parametrize("nu", [5e-5, 1e-5])
+def test_cg_corrects_for_the_moments_rounding_and_certifies_a_holed_sphere(nu):
+    # A bumpy UV sphere with a 15° hole at the north pole (7,309 points, lmax 40): CG
+    # converges on the system from the moments, but the points' own residual first bounds
+    # the error above 1e-9 (the moments' rounding). One correction solve against that
+    # residual brings it inside, where the route used to refuse (and "auto" fell back to
+    # a dense solve four times slower on the headline fit).
+    vertices, _ = shrs.uv_sphere(60, 120)
+    u = vertices / np.linalg.norm(vertices, axis=1, keepdims=True)
+    rng = np.random.default_rng(0)
+    bumps = 0.1 * u[:, 0] * u[:, 1] + 0.05 * np.sin(3 * u[:, 2]) + 0.002 * rng.standard_normal(len(u))
+    points = (vertices * (1 + bumps)[:, None])[u[:, 2] <= np.cos(np.radians(15))]
+    fit = shrs.fit(points, 40, nu=nu, solver="pcg")
+    assert fit.solver == "pcg" and fit.solver_info["refinements"] >= 1, fit.solver_info
+    error, bound = check(fit, fit.radii, np.ones(len(fit.radii)), nu)
+    assert bound <= 1e-9, (bound, error)
+    assert fit.solver_info["error_bound"] == bound

@@ -142,14 +142,7 @@ CASES = {
 }
 
 
-# Known, open: since the leave-one-out pass works in row blocks (interrupt polling, issue 17
-# item 4), its peak fell and nu_select::bytes was not brought down with it; the estimate is
-# 34-50% above the measured peak (refusing early, never late).
-OPEN = {"nu loo": "loo estimate 34-50% above the peak since the row blocks; nu_select::bytes not yet updated"}
-
-
-@pytest.mark.parametrize("name", [pytest.param(name, marks=pytest.mark.xfail(reason=OPEN[name], strict=False))
-                                  if name in OPEN else name for name in CASES])
+@pytest.mark.parametrize("name", list(CASES))
 def test_the_memory_estimate_is_within_a_quarter_of_the_measured_peak(name):
     spec, outcome = CASES[name]
     # A shared machine's page reclaim and scheduling still move a peak by a few percent: up

@@ -121,7 +121,7 @@ def test_a_forced_cap_too_small_raises_and_auto_falls_back_recorded():
     lmax, n = 50, 6000
     theta, phi = clustered_directions(n, seed=11)
     values = values_at(theta, phi, 1)
-    with pytest.raises(shrs.SolveError, match="did not converge after 2 iterations"):
+    with pytest.raises(shrs.SolveError, match="could not certify a 1e-9 answer after 2 iterations"):
         _core.fit_directions(theta, phi, values, lmax, 5e-5, "laplace-beltrami", None, "pcg", 2)
     free = _core.fit_directions(theta, phi, values, lmax, 5e-5, "laplace-beltrami", None, "auto")
     assert free["solver"] == "pcg" and free["solver_info"]["fallback"] == ""

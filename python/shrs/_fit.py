@@ -110,8 +110,9 @@ class SHFit:
         Every route: ``error_bound``, a bound on the coefficients' relative error (2-norm,
         worst component) against the exact solution of the weighted, regularised
         least-squares problem, from the points' own residual, so it includes the moment
-        quadrature's rounding and the conditioning (NaN for ``"kernel-form"``, which makes
-        none); ``refinements``, the steps of iterative refinement taken to get there (see
+        quadrature's rounding and the conditioning (for ``"kernel-form"`` from the penalty
+        alone, rigorous but often above 1e-9); ``refinements``, the steps of iterative
+        refinement (for ``"pcg"``, correction solves) taken to get there (see
         docs/performance.md, *Accuracy, end to end*). For the ``"pcg"`` route also:
         ``iterations``, ``relative_residual`` (preconditioned, recomputed at the end),
         ``condition`` (estimated condition number of the preconditioned system; both the
@@ -658,8 +659,9 @@ def fit(
         The route that solves the system; ``"auto"`` picks the fastest by a cost model
         (see docs/performance.md). Each bounds its coefficients' error against the exact
         least-squares solution in ``SHFit.solver_info["error_bound"]``: within 1e-9 where
-        the conditioning allows it in double precision (the direct routes refine against
-        the points' residuals to get there). ``"pcg"`` (conjugate gradients) certifies 1e-9
+        the conditioning allows it in double precision (the direct routes and CG refine
+        against the points' residuals to get there; the kernel form's bound, from the
+        penalty alone, is often above it). ``"pcg"`` (conjugate gradients) certifies 1e-9
         end to end or raises :class:`SolveError`; under ``"auto"`` an uncertified CG run
         falls back to a dense solve, recorded in ``SHFit.solver_info``.
 

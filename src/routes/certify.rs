@@ -78,13 +78,20 @@ pub(crate) fn synthesis_rounding(samples: &Samples<'_>, x: &[f64], fitted: &[f64
 /// `ρ ≥ 1/2` nothing is claimed: the bound is infinite.
 ///
 /// CG forms no matrix: its own end-to-end bound ([`fit::IterativeInfo::end_to_end_bound`])
-/// is used. The kernel form solves the dual system and makes no bound (NaN).
+/// is used. The kernel form solves the dual system and keeps no factor of `G`: its bound is
+/// [`penalty_bound`]'s.
 pub fn certify(samples: &Samples<'_>, options: &FitOptions, solution: Solution, interrupt: Interrupt<'_>) -> Result<fit::Fit> {
     let factor = solution.factor.clone();
     let condition = solution.condition_estimate;
     let mut fit = fit::finish(samples, options, solution, interrupt)?;
     let Some(factor) = factor else {
-        fit.error_bound = fit.iterative.as_ref().map_or(f64::NAN, |i| i.end_to_end_bound);
+        fit.error_bound = match fit.iterative.as_ref() {
+            Some(info) => {
+                fit.refinements = info.refinements;
+                info.end_to_end_bound
+            }
+            None => penalty_bound(samples, options, &fit, interrupt)?,
+        };
         return Ok(fit);
     };
     let k = factor.nrows();
@@ -163,7 +170,91 @@ fn noise(samples: &Samples<'_>, lmax: usize, x: &[f64], residuals: &[f64], inver
         .collect())
 }
 
-/// `Ĝ⁻¹ s`, `s = AᵀW(b − A x) − νR x` from `fit`'s residuals (row-major `k × ncomp`).
+/// A bound on the relative error of a penalised fit's coefficients from the penalty alone,
+/// for a route that keeps no factor of `G = AᵀWA + D` (`D = νR`): the kernel form.
+///
+/// `‖e_c‖ ≤ ‖s_c‖ / λ + (u ‖W^½ A x̃_c‖ + eps ‖W^½ b_c‖) / √λ` with `s` the points'
+/// residual of the normal equations ([`normal_residual`]), `λ ≤ λmin(G)` and the second
+/// term the rounding floor of `s` carried through `‖G⁻¹AᵀW^½‖ ≤ 1/√λmin(G)` (as in
+/// [`noise`]). Where every coefficient is penalised (the identity), `λ = min D`. Under the
+/// Laplace–Beltrami penalty the constant `t = Y₀₀ 1` is free: with `τ = ‖W^½ t‖²`,
+/// `g = A₁ᵀWt` (one adjoint of the weights) and `d = min D₁`, Cauchy–Schwarz gives
+/// `xᵀGx ≥ (√τ x₀ + gᵀx₁/√τ)² + d ‖x₁‖²`. On the unit sphere that is at least the
+/// least eigenvalue `τd / λmax` of `[[τ, −‖g‖], [−‖g‖, ‖g‖²/τ + d]]` where the square's
+/// terms cannot cancel, and `dτ² / (τ² + ‖g‖²)` where they can; `λ` is the smaller. NaN
+/// for an unpenalised fit, which this route never solves.
+fn penalty_bound(samples: &Samples<'_>, options: &FitOptions, fit: &fit::Fit, interrupt: Interrupt<'_>) -> Result<f64> {
+    if !options.is_regularised() {
+        return Ok(f64::NAN);
+    }
+    let (ncomp, lmax) = (samples.ncomp, options.lmax);
+    let penalty = |l: usize| options.nu * options.regulariser.penalty(l);
+    let free = (0..=lmax).take_while(|&l| penalty(l) == 0.0).count();
+    let d = (free..=lmax).map(penalty).fold(f64::INFINITY, f64::min);
+    let lambda = match free {
+        0 => d,
+        1 => {
+            let weight = |i: usize| samples.weights.map_or(1.0, |w| w[i]);
+            let y00 = 1.0 / (4.0 * std::f64::consts::PI).sqrt();
+            let tau: f64 = (0..samples.len()).map(|i| weight(i) * y00 * y00).sum();
+            let weighted: Vec<f64> = (0..samples.len()).map(|i| weight(i) * y00).collect();
+            let g = adjoint(samples.theta, samples.phi, &weighted, 1, lmax, interrupt)?;
+            let g2: f64 = g[1..].iter().map(|v| v * v).sum();
+            let (a, c) = (tau, g2 / tau + d);
+            let largest = 0.5 * (a + c + ((a - c) * (a - c) + 4.0 * g2).sqrt());
+            // Where gᵀx₁ can cancel √τ x₀ entirely the square is 0 and d ‖x₁‖² is left,
+            // with ‖x₁‖² ≥ τ² / (τ² + ‖g‖²) there.
+            (tau * d / largest).min(d * tau * tau / (tau * tau + g2))
+        }
+        _ => return Ok(f64::NAN),
+    };
+    if !(lambda > 0.0) {
+        return Ok(f64::INFINITY);
+    }
+    let s = normal_residual(samples, options, fit, lmax, interrupt)?;
+    let fitted: Vec<f64> = samples.values.iter().zip(&fit.residuals).map(|(b, r)| b - r).collect();
+    let u = synthesis_rounding(samples, &fit.coefficients, &fitted, lmax)?;
+    let column = |v: &[f64], c: usize, weighted: bool| {
+        v.iter()
+            .skip(c)
+            .step_by(ncomp)
+            .enumerate()
+            .map(|(i, a)| a * a * if weighted { samples.weights.map_or(1.0, |w| w[i]) } else { 1.0 })
+            .sum::<f64>()
+            .sqrt()
+    };
+    Ok((0..ncomp)
+        .map(|c| {
+            let floor = (u * column(&fitted, c, true) + f64::EPSILON * column(samples.values, c, true)) / lambda.sqrt();
+            let error = column(&s, c, false) / lambda + floor;
+            let norm = column(&fit.coefficients, c, false);
+            if error == 0.0 {
+                0.0
+            } else {
+                error / norm
+            }
+        })
+        .fold(0.0, f64::max))
+}
+
+/// `s = AᵀW(b − A x) − νR x` from `fit`'s residuals (row-major `k × ncomp`): the normal
+/// equations' residual at the fit's coefficients, `−G e` for their error `e`.
+fn normal_residual(samples: &Samples<'_>, options: &FitOptions, fit: &fit::Fit, lmax: usize, interrupt: Interrupt<'_>) -> Result<Vec<f64>> {
+    let ncomp = samples.ncomp;
+    let weighted: Vec<f64> = match samples.weights {
+        Some(w) => fit.residuals.chunks(ncomp).zip(w).flat_map(|(r, &w)| r.iter().map(move |v| v * w)).collect(),
+        None => fit.residuals.clone(),
+    };
+    let mut s = adjoint(samples.theta, samples.phi, &weighted, ncomp, lmax, interrupt)?;
+    if options.is_regularised() {
+        for (i, v) in s.iter_mut().enumerate() {
+            *v -= options.nu * options.regulariser.penalty(sh::degree(i / ncomp)) * fit.coefficients[i];
+        }
+    }
+    Ok(s)
+}
+
+/// `Ĝ⁻¹ s`, `s` the normal equations' residual at `fit` ([`normal_residual`]).
 fn correction(
     samples: &Samples<'_>,
     options: &FitOptions,
@@ -172,16 +263,7 @@ fn correction(
     interrupt: Interrupt<'_>,
 ) -> Result<Vec<f64>> {
     let (ncomp, k) = (samples.ncomp, factor.nrows());
-    let weighted: Vec<f64> = match samples.weights {
-        Some(w) => fit.residuals.chunks(ncomp).zip(w).flat_map(|(r, &w)| r.iter().map(move |v| v * w)).collect(),
-        None => fit.residuals.clone(),
-    };
-    let mut s = adjoint(samples.theta, samples.phi, &weighted, ncomp, sh::degree(k - 1), interrupt)?;
-    if options.is_regularised() {
-        for (i, v) in s.iter_mut().enumerate() {
-            *v -= options.nu * options.regulariser.penalty(sh::degree(i / ncomp)) * fit.coefficients[i];
-        }
-    }
+    let s = normal_residual(samples, options, fit, sh::degree(k - 1), interrupt)?;
     let mut d = Mat::from_fn(k, ncomp, |j, c| s[j * ncomp + c]);
     parallel::install(|| cholesky_solve_in_place(factor.as_ref(), d.as_mut(), parallel::faer_par()));
     Ok((0..k * ncomp).map(|i| d[(i / ncomp, i % ncomp)]).collect())

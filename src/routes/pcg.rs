@@ -474,6 +474,9 @@ struct Inverse {
     /// An estimate of `M`'s smallest eigenvalue: the diagonal's least entry, or a block's
     /// `1 / ‖B⁻¹‖₁` (Hager–Higham).
     lambda_min: f64,
+    /// An upper bound on `M`'s largest eigenvalue: the diagonal's largest entry, or a
+    /// block's `‖L‖₁ ‖L‖∞`.
+    lambda_max: f64,
 }
 
 impl Inverse {
@@ -562,7 +565,7 @@ impl Inverse {
                 blocks.push((indices, factor));
             }
         }
-        Ok((Inverse { blocks, diagonal, lambda_min: lo }, hi / lo))
+        Ok((Inverse { blocks, diagonal, lambda_min: lo, lambda_max: hi }, hi / lo))
     }
 
     /// `xᵀ M x` of each column of row-major `x`.
@@ -615,9 +618,19 @@ impl Inverse {
 /// The extreme eigenvalues' ratio of the symmetric tridiagonal Lanczos matrix of a CG run,
 /// from its step lengths `alpha` and residual ratios `beta`.
 fn lanczos_condition(alpha: &[f64], beta: &[f64]) -> f64 {
+    match lanczos_extremes(alpha, beta) {
+        None => 1.0,
+        Some((smallest, largest)) if smallest > 0.0 => largest / smallest,
+        Some(_) => f64::INFINITY,
+    }
+}
+
+/// The smallest and largest eigenvalues (Ritz values) of the Lanczos matrix of a CG run;
+/// `None` before its first step.
+fn lanczos_extremes(alpha: &[f64], beta: &[f64]) -> Option<(f64, f64)> {
     let n = alpha.len();
     if n == 0 {
-        return 1.0;
+        return None;
     }
     let mut diagonal = vec![0.0; n];
     let mut off = vec![0.0; n.saturating_sub(1)];
@@ -661,12 +674,7 @@ fn lanczos_condition(alpha: &[f64], beta: &[f64]) -> f64 {
         }
         0.5 * (lo + hi)
     };
-    let (smallest, largest) = (bisect(0), bisect(n - 1));
-    if smallest > 0.0 {
-        largest / smallest
-    } else {
-        f64::INFINITY
-    }
+    Some((bisect(0), bisect(n - 1)))
 }
 
 /// Why a column cannot be certified within the cap, judged by how fast its residual fell
@@ -680,12 +688,12 @@ fn lanczos_condition(alpha: &[f64], beta: &[f64]) -> f64 {
 /// hundred iterations have stretches where it rises. The projection must also overshoot
 /// twice the cap before it counts, because CG often speeds up as it resolves the
 /// extreme eigenvalues.
-fn hopeless(checks: &[(usize, f64)], iterations: usize, relative: f64, condition: f64, cap: usize) -> Option<String> {
+fn hopeless(checks: &[(usize, f64)], iterations: usize, relative: f64, condition: f64, cap: usize, target: f64) -> Option<String> {
     let &(then, before) = checks.iter().rev().find(|&&(at, _)| 2 * at <= iterations)?;
     if iterations < 40 || iterations <= then || !(before > 0.0) {
         return None;
     }
-    let goal = ERROR_TARGET / condition.max(1.0);
+    let goal = target / condition.max(1.0);
     if relative <= goal {
         return None;
     }
@@ -707,6 +715,9 @@ struct Outcome {
     /// Worst column's recomputed preconditioned relative residual.
     relative_residual: f64,
     condition: f64,
+    /// The extreme Ritz values of `M⁻¹G` seen by any column (its spectrum is the same for
+    /// all): estimates of its smallest and largest eigenvalues, from inside the spectrum.
+    ritz: (f64, f64),
     /// The worst column's product of the two: what convergence certifies. The product of
     /// the two maxima above can exceed it when different columns hold them.
     error_bound: f64,
@@ -733,6 +744,7 @@ fn conjugate_gradients(
     settings: &Settings,
     start: Option<&[f64]>,
     probe: Option<usize>,
+    target: f64,
     interrupt: Interrupt<'_>,
 ) -> Result<Outcome> {
     let k = sh::num_coefficients(op.lmax);
@@ -765,6 +777,7 @@ fn conjugate_gradients(
     let mut active: Vec<bool> = reference.iter().map(|&v| v > 0.0).collect();
     let mut history: Vec<(Vec<f64>, Vec<f64>)> = vec![(Vec::new(), Vec::new()); ncomp];
     let mut condition = vec![1.0f64; ncomp];
+    let mut ritz = (f64::INFINITY, 0.0f64);
     let mut relative = vec![0.0f64; ncomp];
     let mut iterations = 0;
     let relative_of = |rz: f64, c: usize| (rz.max(0.0) / reference[c]).sqrt();
@@ -810,12 +823,15 @@ fn conjugate_gradients(
             history[c].0.push(alpha[c]);
             history[c].1.push(beta[c]);
             relative[c] = relative_of(rz_new[c], c);
-            check |= relative[c] <= ERROR_TARGET || iterations % 20 == 0;
+            check |= relative[c] <= target || iterations % 20 == 0;
         }
         if check {
             for c in 0..ncomp {
                 if active[c] {
                     condition[c] = condition[c].max(lanczos_condition(&history[c].0, &history[c].1));
+                    if let Some((smallest, largest)) = lanczos_extremes(&history[c].0, &history[c].1) {
+                        ritz = (ritz.0.min(smallest), ritz.1.max(largest));
+                    }
                 }
             }
             if let Some(c) = (0..ncomp).find(|&c| active[c] && condition[c] > MAX_CERTIFIABLE_CONDITION) {
@@ -828,7 +844,7 @@ fn conjugate_gradients(
             if iterations % 20 == 0 {
                 if let Some(reason) = (0..ncomp)
                     .filter(|&c| active[c])
-                    .find_map(|c| hopeless(&checks[c], iterations, relative[c], condition[c], settings.max_iterations))
+                    .find_map(|c| hopeless(&checks[c], iterations, relative[c], condition[c], settings.max_iterations, target))
                 {
                     failure = Some(reason);
                     break;
@@ -842,7 +858,7 @@ fn conjugate_gradients(
             let projected = (0..ncomp)
                 .filter(|&c| active[c])
                 .map(|c| {
-                    let goal = ERROR_TARGET / condition[c].max(lanczos_condition(&history[c].0, &history[c].1));
+                    let goal = target / condition[c].max(lanczos_condition(&history[c].0, &history[c].1));
                     if relative[c] <= goal {
                         0.0
                     } else if relative[c] >= 1.0 {
@@ -858,13 +874,14 @@ fn conjugate_gradients(
                     iterations,
                     relative_residual: relative.iter().cloned().fold(0.0, f64::max),
                     condition: condition.iter().cloned().fold(1.0, f64::max),
+                    ritz,
                     error_bound: worst_bound(&relative, &condition),
                     failure: None,
                     handover: true,
                 });
             }
         }
-        let claimed: Vec<usize> = (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= ERROR_TARGET).collect();
+        let claimed: Vec<usize> = (0..ncomp).filter(|&c| active[c] && relative[c] * condition[c] <= target).collect();
         if !claimed.is_empty() {
             // Recompute the residual from scratch: the recursive one can drift below it.
             let true_r: Vec<f64> = {
@@ -878,7 +895,7 @@ fn conjugate_gradients(
                     continue;
                 }
                 relative[c] = relative_of(true_rz[c], c);
-                if relative[c] * condition[c] <= ERROR_TARGET {
+                if relative[c] * condition[c] <= target {
                     active[c] = false;
                 } else if claimed.contains(&c) {
                     // Restart this column from the true residual.
@@ -921,6 +938,7 @@ fn conjugate_gradients(
         iterations,
         relative_residual: relative.iter().cloned().fold(0.0, f64::max),
         condition: condition.iter().cloned().fold(1.0, f64::max),
+        ritz,
         error_bound: worst_bound(&relative, &condition),
         failure,
         handover: false,
@@ -965,7 +983,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         rayon::join(|| GramOperator::new(&moments, lmax), || low.map(|low| Inverse::low_block(&moments, low, &unregularised)))
     });
     let run = |inverse: &Inverse, start: Option<&[f64]>, probe: Option<usize>| {
-        conjugate_gradients(&op, &unregularised, inverse, &rhs, ncomp, settings, start, probe, interrupt)
+        conjugate_gradients(&op, &unregularised, inverse, &rhs, ncomp, settings, start, probe, ERROR_TARGET, interrupt)
     };
     let mut used = first.name();
     let outcome = Inverse::build(&op, low_block, &unregularised, first)
@@ -990,6 +1008,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
                 condition: f64::NAN,
                 error_bound: f64::NAN,
                 end_to_end_bound: f64::NAN,
+                refinements: 0,
                 preconditioner: used,
                 fallback: Some("a preconditioner block was not positive definite".into()),
             };
@@ -998,11 +1017,40 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         Err(e) => return Err(e),
     };
     let mut end_to_end_bound = f64::NAN;
+    let mut refinements = 0;
     if outcome.failure.is_none() {
         if let Some(index) = outcome.x.iter().position(|v| !v.is_finite()) {
             return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / ncomp });
         }
-        end_to_end_bound = end_to_end(samples, &unregularised, &inverse, &rhs, &outcome.x, outcome.condition, interrupt)?;
+        let (mut bound, mut residual) = end_to_end(samples, &unregularised, &inverse, &rhs, &outcome, interrupt)?;
+        // CG certified the system from the moments; the points' own residual `s` also holds
+        // the moments' rounding. `Ĝ d = s` (the same operator and preconditioner) corrects
+        // for it as the dense routes' refinement does ([`super::certify`]): on a 27,329-point
+        // holed sphere at lmax 60 the bound went 2.7e-9 -> 1e-10 in one step.
+        while !(bound <= PROMISE) && bound.is_finite() && refinements < MAX_REFINEMENTS {
+            let correction =
+                conjugate_gradients(&op, &unregularised, &inverse, &residual, ncomp, settings, None, None, CORRECTION_TARGET, interrupt)?;
+            if correction.failure.is_some() {
+                break;
+            }
+            let refined = Outcome {
+                x: outcome.x.iter().zip(&correction.x).map(|(x, d)| x + d).collect(),
+                iterations: outcome.iterations + correction.iterations,
+                // The same M⁻¹G: both runs' Ritz values bracket its spectrum from inside.
+                ritz: (outcome.ritz.0.min(correction.ritz.0), outcome.ritz.1.max(correction.ritz.1)),
+                failure: None,
+                handover: false,
+                ..outcome
+            };
+            let (next_bound, next_residual) = end_to_end(samples, &unregularised, &inverse, &rhs, &refined, interrupt)?;
+            outcome.iterations = refined.iterations;
+            if !(next_bound < bound) {
+                break;
+            }
+            refinements += 1;
+            (outcome, bound, residual) = (refined, next_bound, next_residual);
+        }
+        end_to_end_bound = bound;
         if !(end_to_end_bound <= PROMISE) {
             outcome.failure = Some(format!(
                 "the end-to-end bound {end_to_end_bound:.1e} on the coefficients' error (from the points' own residual) \
@@ -1016,6 +1064,7 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
         condition: outcome.condition,
         error_bound: outcome.error_bound,
         end_to_end_bound,
+        refinements,
         preconditioner: used,
         fallback: None,
     };
@@ -1034,6 +1083,16 @@ pub fn solve(samples: &Samples<'_>, options: &FitOptions, settings: &Settings, i
 /// The relative error every route promises; the end-to-end bound must be within it.
 pub const PROMISE: f64 = 1e-9;
 
+/// At most this many correction solves against the points' residual: each gains the factor
+/// by which the moments' rounding perturbs the system, so a third would not reach a
+/// bound the first two did not.
+const MAX_REFINEMENTS: usize = 2;
+
+/// The error bound a correction solve is run to: the correction is a small part of the
+/// answer, so a few digits of it shrink the points' residual as far as the moments'
+/// rounding lets the next step see.
+const CORRECTION_TARGET: f64 = 1e-4;
+
 /// An end-to-end bound on the 2-norm relative error of CG's `x̃` (worst column) against
 /// the exact least-squares solution `x`, `G x = AᵀWb`, `G = AᵀWA + νR`.
 ///
@@ -1049,15 +1108,22 @@ pub const PROMISE: f64 = 1e-9;
 /// `‖W^½ A x̃‖ ≤ √λ_max(M⁻¹G) ‖x̃‖_M`, its share of `‖e‖_M / ‖x‖_M` is at most
 /// `(u + eps) · κ(M⁻¹G) · max(1, ‖W^½ b‖ / ‖W^½ A x̃‖)`: the floor below which `s` is
 /// rounding, not error. (Through `√(κ(M) · κ(M⁻¹G))` in the 2-norm it was 100 times larger.)
+///
+/// The conversion from `‖·‖_M` costs up to `√κ(M)`, so the bound is also taken in the
+/// 2-norm directly and the smaller kept: `‖e‖₂ ≤ ‖s‖₂ / λmin(G) + ‖G⁻¹AᵀW^½‖ ‖W^½ δr‖`
+/// with `λmin(G) ≥ λmin(M) μmin`, `‖G⁻¹AᵀW^½‖ ≤ 1 / √λmin(G)` (as `AᵀWA ⪯ G`) and
+/// `‖W^½ A x̃‖ ≤ √λmax(G) ‖x̃‖`, `μ` the extreme Ritz values of `M⁻¹G` from CG's Lanczos
+/// matrix (the same estimates that give CG's `κ(M⁻¹G)`). On a 118,365-point holed sphere at
+/// lmax 60, ν 5e-5 the conversion alone put the bound at 9.3e-9 for a converged solve.
 fn end_to_end(
     samples: &Samples<'_>,
     options: &FitOptions,
     inverse: &Inverse,
     rhs: &[f64],
-    x: &[f64],
-    condition: f64,
+    outcome: &Outcome,
     interrupt: Interrupt<'_>,
-) -> Result<f64> {
+) -> Result<(f64, Vec<f64>)> {
+    let (x, condition) = (&outcome.x[..], outcome.condition);
     let (ncomp, lmax) = (samples.ncomp, options.lmax);
     let fitted = crate::fit::synthesize(samples.theta, samples.phi, x, ncomp, lmax)?;
     let u = super::certify::synthesis_rounding(samples, x, &fitted, lmax)? + f64::EPSILON;
@@ -1082,14 +1148,23 @@ fn end_to_end(
         out
     };
     let (ss, bb) = (column_dot(&s, &inverse.apply(&s, ncomp)), column_dot(rhs, &inverse.apply(rhs, ncomp)));
-    let (xmx, xx) = (inverse.norm_squared(x, ncomp), column_dot(x, x));
-    Ok((0..ncomp)
+    let (xmx, xx, s2) = (inverse.norm_squared(x, ncomp), column_dot(x, x), column_dot(&s, &s));
+    // λ(G) lies in [λmin(M) μmin, λmax(M) μmax], μ the spectrum of M⁻¹G.
+    let (smallest, largest) = (inverse.lambda_min * outcome.ritz.0, inverse.lambda_max * outcome.ritz.1);
+    let bound = (0..ncomp)
         .map(|c| {
             let floor = u * condition * if fw[c] > 0.0 { (bw[c] / fw[c]).sqrt().max(1.0) } else { 1.0 };
             let relative_m = if ss[c] > 0.0 { condition * (ss[c] / bb[c]).sqrt() } else { 0.0 };
-            (relative_m + floor) * (xmx[c] / inverse.lambda_min / xx[c]).sqrt()
+            let through_m = (relative_m + floor) * (xmx[c] / inverse.lambda_min / xx[c]).sqrt();
+            let direct = if smallest > 0.0 && largest.is_finite() {
+                (s2[c].sqrt() / smallest + (u * (largest * xx[c]).sqrt() + f64::EPSILON * bw[c].sqrt()) / smallest.sqrt()) / xx[c].sqrt()
+            } else {
+                f64::INFINITY
+            };
+            through_m.min(direct)
         })
-        .fold(0.0, f64::max))
+        .fold(0.0, f64::max);
+    Ok((bound, s))
 }
 
 /// The dense solve from the same moments, for when CG cannot certify its answer.
@@ -1348,18 +1423,18 @@ mod tests {
     #[test]
     fn the_projection_uses_the_latter_half_and_spares_a_fast_column() {
         // Falling ×0.5 per iteration since iteration 30: certified in a few more.
-        assert_eq!(hopeless(&[(20, 1.0), (30, 1e-3)], 60, 1e-12, 10.0, 100), None);
+        assert_eq!(hopeless(&[(20, 1.0), (30, 1e-3)], 60, 1e-12, 10.0, 100, ERROR_TARGET), None);
         // Without a check in the first half, or before 40 iterations, no judgement.
-        assert_eq!(hopeless(&[], 60, 1e-3, 10.0, 100), None);
-        assert_eq!(hopeless(&[(40, 1.0)], 60, 1e-3, 10.0, 100), None);
-        assert_eq!(hopeless(&[(10, 1.0)], 20, 0.99, 10.0, 100), None);
+        assert_eq!(hopeless(&[], 60, 1e-3, 10.0, 100, ERROR_TARGET), None);
+        assert_eq!(hopeless(&[(40, 1.0)], 60, 1e-3, 10.0, 100, ERROR_TARGET), None);
+        assert_eq!(hopeless(&[(10, 1.0)], 20, 0.99, 10.0, 100, ERROR_TARGET), None);
         // ×0.99 per iteration from 1e-3 to 1e-11 takes about 1,833 more: past twice 300.
         // The rate is read from the check at or before half the iterations (40 of 80).
         let checks = [(20, 1.0), (40, 1.0e-3 / 0.99f64.powi(40)), (60, 0.5)];
-        let reason = hopeless(&checks, 80, 1e-3, 10.0, 300).unwrap();
+        let reason = hopeless(&checks, 80, 1e-3, 10.0, 300, ERROR_TARGET).unwrap();
         assert!(reason.contains("1833") && reason.contains("since iteration 40"), "{reason}");
         // A stalled residual can never get there.
-        assert!(hopeless(&[(30, 1e-3)], 60, 1e-3, 10.0, 300).unwrap().contains("unboundedly"));
+        assert!(hopeless(&[(30, 1e-3)], 60, 1e-3, 10.0, 300, ERROR_TARGET).unwrap().contains("unboundedly"));
     }
 
     #[test]
