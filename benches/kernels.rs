@@ -100,7 +100,7 @@ fn gram_from_moments(c: &mut Criterion) {
     for lmax in [30usize, 60] {
         let moments_vector = routes::adjoint(&theta, &phi, &ones, 1, 2 * lmax, &fit::never).unwrap();
         group.bench_function(BenchmarkId::new("quadrature", lmax), |b| {
-            b.iter(|| black_box(moments::gram_from_moments(&moments_vector, lmax)))
+            b.iter(|| black_box(moments::gram_from_moments(&moments_vector, lmax, &fit::never).unwrap()))
         });
     }
     group.finish();
@@ -161,7 +161,7 @@ fn fast_sh(c: &mut Criterion) {
         let k = shrs::sh::num_coefficients(lmax);
         let coefficients: Vec<f64> = (0..k).map(|j| 1.0 / (1.0 + j as f64)).collect();
         group.bench_function(BenchmarkId::new("synthesize_exact", lmax), |b| {
-            b.iter(|| black_box(routes::batch::synthesize(&theta, &phi, &coefficients, 1, lmax)))
+            b.iter(|| black_box(shrs::fast_sh::lanes::synthesize(&theta, &phi, &coefficients, 1, lmax)))
         });
         for tolerance in [1e-10, 1e-13] {
             group.bench_function(BenchmarkId::new(format!("synthesize_fast_{tolerance:e}"), lmax), |b| {
@@ -169,7 +169,7 @@ fn fast_sh(c: &mut Criterion) {
             });
         }
         group.bench_function(BenchmarkId::new("adjoint_exact", lmax), |b| {
-            b.iter(|| black_box(routes::batch::adjoint(&theta, &phi, &ones, 1, lmax, &fit::never).unwrap()))
+            b.iter(|| black_box(shrs::fast_sh::lanes::adjoint(&theta, &phi, &ones, 1, lmax, &fit::never).unwrap()))
         });
         group.bench_function(BenchmarkId::new("adjoint_fast_1e-13", lmax), |b| {
             b.iter(|| black_box(shrs::fast_sh::adjoint(&theta, &phi, &ones, 1, lmax, 1e-13, &fit::never).unwrap()))
@@ -186,7 +186,7 @@ fn pcg_operator(c: &mut Criterion) {
     for lmax in [60usize, 100] {
         let moments = routes::adjoint(&theta, &phi, &weights, 1, 2 * lmax, &fit::never).unwrap();
         let op = routes::pcg::GramOperator::new(&moments, lmax);
-        let gram = moments::gram_from_moments(&moments, lmax);
+        let gram = moments::gram_from_moments(&moments, lmax, &fit::never).unwrap();
         let k = (lmax + 1) * (lmax + 1);
         let x: Vec<f64> = (0..k).map(|j| 1.0 / (1.0 + j as f64)).collect();
         let column = Mat::from_fn(k, 1, |j, _| x[j]);

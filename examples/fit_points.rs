@@ -54,7 +54,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let coords = geometry::spherical_coordinates(&points, centre)?;
     let samples = Samples::radial(&coords.theta, &coords.phi, &coords.r);
     let options = FitOptions { lmax, nu, regulariser: Regulariser::LaplaceBeltrami };
-    let fit = shrs::fit::fit(&samples, &options, &shrs::fit::never)?;
+    let (fit, _route) = shrs::routes::fit(&samples, &options, None, &shrs::fit::never)?;
     println!("n {}  k {}  msd {:.6e}  xsd {:.6e}", points.len(), fit.coefficients.len(), fit.msd, fit.xsd);
 
     let surface = remesh::remesh(&fit.coefficients, lmax, centre, &sphere::icosphere(4)?)?;

@@ -9,7 +9,7 @@ use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
 
-use crate::error::{ErrorKind, Result, ShrsError};
+use crate::error::{Result, ShrsError};
 use crate::memory;
 use crate::parallel;
 use crate::sh::{self, Legendre};
@@ -175,14 +175,7 @@ impl FitOptions {
 /// 2700 the scaled recurrence would need a second scaling step).
 pub const MAX_LMAX: usize = 2700;
 
-/// A hook polled between blocks of long computations; returning `true` stops the work
-/// with [`ShrsError::Interrupted`].
-pub type Interrupt<'a> = &'a (dyn Fn() -> bool + Sync);
-
-/// An [`Interrupt`] that never fires.
-pub fn never() -> bool {
-    false
-}
+pub use crate::parallel::{never, Interrupt};
 
 /// The assembled normal equations `AᵀWA`, `AᵀWb` of one sample set up to some `lmax`.
 ///
@@ -372,11 +365,11 @@ impl NormalEquations {
                 system[(j, j)] += options.nu * options.regulariser.penalty(sh::degree(j));
             }
         }
-        let norm1 = crate::routes::symmetric_norm1(system.as_ref());
+        let norm1 = crate::dense::symmetric_norm1(system.as_ref());
         let l = cholesky(system, k, interrupt)?;
         parallel::install(|| {
             let mut x = self.rhs.as_ref().subrows(0, k).to_owned();
-            crate::routes::cholesky_solve_in_place(l.as_ref(), x.as_mut(), parallel::faer_par());
+            crate::dense::cholesky_solve_in_place(l.as_ref(), x.as_mut(), parallel::faer_par());
             let mut coefficients = vec![0.0; k * self.ncomp];
             for j in 0..k {
                 for c in 0..self.ncomp {
@@ -386,7 +379,7 @@ impl NormalEquations {
             if let Some(index) = coefficients.iter().position(|v| !v.is_finite()) {
                 return Err(ShrsError::NonFiniteResult { what: "coefficient vector", index: index / self.ncomp });
             }
-            let condition_estimate = crate::routes::condition_estimate(l.as_ref(), norm1);
+            let condition_estimate = crate::dense::condition_estimate(l.as_ref(), norm1);
             Ok(Solution { coefficients, condition_estimate, iterative: None, factor: Some(std::sync::Arc::new(l)) })
         })
     }
@@ -431,7 +424,7 @@ pub fn cholesky_with(mut matrix: Mat<f64>, interrupt: Interrupt<'_>, failed: imp
         let below = n - start - width;
         parallel::install(|| {
             let par = parallel::faer_par();
-            crate::routes::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
+            crate::dense::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
                 .map_err(|index| failed(start + index))?;
             if below > 0 {
                 let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
@@ -490,7 +483,7 @@ pub struct Solution {
     pub coefficients: Vec<f64>,
     /// The direct routes: an estimate of the 1-norm condition number `κ₁` of the matrix
     /// they factor (the regularised normal matrix; `K + W⁻¹` for the kernel form), by
-    /// Hager–Higham from its Cholesky factor (`routes::condition_estimate`): a
+    /// Hager–Higham from its Cholesky factor (`dense::condition_estimate`): a
     /// lower bound, almost always within a factor 3. CG: its Lanczos estimate of the
     /// preconditioned system's 2-norm condition number.
     pub condition_estimate: f64,
@@ -559,12 +552,6 @@ pub struct Fit {
     pub error_bound: f64,
     /// Steps of iterative refinement taken against the points' own residuals.
     pub refinements: usize,
-}
-
-/// Fit an SH series to `samples` by the route [`crate::routes::choose`] picks.
-pub fn fit(samples: &Samples<'_>, options: &FitOptions, interrupt: Interrupt<'_>) -> Result<Fit> {
-    options.validate()?;
-    crate::routes::fit(samples, options, None, interrupt).map(|(fit, _)| fit)
 }
 
 /// Residuals and summary figures of a solution on its own samples.
@@ -737,55 +724,11 @@ pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>>
     Ok(out)
 }
 
-/// msd and xsd over a grid of degrees × ν from one assembly at the highest degree.
-///
-/// Returns row-major `lmaxes.len() × nus.len()` arrays of msd and xsd. A cell whose system
-/// cannot be solved (too few points for an unregularised fit, or a singular matrix) is NaN
-/// in both, so one hopeless corner does not cost the rest of the grid; every other error
-/// ends the sweep.
-pub fn sweep(
-    samples: &Samples<'_>,
-    lmaxes: &[usize],
-    nus: &[f64],
-    regulariser: Regulariser,
-    interrupt: Interrupt<'_>,
-) -> Result<(Vec<f64>, Vec<f64>)> {
-    let top = *lmaxes.iter().max().ok_or_else(|| ShrsError::param("lmax", "the sweep needs at least one lmax"))?;
-    if nus.is_empty() {
-        return Err(ShrsError::param("nu", "the sweep needs at least one nu"));
-    }
-    let (system, _) = crate::routes::assemble_normal_equations(samples, top, interrupt)?;
-    let mut msd = Vec::with_capacity(lmaxes.len() * nus.len());
-    let mut xsd = Vec::with_capacity(lmaxes.len() * nus.len());
-    for &lmax in lmaxes {
-        for &nu in nus {
-            if interrupt() {
-                return Err(ShrsError::Interrupted);
-            }
-            let options = FitOptions { lmax, nu, regulariser };
-            let solved =
-                system.solve_interruptible(&options, interrupt).and_then(|solution| finish(samples, &options, solution, interrupt));
-            match solved {
-                Ok(fit) => {
-                    msd.push(fit.msd);
-                    xsd.push(fit.xsd);
-                }
-                Err(e) if e.kind() == ErrorKind::Solve => {
-                    msd.push(f64::NAN);
-                    xsd.push(f64::NAN);
-                }
-                Err(e) => return Err(e),
-            }
-        }
-    }
-    Ok((msd, xsd))
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;
 
-    use crate::routes::test_support::fibonacci as fibonacci_directions;
+    use crate::test_support::fibonacci as fibonacci_directions;
 
     #[test]
     fn unit_scale_is_a_nearby_power_of_two_at_every_magnitude() {
@@ -824,41 +767,6 @@ mod tests {
             }
         }
     }
-
-    #[test]
-    fn recovers_a_known_series() {
-        let lmax = 8;
-        let k = sh::num_coefficients(lmax);
-        let truth: Vec<f64> = (0..k).map(|j| if j == 0 { 5.0 } else { ((j * 37) % 11) as f64 / 40.0 - 0.1 }).collect();
-        let (theta, phi) = fibonacci_directions(600);
-        let radii = synthesize(&theta, &phi, &truth, 1, lmax).unwrap();
-        let samples = Samples::radial(&theta, &phi, &radii);
-        let fit = fit(&samples, &FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None }, &never).unwrap();
-        for (a, b) in fit.coefficients.iter().zip(&truth) {
-            assert!((a - b).abs() < 1e-10);
-        }
-        assert!(fit.msd < 1e-11);
-    }
-
-    #[test]
-    fn too_few_points_without_regularisation_is_an_error_that_names_the_fix() {
-        let (theta, phi) = fibonacci_directions(20);
-        let radii = vec![1.0; 20];
-        let samples = Samples::radial(&theta, &phi, &radii);
-        let err = fit(&samples, &FitOptions { lmax: 6, nu: 0.0, regulariser: Regulariser::LaplaceBeltrami }, &never).unwrap_err();
-        assert_eq!(err, ShrsError::Underdetermined { n: 20, k: 49, lmax: 6, max_lmax: 3 });
-        let ok = fit(&samples, &FitOptions { lmax: 6, nu: 1e-3, regulariser: Regulariser::LaplaceBeltrami }, &never);
-        assert!(ok.is_ok());
-    }
-
-    #[test]
-    fn interrupt_stops_assembly() {
-        let (theta, phi) = fibonacci_directions(100);
-        let radii = vec![1.0; 100];
-        let samples = Samples::radial(&theta, &phi, &radii);
-        let err = fit(&samples, &FitOptions { lmax: 3, nu: 0.0, regulariser: Regulariser::None }, &|| true).unwrap_err();
-        assert_eq!(err, ShrsError::Interrupted);
-    }
 }
 
 #[cfg(test)]
@@ -882,7 +790,7 @@ mod cholesky_tests {
         let g = spd(n, 1.0);
         let ours = cholesky(g.clone(), n, &never).unwrap();
         let mut reference = g.clone();
-        crate::routes::cholesky_in_place(reference.as_mut(), faer::Par::Seq).unwrap();
+        crate::dense::cholesky_in_place(reference.as_mut(), faer::Par::Seq).unwrap();
         let mut worst = 0.0f64;
         for j in 0..n {
             for i in j..n {

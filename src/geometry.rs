@@ -197,13 +197,7 @@ pub fn atan2(y: f64, x: f64) -> f64 {
     r.copysign(y)
 }
 
-/// Unit direction of `(θ, φ)`.
-#[inline]
-pub fn direction(theta: f64, phi: f64) -> DVec3 {
-    let (st, ct) = theta.sin_cos();
-    let (sp, cp) = phi.sin_cos();
-    DVec3::new(st * cp, st * sp, ct)
-}
+pub use crate::sh::direction;
 
 /// How far a mesh is from star-shaped about a centre, judged by its faces.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

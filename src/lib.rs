@@ -17,7 +17,7 @@
 //! let coords = geometry::spherical_coordinates(&points, geometry::vertex_centroid(&points))?;
 //! let samples = fit::Samples::radial(&coords.theta, &coords.phi, &coords.r);
 //! let options = fit::FitOptions { lmax: 6, nu: 1e-6, regulariser: fit::Regulariser::LaplaceBeltrami };
-//! let result = fit::fit(&samples, &options, &fit::never)?;
+//! let (result, _route) = shrs::routes::fit(&samples, &options, None, &fit::never)?;
 //! assert!(result.msd < 0.05);
 //! let remeshed = shrs::remesh::remesh(&result.coefficients, 6, [0.0; 3], &sphere::icosphere(4)?)?;
 //! assert_eq!(remeshed.vertices.len(), 2562);
@@ -26,6 +26,9 @@
 #![warn(missing_docs)]
 
 pub mod coverage;
+pub(crate) mod dense;
+#[cfg(test)]
+mod determinism;
 pub mod distance;
 pub mod error;
 pub mod fast_sh;
@@ -42,6 +45,8 @@ pub mod routes;
 pub mod sh;
 pub mod sphere;
 pub mod spherical_map;
+#[cfg(test)]
+pub(crate) mod test_support;
 
 #[cfg(feature = "python")]
 mod python;

@@ -40,7 +40,6 @@ use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
 use crate::fit::{self, FitOptions, NormalEquations, Regulariser, Samples};
-use crate::geometry;
 use crate::memory;
 use crate::parallel;
 use crate::sh;
@@ -321,7 +320,7 @@ impl Spectrum {
         }
         memory::check("the nu search's kernel matrix", memory::f64_bytes(3 * (n as u128) * (n as u128)))?;
         let sw: Vec<f64> = keep.iter().map(|&i| samples.weights.map_or(1.0, |w| w[i]).sqrt()).collect();
-        let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| geometry::direction(samples.theta[i], samples.phi[i])).collect();
+        let dirs: Vec<glam::DVec3> = keep.iter().map(|&i| sh::direction(samples.theta[i], samples.phi[i])).collect();
         // Row-major `n × nc`.
         let b: Vec<f64> = keep.iter().zip(&sw).flat_map(|(&i, s)| (0..nc).map(move |c| s * samples.values[i * nc + c])).collect();
         let four_pi = 4.0 * std::f64::consts::PI;
@@ -855,7 +854,7 @@ pub fn fit_auto(
 mod tests {
     use super::*;
 
-    use crate::routes::test_support::fibonacci as directions;
+    use crate::test_support::fibonacci as directions;
 
     /// The spectral scores must equal those of direct solves at the same ν.
     #[test]
@@ -968,7 +967,8 @@ mod tests {
             let f = fit::synthesize(&theta, &phi, x, 1, lmax).unwrap();
             f.iter().zip(&clean).map(|(a, b)| (a - b).powi(2)).sum::<f64>()
         };
-        let ls = fit::fit(&samples, &FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None }, &fit::never).unwrap();
+        let (ls, _) =
+            crate::routes::fit(&samples, &FitOptions { lmax, nu: 0.0, regulariser: Regulariser::None }, None, &fit::never).unwrap();
         assert!(error(&fit_gcv.coefficients) < 0.5 * error(&ls.coefficients));
         assert!(search.dof > 1.0 && search.dof < k as f64);
         assert_eq!(search.nus.len(), 30);

@@ -280,6 +280,15 @@ pub(crate) fn ordered_sum(count: usize, len: usize, partial: impl Fn(usize) -> V
     total
 }
 
+/// A hook polled between blocks of long computations; returning `true` stops the work
+/// with [`crate::ShrsError::Interrupted`].
+pub type Interrupt<'a> = &'a (dyn Fn() -> bool + Sync);
+
+/// An [`Interrupt`] that never fires.
+pub fn never() -> bool {
+    false
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

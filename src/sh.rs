@@ -297,6 +297,15 @@ pub fn synthesize_point(
     });
 }
 
+/// Unit direction of `(θ, φ)` (colatitude, longitude), the point on the sphere the basis is
+/// evaluated at.
+#[inline]
+pub fn direction(theta: f64, phi: f64) -> glam::DVec3 {
+    let (st, ct) = theta.sin_cos();
+    let (sp, cp) = phi.sin_cos();
+    glam::DVec3::new(st * cp, st * sp, ct)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;

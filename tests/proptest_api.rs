@@ -5,7 +5,7 @@
 
 use proptest::prelude::*;
 use shrs::fit::{self, FitOptions, NormalEquations, Regulariser, Samples};
-use shrs::{geometry, memory, quality, remesh, sphere};
+use shrs::{geometry, memory, quality, remesh, routes, sphere};
 
 fn config() -> ProptestConfig {
     let cases = std::env::var("PROPTEST_CASES").ok().and_then(|v| v.parse().ok()).unwrap_or(64);
@@ -65,7 +65,7 @@ proptest! {
         regulariser in any_regulariser(),
     ) {
         let samples = Samples { theta: &theta, phi: &phi, values: &vals, ncomp, weights: weights.as_deref() };
-        let _ = fit::fit(&samples, &FitOptions { lmax, nu, regulariser }, &fit::never);
+        let _ = routes::fit(&samples, &FitOptions { lmax, nu, regulariser }, None, &fit::never);
     }
 
     #[test]
@@ -82,7 +82,7 @@ proptest! {
         if let Some((i, v)) = bad { radii[i % n] = v; }
         let samples = Samples::radial(&theta, &phi, &radii);
         let options = FitOptions { lmax, nu, regulariser };
-        if let Ok(result) = fit::fit(&samples, &options, &fit::never) {
+        if let Ok((result, _)) = routes::fit(&samples, &options, None, &fit::never) {
             prop_assert!(result.coefficients.iter().all(|c| c.is_finite()));
             prop_assert!(result.residuals.iter().all(|r| r.is_finite()));
         }
@@ -91,8 +91,8 @@ proptest! {
                 let _ = system.solve(&FitOptions { lmax: l, nu, regulariser });
             }
         }
-        let _ = fit::sweep(&samples, &[lmax, 0, lmax + 3], &[nu, 0.0], regulariser, &fit::never);
-        let _ = fit::sweep(&samples, &[], &[nu], regulariser, &fit::never);
+        let _ = routes::sweep(&samples, &[lmax, 0, lmax + 3], &[nu, 0.0], regulariser, &fit::never);
+        let _ = routes::sweep(&samples, &[], &[nu], regulariser, &fit::never);
     }
 
     #[test]

@@ -11,7 +11,7 @@
 
 use std::f64::consts::PI;
 
-use crate::routes::quadrature::gauss_legendre;
+use crate::fast_sh::quadrature::gauss_legendre;
 
 /// The widest kernel: about 1e-15 relative, where double rounding takes over.
 pub const MAX_WIDTH: usize = 16;

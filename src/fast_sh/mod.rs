@@ -30,7 +30,9 @@
 //! are one to three digits lower still.
 
 pub mod kernel;
+pub mod lanes;
 pub mod nufft;
+pub mod quadrature;
 pub mod torus;
 
 use std::sync::{Arc, Mutex, OnceLock};
@@ -39,7 +41,7 @@ use rayon::prelude::*;
 use rustfft::FftPlanner;
 
 use crate::error::{Result, ShrsError};
-use crate::fit::Interrupt;
+use crate::parallel::Interrupt;
 use crate::{memory, parallel, sh};
 
 pub use kernel::{Oversampling, MAX_WIDTH};
@@ -171,11 +173,11 @@ fn check_shapes(what: &str, theta: &[f64], phi: &[f64], values: usize, per: usiz
 
 /// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction to
 /// `tolerance` (see the module docs); returns row-major `n × ncomp`. `tolerance = 0`
-/// runs the exact recurrence ([`crate::routes::batch::synthesize`]).
+/// runs the exact recurrence ([`lanes::synthesize`]).
 pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize, tolerance: f64) -> Result<Vec<f64>> {
     check_shapes("synthesis", theta, phi, coefficients.len(), sh::num_coefficients(lmax), ncomp)?;
     if tolerance == 0.0 {
-        return Ok(crate::routes::batch::synthesize(theta, phi, coefficients, ncomp, lmax));
+        return Ok(lanes::synthesize(theta, phi, coefficients, ncomp, lmax));
     }
     let plan = Plan::get(lmax, width_for(tolerance)?, Oversampling::Two);
     check_memory(&plan, theta.len(), ncomp, false)?;
@@ -195,7 +197,7 @@ pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize
 
 /// `Aᵀ V` for row-major `n × ncomp` values `V` to `tolerance` (see the module docs);
 /// returns row-major `k × ncomp`. `tolerance = 0` runs the exact recurrence
-/// ([`crate::routes::batch::adjoint`]).
+/// ([`lanes::adjoint`]).
 pub fn adjoint(
     theta: &[f64],
     phi: &[f64],
@@ -207,7 +209,7 @@ pub fn adjoint(
 ) -> Result<Vec<f64>> {
     check_shapes("adjoint", theta, phi, values.len(), theta.len(), ncomp)?;
     if tolerance == 0.0 {
-        return crate::routes::batch::adjoint(theta, phi, values, ncomp, lmax, interrupt);
+        return lanes::adjoint(theta, phi, values, ncomp, lmax, interrupt);
     }
     // The twice-oversampled grid keeps this the exact transpose of [`synthesize`], which
     // an iterative solver built on the pair relies on.
@@ -373,7 +375,7 @@ pub fn auto_adjoint_bytes(n: usize, lmax: usize, ncomp: usize) -> u64 {
         let width = kernel::Kernel::width_for(DEFAULT_TOLERANCE);
         transform_bytes(lmax, nufft::Layout::new(lmax, width, Oversampling::Two).cells(), n, ncomp, true)
     } else {
-        crate::routes::batch::adjoint_bytes(lmax, ncomp)
+        lanes::adjoint_bytes(lmax, ncomp)
     }
 }
 

@@ -2,11 +2,11 @@
 
 use std::f64::consts::PI;
 
+use super::lanes as batch;
 use super::*;
-use crate::fit;
-use crate::routes::batch;
+use crate::parallel;
 
-use crate::routes::test_support::random;
+use crate::test_support::random;
 
 /// Uniform, clustered and polar directions, exactly θ = 0 and π among them.
 fn directions(n: usize, seed: u64) -> (Vec<f64>, Vec<f64>) {
@@ -65,9 +65,9 @@ fn adjoint_meets_its_bound_and_is_the_transpose() {
         let (theta, phi) = directions(n, 100 + lmax as u64);
         let v = random(theta.len() * ncomp, 5 + lmax as u64);
         let x = random(k * ncomp, 9 + lmax as u64);
-        let exact = batch::adjoint(&theta, &phi, &v, ncomp, lmax, &fit::never).unwrap();
+        let exact = batch::adjoint(&theta, &phi, &v, ncomp, lmax, &parallel::never).unwrap();
         for tolerance in [1e-6, 1e-10, 1e-13, DEFAULT_TOLERANCE, MIN_TOLERANCE] {
-            let got = adjoint(&theta, &phi, &v, ncomp, lmax, tolerance, &fit::never).unwrap();
+            let got = adjoint(&theta, &phi, &v, ncomp, lmax, tolerance, &parallel::never).unwrap();
             for c in 0..ncomp {
                 let l1: f64 = (0..theta.len()).map(|i| v[i * ncomp + c].abs()).sum();
                 let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
@@ -99,7 +99,7 @@ fn zero_tolerance_is_the_exact_route_and_bad_tolerances_are_refused() {
 
 #[test]
 fn no_points_give_zero_coefficients() {
-    let got = adjoint(&[], &[], &[], 1, 5, 1e-10, &fit::never).unwrap();
+    let got = adjoint(&[], &[], &[], 1, 5, 1e-10, &parallel::never).unwrap();
     assert_eq!(got, vec![0.0; 36]);
     assert!(synthesize(&[], &[], &random(36, 1), 1, 5, 1e-10).unwrap().is_empty());
 }
@@ -115,12 +115,12 @@ fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence
         let values: Vec<Vec<f64>> = case.iter().enumerate().map(|(b, &(ncomp, _))| random(n * ncomp, 40 + b as u64)).collect();
         let blocks: Vec<(&[f64], usize, usize)> = case.iter().zip(&values).map(|(&(ncomp, lmax), v)| (&v[..], ncomp, lmax)).collect();
         for tolerance in [1e-10, DEFAULT_TOLERANCE] {
-            let got = adjoint_blocks(&theta, &phi, &blocks, tolerance, &fit::never).unwrap();
+            let got = adjoint_blocks(&theta, &phi, &blocks, tolerance, &parallel::never).unwrap();
             assert_eq!(got.len(), blocks.len());
             for (&(v, ncomp, lmax), got) in blocks.iter().zip(&got) {
                 let k = sh::num_coefficients(lmax);
                 assert_eq!(got.len(), k * ncomp);
-                let exact = batch::adjoint(&theta, &phi, v, ncomp, lmax, &fit::never).unwrap();
+                let exact = batch::adjoint(&theta, &phi, v, ncomp, lmax, &parallel::never).unwrap();
                 for c in 0..ncomp {
                     let l1: f64 = (0..n).map(|i| v[i * ncomp + c].abs()).sum();
                     let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
@@ -132,8 +132,8 @@ fn blocks_at_several_degrees_meet_the_adjoint_bound_against_the_exact_recurrence
     }
     // Zero tolerance is the exact route, block by block.
     let v = random(n, 3);
-    let got = adjoint_blocks(&theta, &phi, &[(&v, 1, 9)], 0.0, &fit::never).unwrap();
-    let exact = batch::adjoint(&theta, &phi, &v, 1, 9, &fit::never).unwrap();
+    let got = adjoint_blocks(&theta, &phi, &[(&v, 1, 9)], 0.0, &parallel::never).unwrap();
+    let exact = batch::adjoint(&theta, &phi, &v, 1, 9, &parallel::never).unwrap();
     // Equal up to the order of the recurrence's parallel sums.
     let size: f64 = v.iter().map(|x| x.abs()).sum();
     assert!(got[0].iter().zip(&exact).all(|(a, b)| (a - b).abs() <= 1e-13 * size));
@@ -145,7 +145,7 @@ fn exact_rows(theta: &[f64], phi: &[f64], lmax: usize) -> Vec<Vec<f64>> {
         .map(|i| {
             let mut unit = vec![0.0; theta.len()];
             unit[i] = 1.0;
-            batch::adjoint(theta, phi, &unit, 1, lmax, &fit::never).unwrap()
+            batch::adjoint(theta, phi, &unit, 1, lmax, &parallel::never).unwrap()
         })
         .collect()
 }
@@ -161,7 +161,7 @@ fn error_matrix_extremes(theta: &[f64], phi: &[f64], exact: &[Vec<f64>], plan: &
     for (i, exact) in exact.iter().enumerate() {
         let mut unit = vec![0.0; n];
         unit[i] = 1.0;
-        let fast = adjoint_on(plan, theta, phi, &unit, 1, &fit::never).unwrap();
+        let fast = adjoint_on(plan, theta, phi, &unit, 1, &parallel::never).unwrap();
         let errors = fast.iter().zip(exact).map(|(a, b)| (a - b).abs());
         entry = entry.max(errors.clone().fold(0.0, f64::max));
         row = row.max(errors.map(|e| e * e).sum::<f64>().sqrt());
@@ -223,8 +223,8 @@ fn every_degree_to_320_synthesises_and_adjoints_to_the_bound() {
         let worst = exact.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);
         assert!(worst <= DEFAULT_TOLERANCE * scale, "synthesis at lmax {lmax}: {worst:e} > {:e}", DEFAULT_TOLERANCE * scale);
 
-        let exact = batch::adjoint(&theta, &phi, &v, 1, lmax, &fit::never).unwrap();
-        let got = adjoint(&theta, &phi, &v, 1, lmax, DEFAULT_TOLERANCE, &fit::never).unwrap();
+        let exact = batch::adjoint(&theta, &phi, &v, 1, lmax, &parallel::never).unwrap();
+        let got = adjoint(&theta, &phi, &v, 1, lmax, DEFAULT_TOLERANCE, &parallel::never).unwrap();
         let l1: f64 = v.iter().map(|a| a.abs()).sum();
         let scale = l1 * (k as f64 / (4.0 * PI)).sqrt();
         let worst = exact.iter().zip(&got).map(|(a, b)| (a - b).abs()).fold(0.0, f64::max);

@@ -22,7 +22,7 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
-use crate::routes::batch::{self, Lanes, LANES};
+use super::lanes::{self as batch, Lanes, LANES};
 use crate::sh::{self, Legendre};
 
 /// Ring batches per run of the adjoint's ordered sum: two halve the zeroing and adding of
@@ -67,7 +67,7 @@ impl Torus {
         let lmax = self.lmax;
         let half = self.rings / 2;
         // (A_m, B_m) per ring, order and component: the cos(mφ) and sin(mφ) amplitudes.
-        // Rings go through the recurrence LANES at a time (routes::batch), which keeps the
+        // Rings go through the recurrence LANES at a time (fast_sh::lanes), which keeps the
         // FPU pipeline full.
         let stride = (lmax + 1) * 2 * ncomp;
         let mut amplitudes = vec![0.0; (half + 1) * stride];
@@ -225,7 +225,7 @@ impl Torus {
 mod tests {
     use super::*;
 
-    use crate::routes::test_support::random;
+    use crate::test_support::random;
 
     /// Σ g_pq e^{i(pθ + qφ)} summed directly.
     fn evaluate(modes: &[Complex64], lmax: usize, theta: f64, phi: f64) -> Complex64 {

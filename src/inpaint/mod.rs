@@ -21,7 +21,7 @@ mod triangulate;
 use glam::DVec3;
 
 use crate::error::{Result, ShrsError};
-use crate::fit::{self, FitOptions, Interrupt, Regulariser, Samples};
+use crate::fit::{FitOptions, Interrupt, Regulariser, Samples};
 use crate::geometry;
 use crate::spherical_map::topology;
 
@@ -388,7 +388,7 @@ pub fn inpaint(points: &[[f64; 3]], faces: &[[u32; 3]], options: &InpaintOptions
                 continue;
             }
             let options = FitOptions { lmax: s.lmax, nu: s.raw_nu, regulariser: Regulariser::LaplaceBeltrami };
-            let fitted = fit::fit(&samples, &options, interrupt)?;
+            let (fitted, _) = crate::routes::fit(&samples, &options, None, interrupt)?;
             // The residual reported is the pooled choice's fit, or the first one made.
             if result.msd.is_nan() || setting_key(s) == setting_key(&pooled) {
                 result.msd = fitted.msd;

@@ -338,7 +338,7 @@ fn sweep<'py>(
     };
     let regulariser = Regulariser::from_name(regulariser).map_err(to_pyerr)?;
     let samples = Samples { theta: t, phi: p, values: r, ncomp: 1, weights: w };
-    let (msd, xsd) = run(py, |interrupt| fit::sweep(&samples, &lmaxes, &nus, regulariser, interrupt))?;
+    let (msd, xsd) = run(py, |interrupt| crate::routes::sweep(&samples, &lmaxes, &nus, regulariser, interrupt))?;
     let shape = [lmaxes.len(), nus.len()];
     Ok((array2(py, msd, shape)?, array2(py, xsd, shape)?))
 }

@@ -79,7 +79,7 @@ pub(crate) fn synthesis_rounding(samples: &Samples<'_>, x: &[f64], fitted: &[f64
 ///
 /// CG forms no matrix: its own end-to-end bound ([`fit::IterativeInfo::end_to_end_bound`])
 /// is used. The kernel form solves the dual system and keeps no factor of `G`: its bound is
-/// [`penalty_bound`]'s.
+/// from the penalty alone (`penalty_bound`).
 pub fn certify(samples: &Samples<'_>, options: &FitOptions, solution: Solution, interrupt: Interrupt<'_>) -> Result<fit::Fit> {
     let factor = solution.factor.clone();
     let condition = solution.condition_estimate;

@@ -19,8 +19,8 @@ use faer::reborrow::{Reborrow, ReborrowMut};
 use faer::{Accum, Mat, Par};
 use rayon::prelude::*;
 
-use super::quadrature::gauss_legendre;
 use crate::error::{Result, ShrsError};
+use crate::fast_sh::quadrature::gauss_legendre;
 use crate::fit::{Interrupt, NormalEquations, Samples};
 use crate::memory;
 use crate::parallel;

@@ -37,8 +37,8 @@ use rayon::prelude::*;
 use rustfft::num_complex::Complex64;
 use rustfft::{Fft, FftPlanner};
 
-use super::quadrature::gauss_legendre;
 use crate::error::{Result, ShrsError};
+use crate::fast_sh::quadrature::gauss_legendre;
 use crate::fit::{FitOptions, Interrupt, IterativeInfo, NormalEquations, Samples, Solution};
 use crate::memory;
 use crate::parallel;

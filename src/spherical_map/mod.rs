@@ -49,9 +49,9 @@ use glam::DVec3;
 use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
-use crate::fit::Interrupt;
 use crate::geometry;
 use crate::parallel;
+use crate::parallel::Interrupt;
 
 /// Settings of [`spherical_map`].
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -1098,7 +1098,7 @@ fn planar_pass(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit::never;
+    use crate::parallel::never;
     use crate::sphere::icosphere;
 
     /// Against the definition: linear interpolation between neighbours in the sorted list

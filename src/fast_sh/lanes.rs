@@ -14,9 +14,9 @@
 use rayon::prelude::*;
 
 use crate::error::{Result, ShrsError};
-use crate::fit::Interrupt;
 use crate::memory;
 use crate::parallel;
+use crate::parallel::Interrupt;
 use crate::sh::{self, Legendre, SCALE_DOWN, SCALE_EXP, SCALE_UP};
 use std::f64::consts::{PI, SQRT_2};
 
@@ -826,7 +826,6 @@ fn accumulate_batch_generic(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::fit;
 
     fn awkward_directions() -> (Vec<f64>, Vec<f64>) {
         // Poles, near-poles (scaled seeds at high order), the equator, both hemispheres,
@@ -865,8 +864,12 @@ mod tests {
         for (lmax, ncomp) in [(0usize, 1usize), (9, 2), (400, 1)] {
             let k = sh::num_coefficients(lmax);
             let values: Vec<f64> = (0..n * ncomp).map(|i| ((i * 31) % 17) as f64 / 9.0 - 0.8).collect();
-            let a = fit::basis_matrix(&theta, &phi, lmax).unwrap();
-            let got = adjoint(&theta, &phi, &values, ncomp, lmax, &fit::never).unwrap();
+            let legendre = Legendre::new(lmax);
+            let mut a = vec![0.0; n * k];
+            for (i, row) in a.chunks_mut(k).enumerate() {
+                sh::fill_row(&legendre, theta[i], phi[i], row, &mut vec![0.0; lmax + 1]);
+            }
+            let got = adjoint(&theta, &phi, &values, ncomp, lmax, &parallel::never).unwrap();
             for j in (0..k).step_by(7) {
                 for c in 0..ncomp {
                     let want: f64 = (0..n).map(|i| a[i * k + j] * values[i * ncomp + c]).sum();

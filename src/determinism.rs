@@ -4,10 +4,10 @@
 
 use std::sync::Mutex;
 
-use super::test_support::{directions, radii};
-use super::{fit_with, pcg, Route};
 use crate::fit::{never, FitOptions, Regulariser, Samples};
 use crate::parallel;
+use crate::routes::test_support::{directions, radii};
+use crate::routes::{fit_with, pcg, Route};
 
 /// The pool is global: tests that resize it take turns.
 static POOL: Mutex<()> = Mutex::new(());
@@ -127,7 +127,7 @@ fn the_spherical_map_and_its_cartesian_fit_give_the_same_bits_on_any_thread_coun
         let values: Vec<f64> = points.iter().flatten().copied().collect();
         let samples = Samples { theta: &theta, phi: &phi, values: &values, ncomp: 3, weights: None };
         let options = FitOptions { lmax: 30, nu: 1e-4, regulariser: Regulariser::LaplaceBeltrami };
-        let fit = crate::fit::fit(&samples, &options, &never).unwrap();
+        let (fit, _) = crate::routes::fit(&samples, &options, None, &never).unwrap();
         let mut out: Vec<u64> = map.points.iter().flatten().map(|v| v.to_bits()).collect();
         out.extend(bits(&fit.coefficients));
         out
