@@ -3,8 +3,9 @@
 //! Hager–Higham condition estimates of a factored SPD matrix.
 
 use faer::dyn_stack::{MemBuffer, MemStack};
+use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::reborrow::ReborrowMut;
-use faer::{MatMut, MatRef, Par};
+use faer::{Accum, Mat, MatMut, MatRef, Par};
 
 use crate::error::{Result, ShrsError};
 use crate::parallel::{self, Interrupt};
@@ -132,4 +133,143 @@ pub(crate) fn inverse_norm1(factor: MatRef<'_, f64>) -> f64 {
     solve(&mut alternating);
     let alternative = 2.0 * abs_sum(&alternating) / (3.0 * n as f64);
     inverse_norm.max(alternative)
+}
+
+/// Columns per panel of the blocked Cholesky factorisation.
+const CHOLESKY_PANEL: usize = 256;
+/// Flops of the trailing update done between two interrupt polls: well under a second
+/// even on a shared machine that gives a fit a few GFLOP/s (at k = 22,801, lmax 150, a
+/// chunk is about 170 columns).
+const CHOLESKY_CHUNK_FLOPS: usize = 2_000_000_000;
+
+/// Columns of the trailing update between two polls, for a panel of `width` columns with
+/// `below` rows beneath it: [`CHOLESKY_CHUNK_FLOPS`] of work, and at least 128 columns so
+/// each product stays a full-speed GEMM.
+fn cholesky_chunk(width: usize, below: usize) -> usize {
+    (CHOLESKY_CHUNK_FLOPS / (2 * width * below).max(1)).clamp(128, 2048)
+}
+
+/// The blocked Cholesky factor ([`crate::fit::cholesky`]) of any SPD matrix: `failed` turns the index of a failing pivot into the
+/// error the caller's users can act on.
+pub fn cholesky_with(mut matrix: Mat<f64>, interrupt: Interrupt<'_>, failed: impl Fn(usize) -> ShrsError + Sync) -> Result<Mat<f64>> {
+    use faer::reborrow::IntoConst;
+    let n = matrix.nrows();
+    let mut start = 0;
+    while start < n {
+        if interrupt() {
+            return Err(ShrsError::Interrupted);
+        }
+        let width = CHOLESKY_PANEL.min(n - start);
+        let below = n - start - width;
+        parallel::install(|| {
+            let par = parallel::faer_par();
+            crate::dense::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
+                .map_err(|index| failed(start + index))?;
+            if below > 0 {
+                let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
+                let diagonal = top.into_const().submatrix(start, start, width, width);
+                faer::linalg::triangular_solve::solve_lower_triangular_in_place(
+                    diagonal,
+                    bottom.submatrix_mut(0, start, below, width).transpose_mut(),
+                    par,
+                );
+            }
+            Ok(())
+        })?;
+        let step = cholesky_chunk(width, below);
+        for offset in (0..below).step_by(step) {
+            if interrupt() {
+                return Err(ShrsError::Interrupted);
+            }
+            let chunk = step.min(below - offset);
+            parallel::install(|| {
+                let par = parallel::faer_par();
+                let (left, right) = matrix.as_mut().split_at_col_mut(start + width);
+                let panel = left.into_const().submatrix(start + width, start, below, width);
+                let target = right.submatrix_mut(start + width + offset, offset, below - offset, chunk);
+                let (diagonal, under) = target.split_at_row_mut(chunk);
+                let columns = panel.subrows(offset, chunk);
+                triangular::matmul(
+                    diagonal,
+                    BlockStructure::TriangularLower,
+                    Accum::Add,
+                    columns,
+                    BlockStructure::Rectangular,
+                    columns.transpose(),
+                    BlockStructure::Rectangular,
+                    -1.0,
+                    par,
+                );
+                faer::linalg::matmul::matmul(
+                    under,
+                    Accum::Add,
+                    panel.subrows(offset + chunk, below - offset - chunk),
+                    columns.transpose(),
+                    -1.0,
+                    par,
+                );
+            });
+        }
+        start += width;
+    }
+    Ok(matrix)
+}
+
+#[cfg(test)]
+mod cholesky_tests {
+    use faer::Mat;
+
+    use super::*;
+    use crate::parallel::never;
+
+    /// The error `fit::cholesky` makes of a failing pivot, with a plain index for a degree.
+    fn cholesky(matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Result<Mat<f64>> {
+        cholesky_with(matrix, interrupt, |pivot| ShrsError::NotPositiveDefinite { pivot, degree: pivot, k })
+    }
+
+    fn spd(n: usize, shift: f64) -> Mat<f64> {
+        let a = Mat::<f64>::from_fn(n + 5, n, |i, j| (((i * 7919 + j * 104729) % 1009) as f64 / 1009.0) - 0.5);
+        let mut g = a.transpose() * &a;
+        for j in 0..n {
+            g[(j, j)] += shift;
+        }
+        g
+    }
+
+    #[test]
+    fn blocked_factor_matches_faer_across_panels_and_chunks() {
+        let n = CHOLESKY_PANEL + 2048 + 77;
+        // The first panel's trailing update takes more than one chunk.
+        assert!(cholesky_chunk(CHOLESKY_PANEL, n - CHOLESKY_PANEL) < n - CHOLESKY_PANEL);
+        let g = spd(n, 1.0);
+        let ours = cholesky(g.clone(), n, &never).unwrap();
+        let mut reference = g.clone();
+        crate::dense::cholesky_in_place(reference.as_mut(), faer::Par::Seq).unwrap();
+        let mut worst = 0.0f64;
+        for j in 0..n {
+            for i in j..n {
+                worst = worst.max((ours[(i, j)] - reference[(i, j)]).abs());
+            }
+        }
+        assert!(worst < 1e-9, "largest difference {worst}");
+    }
+
+    #[test]
+    fn a_bad_pivot_in_a_later_panel_is_named() {
+        let n = 3 * CHOLESKY_PANEL;
+        let mut g = Mat::<f64>::identity(n, n);
+        let bad = CHOLESKY_PANEL + 40;
+        g[(bad, bad)] = -1.0;
+        let err = cholesky(g, n, &never).unwrap_err();
+        assert_eq!(err, ShrsError::NotPositiveDefinite { pivot: bad, degree: bad, k: n });
+    }
+
+    #[test]
+    fn the_factorisation_stops_when_interrupted() {
+        let n = 4 * CHOLESKY_PANEL;
+        let polls = std::sync::atomic::AtomicUsize::new(0);
+        let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 3;
+        assert_eq!(cholesky(spd(n, 1.0), n, &interrupt).unwrap_err(), ShrsError::Interrupted);
+        assert_eq!(polls.load(std::sync::atomic::Ordering::Relaxed), 4);
+    }
 }

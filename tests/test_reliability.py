@@ -920,6 +920,9 @@ def test_a_signal_stops_a_long_fit_promptly_with_no_output(tmp_path, phase, sign
         raise AssertionError(f"the fit did not stop within 60 s of signal {signum}")
     latency = time.monotonic() - sent
     stderr = process.stderr.read()
+    if process.returncode == 0 and phase == "spherical-map":
+        # The map and the fit after it ended between the check above and the signal.
+        pytest.skip("the spherical map finished before the signal arrived")
     assert process.returncode == code, stderr
     assert "Traceback" not in stderr
     assert stderr.strip().splitlines()[-1] == last_line

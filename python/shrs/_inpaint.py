@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import math
 import warnings
 from typing import Any, Optional
 
@@ -39,7 +38,7 @@ def scale_free_nu(nu: float, n_vertices: int) -> float:
     float
         ``4π ν / n``: the same smoothing on a 1k- and a 100k-vertex mesh.
     """
-    return 4.0 * math.pi * nu / max(n_vertices, 1)
+    return _core.scale_free_nu(float(nu), max(int(n_vertices), 0))
 
 
 def inpaint(mesh: Any, lmax: Optional[int] = None, nu: Optional[float] = None, subdivisions: Optional[int] = None,

@@ -61,6 +61,12 @@ pub fn raw_nu(nu: f64, weight_sum: f64) -> f64 {
     nu * weight_sum / (4.0 * std::f64::consts::PI)
 }
 
+/// The scale-free ν of the paper's raw ν on a mesh of `n_vertices` vertices (weights of mean
+/// 1): `4π ν / n`, the inverse of [`raw_nu`] (Python's `shrs.scale_free_nu`).
+pub fn scale_free_nu(raw: f64, n_vertices: usize) -> f64 {
+    4.0 * std::f64::consts::PI * raw / n_vertices.max(1) as f64
+}
+
 /// How one hole was filled.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Hole {

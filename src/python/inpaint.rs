@@ -65,7 +65,14 @@ fn inpaint_patches<'py>(
     Ok(out)
 }
 
+/// The scale-free ν of a raw ν on `n_vertices` vertices ([`crate::inpaint::scale_free_nu`]).
+#[pyfunction]
+fn scale_free_nu(nu: f64, n_vertices: usize) -> f64 {
+    crate::inpaint::scale_free_nu(nu, n_vertices)
+}
+
 pub fn register(m: &Bound<'_, PyModule>) -> PyResult<()> {
     m.add_function(wrap_pyfunction!(inpaint_patches, m)?)?;
+    m.add_function(wrap_pyfunction!(scale_free_nu, m)?)?;
     Ok(())
 }

@@ -29,9 +29,7 @@ use crate::fit::{self, FitOptions, Interrupt, NormalEquations, Regulariser, Samp
 use crate::parallel;
 use crate::sh;
 
-pub(crate) use crate::dense::{
-    cholesky_in_place, cholesky_solve_in_place, condition_estimate, fill_columns, inverse_norm1, symmetric_norm1,
-};
+pub(crate) use crate::dense::{cholesky_solve_in_place, condition_estimate, fill_columns, inverse_norm1, symmetric_norm1};
 /// `Aᵀ V` (moments, right-hand sides): the fast route past its crossover, the exact
 /// batched recurrence below it ([`crate::fast_sh::auto_adjoint`]).
 pub use crate::fast_sh::auto_adjoint as adjoint;
@@ -352,6 +350,8 @@ pub(crate) mod test_support {
 #[cfg(test)]
 mod tests {
     use faer::{Mat, Par};
+
+    use crate::dense::cholesky_in_place;
 
     use super::test_support::*;
     use super::*;

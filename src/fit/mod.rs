@@ -5,6 +5,12 @@
 //! `R` is the regulariser's diagonal. `AᵀWA` is assembled block by block, so the `n × k`
 //! matrix `A` never exists in full, and factorised by a blocked parallel Cholesky (faer).
 
+mod synthesis;
+#[cfg(test)]
+mod tests;
+
+pub use synthesis::*;
+
 use faer::linalg::matmul::triangular::{self, BlockStructure};
 use faer::{Accum, Mat, MatRef};
 use rayon::prelude::*;
@@ -385,20 +391,6 @@ impl NormalEquations {
     }
 }
 
-/// Columns per panel of the blocked Cholesky factorisation.
-const CHOLESKY_PANEL: usize = 256;
-/// Flops of the trailing update done between two interrupt polls: well under a second
-/// even on a shared machine that gives a fit a few GFLOP/s (at k = 22,801, lmax 150, a
-/// chunk is about 170 columns).
-const CHOLESKY_CHUNK_FLOPS: usize = 2_000_000_000;
-
-/// Columns of the trailing update between two polls, for a panel of `width` columns with
-/// `below` rows beneath it: [`CHOLESKY_CHUNK_FLOPS`] of work, and at least 128 columns so
-/// each product stays a full-speed GEMM.
-fn cholesky_chunk(width: usize, below: usize) -> usize {
-    (CHOLESKY_CHUNK_FLOPS / (2 * width * below).max(1)).clamp(128, 2048)
-}
-
 /// The lower Cholesky factor of an SPD matrix (lower triangle read; the strict upper
 /// triangle is left as it was), with the pool's parallelism.
 ///
@@ -410,71 +402,7 @@ pub fn cholesky(matrix: Mat<f64>, k: usize, interrupt: Interrupt<'_>) -> Result<
     cholesky_with(matrix, interrupt, |pivot| ShrsError::NotPositiveDefinite { pivot, degree: sh::degree(pivot), k })
 }
 
-/// [`cholesky`] for any SPD matrix: `failed` turns the index of a failing pivot into the
-/// error the caller's users can act on.
-pub fn cholesky_with(mut matrix: Mat<f64>, interrupt: Interrupt<'_>, failed: impl Fn(usize) -> ShrsError + Sync) -> Result<Mat<f64>> {
-    use faer::reborrow::IntoConst;
-    let n = matrix.nrows();
-    let mut start = 0;
-    while start < n {
-        if interrupt() {
-            return Err(ShrsError::Interrupted);
-        }
-        let width = CHOLESKY_PANEL.min(n - start);
-        let below = n - start - width;
-        parallel::install(|| {
-            let par = parallel::faer_par();
-            crate::dense::cholesky_in_place(matrix.as_mut().submatrix_mut(start, start, width, width), par)
-                .map_err(|index| failed(start + index))?;
-            if below > 0 {
-                let (top, bottom) = matrix.as_mut().split_at_row_mut(start + width);
-                let diagonal = top.into_const().submatrix(start, start, width, width);
-                faer::linalg::triangular_solve::solve_lower_triangular_in_place(
-                    diagonal,
-                    bottom.submatrix_mut(0, start, below, width).transpose_mut(),
-                    par,
-                );
-            }
-            Ok(())
-        })?;
-        let step = cholesky_chunk(width, below);
-        for offset in (0..below).step_by(step) {
-            if interrupt() {
-                return Err(ShrsError::Interrupted);
-            }
-            let chunk = step.min(below - offset);
-            parallel::install(|| {
-                let par = parallel::faer_par();
-                let (left, right) = matrix.as_mut().split_at_col_mut(start + width);
-                let panel = left.into_const().submatrix(start + width, start, below, width);
-                let target = right.submatrix_mut(start + width + offset, offset, below - offset, chunk);
-                let (diagonal, under) = target.split_at_row_mut(chunk);
-                let columns = panel.subrows(offset, chunk);
-                triangular::matmul(
-                    diagonal,
-                    BlockStructure::TriangularLower,
-                    Accum::Add,
-                    columns,
-                    BlockStructure::Rectangular,
-                    columns.transpose(),
-                    BlockStructure::Rectangular,
-                    -1.0,
-                    par,
-                );
-                faer::linalg::matmul::matmul(
-                    under,
-                    Accum::Add,
-                    panel.subrows(offset + chunk, below - offset - chunk),
-                    columns.transpose(),
-                    -1.0,
-                    par,
-                );
-            });
-        }
-        start += width;
-    }
-    Ok(matrix)
-}
+pub use crate::dense::cholesky_with;
 
 /// Coefficients from one solve.
 #[derive(Debug, Clone)]
@@ -617,205 +545,4 @@ pub fn unit_scale(values: impl IntoIterator<Item = f64>) -> f64 {
 pub fn summary(values: &[f64]) -> (f64, f64) {
     let n = values.len().max(1) as f64;
     (values.iter().sum::<f64>() / n, values.iter().cloned().fold(0.0, f64::max))
-}
-
-/// Evaluate `ncomp` series (row-major `k × ncomp` coefficients) at every direction, in
-/// parallel. Returns row-major `n × ncomp`. Large problems take the fast route
-/// ([`crate::fast_sh`]) at its default tolerance; small ones, and every call when
-/// `SHRS_EXACT_SH=1`, the exact recurrence.
-pub fn synthesize(theta: &[f64], phi: &[f64], coefficients: &[f64], ncomp: usize, lmax: usize) -> Result<Vec<f64>> {
-    synthesize_with(theta, phi, coefficients, ncomp, lmax, None)
-}
-
-/// [`synthesize`] with an explicit `tolerance`: `Some(0.0)` for the exact recurrence,
-/// `Some(ε)` for the fast route to `ε` ([`crate::fast_sh`]), `None` to let the size
-/// decide.
-pub fn synthesize_with(
-    theta: &[f64],
-    phi: &[f64],
-    coefficients: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    tolerance: Option<f64>,
-) -> Result<Vec<f64>> {
-    check_directions(theta, phi, lmax)?;
-    let k = sh::num_coefficients(lmax);
-    if ncomp == 0 || coefficients.len() != k * ncomp {
-        return Err(ShrsError::param(
-            "coefficients",
-            format!("{} values do not make a ({k}, {ncomp}) array for lmax {lmax}", coefficients.len()),
-        ));
-    }
-    memory::check("the evaluated values", memory::f64_bytes(theta.len() as u128 * ncomp as u128))?;
-    // Summed in units of the largest coefficient: a series of a mesh near 1e308 would
-    // otherwise overflow in its partial sums (the exact power of two keeps the bits).
-    let scale = unit_scale(coefficients.iter().copied());
-    let scaled: Vec<f64>;
-    let coefficients = if scale == 1.0 {
-        coefficients
-    } else {
-        scaled = coefficients.iter().map(|c| c / scale).collect();
-        &scaled
-    };
-    let mut values = match tolerance {
-        None => crate::fast_sh::auto_synthesize(theta, phi, coefficients, ncomp, lmax),
-        Some(tolerance) => crate::fast_sh::synthesize(theta, phi, coefficients, ncomp, lmax, tolerance),
-    }?;
-    if scale != 1.0 {
-        values.iter_mut().for_each(|v| *v *= scale);
-    }
-    Ok(values)
-}
-
-/// `Aᵀ V` for row-major `n × ncomp` values: the row-major `k × ncomp` sums
-/// `Σ_i Y_j(θ_i, φ_i) V_ic`, checked like [`synthesize_with`], with the same meaning of
-/// `tolerance`.
-pub fn adjoint_with(
-    theta: &[f64],
-    phi: &[f64],
-    values: &[f64],
-    ncomp: usize,
-    lmax: usize,
-    tolerance: Option<f64>,
-    interrupt: Interrupt<'_>,
-) -> Result<Vec<f64>> {
-    check_directions(theta, phi, lmax)?;
-    if ncomp == 0 || values.len() != theta.len() * ncomp {
-        return Err(ShrsError::param("values", format!("{} values do not make a ({}, {ncomp}) array", values.len(), theta.len())));
-    }
-    if let Some(index) = values.iter().position(|v| !v.is_finite()) {
-        return Err(ShrsError::NonFiniteInput { what: "values", index });
-    }
-    match tolerance {
-        None => crate::fast_sh::auto_adjoint(theta, phi, values, ncomp, lmax, interrupt),
-        Some(tolerance) => crate::fast_sh::adjoint(theta, phi, values, ncomp, lmax, tolerance, interrupt),
-    }
-}
-
-/// Matching, finite directions and a supported degree (checked first, since (lmax + 1)²
-/// overflows for absurd degrees).
-fn check_directions(theta: &[f64], phi: &[f64], lmax: usize) -> Result<()> {
-    if theta.len() != phi.len() {
-        return Err(ShrsError::LengthMismatch { what: "phi", got: phi.len(), expected: theta.len() });
-    }
-    if lmax > MAX_LMAX {
-        return Err(ShrsError::param("lmax", format!("{lmax} is above the supported maximum {MAX_LMAX}")));
-    }
-    for (what, data) in [("theta", theta), ("phi", phi)] {
-        if let Some(index) = data.iter().position(|v| !v.is_finite()) {
-            return Err(ShrsError::NonFiniteInput { what, index });
-        }
-    }
-    Ok(())
-}
-
-/// The dense basis matrix `A_ij = Y_j(θ_i, φ_i)`, row-major `n × k`, built in parallel.
-pub fn basis_matrix(theta: &[f64], phi: &[f64], lmax: usize) -> Result<Vec<f64>> {
-    check_directions(theta, phi, lmax)?;
-    let k = sh::num_coefficients(lmax);
-    memory::check("the basis matrix", memory::f64_bytes(theta.len() as u128 * k as u128))?;
-    let legendre = Legendre::new(lmax);
-    let mut out = vec![0.0; theta.len() * k];
-    parallel::install(|| {
-        out.par_chunks_mut(k)
-            .enumerate()
-            .for_each_init(|| vec![0.0; lmax + 1], |scratch, (i, row)| sh::fill_row(&legendre, theta[i], phi[i], row, scratch))
-    });
-    Ok(out)
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    use crate::test_support::fibonacci as fibonacci_directions;
-
-    #[test]
-    fn unit_scale_is_a_nearby_power_of_two_at_every_magnitude() {
-        for largest in [5e-324, 1e-320, 2.2e-308, 1e-158, 0.75, 1.0, 3.0, 1e155, 1e307, f64::MAX] {
-            let s = unit_scale([0.0, -largest, largest / 3.0]);
-            // A power of two: no mantissa bits (normal), or a single bit (subnormal).
-            let bits = s.to_bits();
-            let power_of_two = if s >= f64::MIN_POSITIVE { bits & ((1u64 << 52) - 1) == 0 } else { bits.count_ones() == 1 };
-            assert!(power_of_two, "{largest}: {s} is not a power of two");
-            let ratio = largest / s;
-            assert!((0.49..4.01).contains(&ratio), "{largest}: scale {s}, ratio {ratio}");
-        }
-        assert_eq!(unit_scale([0.0, 0.0]), 1.0);
-        assert_eq!(unit_scale([]), 1.0);
-        assert_eq!(unit_scale([f64::INFINITY]), 1.0);
-    }
-
-    #[test]
-    fn synthesis_in_units_of_the_largest_coefficient_keeps_the_bits_and_the_range() {
-        // Exact and fast routes alike: scaling by a power of two commutes with every rounding.
-        for (lmax, n) in [(8, 600), (60, 20_000)] {
-            let k = sh::num_coefficients(lmax);
-            let series: Vec<f64> = (0..k).map(|j| if j == 0 { 7.0 } else { ((j * 37) % 11) as f64 / 40.0 - 0.1 }).collect();
-            let (theta, phi) = fibonacci_directions(n);
-            for tolerance in [None, Some(0.0), Some(1e-12)] {
-                let plain = match tolerance {
-                    None => crate::fast_sh::auto_synthesize(&theta, &phi, &series, 1, lmax),
-                    Some(t) => crate::fast_sh::synthesize(&theta, &phi, &series, 1, lmax, t),
-                }
-                .unwrap();
-                assert_eq!(synthesize_with(&theta, &phi, &series, 1, lmax, tolerance).unwrap(), plain);
-                // A series at 1e307 neither overflows in its sums nor loses its bits.
-                let huge: Vec<f64> = series.iter().map(|c| c * 2f64.powi(1018)).collect();
-                let values = synthesize_with(&theta, &phi, &huge, 1, lmax, tolerance).unwrap();
-                assert!(values.iter().zip(&plain).all(|(v, p)| *v == p * 2f64.powi(1018)), "lmax {lmax}, {tolerance:?}");
-            }
-        }
-    }
-}
-
-#[cfg(test)]
-mod cholesky_tests {
-    use super::*;
-
-    fn spd(n: usize, shift: f64) -> Mat<f64> {
-        let a = Mat::<f64>::from_fn(n + 5, n, |i, j| (((i * 7919 + j * 104729) % 1009) as f64 / 1009.0) - 0.5);
-        let mut g = a.transpose() * &a;
-        for j in 0..n {
-            g[(j, j)] += shift;
-        }
-        g
-    }
-
-    #[test]
-    fn blocked_factor_matches_faer_across_panels_and_chunks() {
-        let n = CHOLESKY_PANEL + 2048 + 77;
-        // The first panel's trailing update takes more than one chunk.
-        assert!(cholesky_chunk(CHOLESKY_PANEL, n - CHOLESKY_PANEL) < n - CHOLESKY_PANEL);
-        let g = spd(n, 1.0);
-        let ours = cholesky(g.clone(), n, &never).unwrap();
-        let mut reference = g.clone();
-        crate::dense::cholesky_in_place(reference.as_mut(), faer::Par::Seq).unwrap();
-        let mut worst = 0.0f64;
-        for j in 0..n {
-            for i in j..n {
-                worst = worst.max((ours[(i, j)] - reference[(i, j)]).abs());
-            }
-        }
-        assert!(worst < 1e-9, "largest difference {worst}");
-    }
-
-    #[test]
-    fn a_bad_pivot_in_a_later_panel_is_named() {
-        let n = 3 * CHOLESKY_PANEL;
-        let mut g = Mat::<f64>::identity(n, n);
-        let bad = CHOLESKY_PANEL + 40;
-        g[(bad, bad)] = -1.0;
-        let err = cholesky(g, n, &never).unwrap_err();
-        assert_eq!(err, ShrsError::NotPositiveDefinite { pivot: bad, degree: sh::degree(bad), k: n });
-    }
-
-    #[test]
-    fn the_factorisation_stops_when_interrupted() {
-        let n = 4 * CHOLESKY_PANEL;
-        let polls = std::sync::atomic::AtomicUsize::new(0);
-        let interrupt = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 3;
-        assert_eq!(cholesky(spd(n, 1.0), n, &interrupt).unwrap_err(), ShrsError::Interrupted);
-        assert_eq!(polls.load(std::sync::atomic::Ordering::Relaxed), 4);
-    }
 }
