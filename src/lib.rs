@@ -30,6 +30,8 @@ pub(crate) mod dense;
 #[cfg(test)]
 mod determinism;
 pub mod distance;
+#[doc = include_str!("../docs/design.md")]
+pub mod design {}
 pub mod error;
 pub mod fast_sh;
 pub mod fit;
