@@ -110,7 +110,7 @@ fn fit_routes(c: &mut Criterion) {
     let mut group = c.benchmark_group("fit_routes");
     group.sample_size(10).measurement_time(Duration::from_secs(5));
     let lmax = 40;
-    let options = FitOptions { lmax, nu: 5e-5, regulariser: Regulariser::LaplaceBeltrami };
+    let options = FitOptions::new(lmax, 5e-5, Regulariser::LaplaceBeltrami);
     for n in [1000usize, 20_000] {
         let (theta, phi) = directions(n);
         let r = radii(&theta, &phi);

@@ -53,7 +53,7 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     let centre = geometry::vertex_centroid(&points);
     let coords = geometry::spherical_coordinates(&points, centre)?;
     let samples = Samples::radial(&coords.theta, &coords.phi, &coords.r);
-    let options = FitOptions { lmax, nu, regulariser: Regulariser::LaplaceBeltrami };
+    let options = FitOptions::new(lmax, nu, Regulariser::LaplaceBeltrami);
     let (fit, _route) = shrs::routes::fit(&samples, &options, None, &shrs::fit::never)?;
     println!("n {}  k {}  msd {:.6e}  xsd {:.6e}", points.len(), fit.coefficients.len(), fit.msd, fit.xsd);
 

@@ -21,7 +21,7 @@ fn run(args: &[String]) -> Result<(), Box<dyn std::error::Error>> {
     let mesh = io::read(input)?;
     // ν = 0 would let the fit balloon where no data holds it; like shrs.inpaint, choose instead.
     let nu = raw_nu.map(|nu| inpaint::scale_free_nu(nu, mesh.vertices.len())).filter(|&nu| nu > 0.0);
-    let result = inpaint::inpaint(&mesh.vertices, &mesh.faces, &InpaintOptions { lmax, nu }, &shrs::fit::never)?;
+    let result = inpaint::inpaint(&mesh.vertices, &mesh.faces, &InpaintOptions::new(lmax, nu), &shrs::fit::never)?;
     let filled = Mesh::new(result.points, result.faces)?;
     io::write(&filled, output)?;
     let s = &result.settings;

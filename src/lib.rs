@@ -16,7 +16,7 @@
 //! let points: Vec<[f64; 3]> = ico.vertices.iter().map(|v| [1.5 * v[0], v[1], 0.8 * v[2]]).collect();
 //! let coords = geometry::spherical_coordinates(&points, geometry::vertex_centroid(&points))?;
 //! let samples = fit::Samples::radial(&coords.theta, &coords.phi, &coords.r);
-//! let options = fit::FitOptions { lmax: 6, nu: 1e-6, regulariser: fit::Regulariser::LaplaceBeltrami };
+//! let options = fit::FitOptions::new(6, 1e-6, fit::Regulariser::LaplaceBeltrami);
 //! let (result, _route) = shrs::routes::fit(&samples, &options, None, &fit::never)?;
 //! assert!(result.msd < 0.05);
 //! let remeshed = shrs::remesh::remesh(&result.coefficients, 6, [0.0; 3], &sphere::icosphere(4)?)?;
@@ -53,6 +53,13 @@ pub(crate) mod test_support;
 #[cfg(feature = "python")]
 mod python;
 
+// The curated API: what a pipeline needs, at the root. The modules hold the rest.
 pub use error::{ErrorKind, Result, ShrsError};
-pub use mesh::io::Format;
+pub use fit::{Fit, FitOptions, Regulariser, Samples};
+pub use inpaint::{inpaint, InpaintOptions, Inpainted};
+pub use mesh::io::{read as read_mesh, write as write_mesh, Format};
 pub use mesh::Mesh;
+pub use parallel::{never, set_num_threads, Interrupt};
+pub use remesh::remesh;
+pub use routes::{fit, Route};
+pub use sphere::{icosphere, uv_sphere};

@@ -65,7 +65,7 @@ proptest! {
         regulariser in any_regulariser(),
     ) {
         let samples = Samples { theta: &theta, phi: &phi, values: &vals, ncomp, weights: weights.as_deref() };
-        let _ = routes::fit(&samples, &FitOptions { lmax, nu, regulariser }, None, &fit::never);
+        let _ = routes::fit(&samples, &FitOptions::new(lmax, nu, regulariser), None, &fit::never);
     }
 
     #[test]
@@ -81,14 +81,14 @@ proptest! {
         let mut radii: Vec<f64> = (0..n).map(|_| 1.0 + next()).collect();
         if let Some((i, v)) = bad { radii[i % n] = v; }
         let samples = Samples::radial(&theta, &phi, &radii);
-        let options = FitOptions { lmax, nu, regulariser };
+        let options = FitOptions::new(lmax, nu, regulariser);
         if let Ok((result, _)) = routes::fit(&samples, &options, None, &fit::never) {
             prop_assert!(result.coefficients.iter().all(|c| c.is_finite()));
             prop_assert!(result.residuals.iter().all(|r| r.is_finite()));
         }
         if let Ok(system) = NormalEquations::assemble(&samples, lmax, &fit::never) {
             for l in [0, lmax, lmax + 1, usize::MAX] {
-                let _ = system.solve(&FitOptions { lmax: l, nu, regulariser });
+                let _ = system.solve(&FitOptions::new(l, nu, regulariser));
             }
         }
         let _ = routes::sweep(&samples, &[lmax, 0, lmax + 3], &[nu, 0.0], regulariser, &fit::never);

@@ -137,8 +137,9 @@ impl<'a> Samples<'a> {
     }
 }
 
-/// Options of a fit.
+/// Options of a fit; build them with [`FitOptions::new`] (fields may be added).
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[non_exhaustive]
 pub struct FitOptions {
     /// The highest degree of the series.
     pub lmax: usize,
@@ -149,6 +150,12 @@ pub struct FitOptions {
 }
 
 impl FitOptions {
+    /// A fit of degree `lmax` with penalty weight `nu` on `regulariser` (checked when the
+    /// fit runs, by [`FitOptions::validate`]).
+    pub fn new(lmax: usize, nu: f64, regulariser: Regulariser) -> Self {
+        FitOptions { lmax, nu, regulariser }
+    }
+
     /// Check ν and `lmax`.
     pub fn validate(&self) -> Result<()> {
         if !self.nu.is_finite() || self.nu < 0.0 {

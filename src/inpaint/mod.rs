@@ -27,6 +27,7 @@ use crate::spherical_map::topology;
 
 /// How the holes' shape is fitted; `None` is chosen on synthetic holes ([`select`]).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+#[non_exhaustive]
 pub struct InpaintOptions {
     /// Degree of the radial fit.
     pub lmax: Option<usize>,
@@ -34,6 +35,14 @@ pub struct InpaintOptions {
     /// sphere, so `ν_s` means the same on any vertex count and any size of mesh (about
     /// `ν_s = l_c⁻⁴` halves degree `l_c`). See [`raw_nu`].
     pub nu: Option<f64>,
+}
+
+impl InpaintOptions {
+    /// Fixed settings: `lmax` and the scale-free `nu`; either `None` is chosen on synthetic
+    /// holes (as [`InpaintOptions::default`] chooses both).
+    pub fn new(lmax: Option<usize>, nu: Option<f64>) -> Self {
+        InpaintOptions { lmax, nu }
+    }
 }
 
 /// The settings used, and why.
