@@ -14,7 +14,8 @@ with every method, and measures against the closed original (the truth):
   closest point, mean (degrees; a flipped face counts 180°);
 - kept outside: largest distance from an input vertex to the nearest output vertex
   (0 when the input is kept), in 1e-3 of the diagonal;
-- watertight, genus (from the Euler number), new faces that cross another face, time.
+- watertight, genus (from the Euler number), new faces that cross another face, time (the
+  fastest of ``--repeats`` runs; CGAL's excludes reading the mesh into its polyhedron).
 """
 
 from __future__ import annotations
@@ -257,6 +258,8 @@ def markdown(results):
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", default=";".join(CASES), help="case names separated by ';'")
+    parser.add_argument("--methods", default=";".join(METHODS), help="methods separated by ';' (default: all)")
+    parser.add_argument("--repeats", type=int, default=3, help="runs per fill; the time is the fastest")
     parser.add_argument("--out", default=str(REPO / "docs" / "inpainting_results.json"))
     parser.add_argument("--pictures", default=None, help="write pictures of these cases' fills (names separated by ';')")
     parser.add_argument("--picture-dir", default=str(REPO / "docs" / "images"))
@@ -268,15 +271,20 @@ def main(argv=None):
         closed = closed_mesh(source)
         holed = cut_holes(closed, axes, degrees)
         outputs = {}
-        for method, fill in METHODS.items():
-            start = time.perf_counter()
+        for method in args.methods.split(";"):
+            fill = METHODS[method]
+            elapsed = math.inf
             try:
-                got = fill(holed)
+                # The fastest of a few runs: on a shared machine one run's time is mostly
+                # the other jobs' (the 10-30 ms fills varied 3x from run to run).
+                for _ in range(args.repeats):
+                    start = time.perf_counter()
+                    got = fill(holed)
+                    elapsed = min(elapsed, got[2] if len(got) > 2 else time.perf_counter() - start)
             except Exception as exc:  # a peer that fails is a result too
                 results.append({"case": name, "method": method, "error": f"{type(exc).__name__}: {exc}"})
                 print(f"{name:24s} {method:22s} failed: {exc}", flush=True)
                 continue
-            elapsed = got[2] if len(got) > 2 else time.perf_counter() - start
             out, note = got[0], got[1]
             row = {"case": name, "method": method, "note": note, "time_s": elapsed,
                    **measure(closed, holed, out, new_faces(holed, out))}

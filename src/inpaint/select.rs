@@ -5,6 +5,7 @@
 //! hole, so they are not used here.
 
 use glam::DVec3;
+use rayon::prelude::*;
 
 use super::fair;
 use crate::error::{Result, ShrsError};
@@ -112,13 +113,18 @@ pub(crate) fn synthetic_holes(
 }
 
 /// A synthetic hole's fairing system: its vertices (`order[..m]`), its first ring (rows
-/// used) and second ring (known only), and the neighbours of the first `first_ring_end`.
+/// used) and second ring (known only), and the graph Laplacian's rows of the first two.
 struct Cap {
     order: Vec<u32>,
     m: usize,
-    neighbours: Vec<Vec<usize>>,
+    rows: Vec<fair::Row>,
 }
 
+/// The cap's system, with the graph Laplacian where a real patch's second solve has
+/// cotangent weights: weights from the cap's own triangles would leak the truth the fill is
+/// scored against, and weights taken on a first fill, as a real patch's are, cost a second
+/// solve per cap and chose worse settings on the bench (mannequin 25°: fill error 1.76 against
+/// 0.98 with these rows; the rest within 7%).
 fn cap_system(cap: &[u32], adjacency: &Adjacency) -> Result<Cap> {
     let mut local: std::collections::HashMap<u32, usize> = cap.iter().enumerate().map(|(i, &v)| (v, i)).collect();
     let m = cap.len();
@@ -143,7 +149,8 @@ fn cap_system(cap: &[u32], adjacency: &Adjacency) -> Result<Cap> {
     }
     let neighbours: Vec<Vec<usize>> =
         order[..first_ring_end].iter().map(|&v| adjacency.of(v).iter().filter_map(|w| local.get(w).copied()).collect()).collect();
-    Ok(Cap { order, m, neighbours })
+    let rows = fair::uniform_rows(&neighbours);
+    Ok(Cap { order, m, rows })
 }
 
 /// The fill error of one synthetic hole for every candidate at once: `shaped[c]` is the
@@ -159,7 +166,7 @@ fn fill_errors(cap: &Cap, points: &[[f64; 3]], shaped: &[Vec<DVec3>]) -> Result<
             known[j * columns + 3 * c..j * columns + 3 * c + 3].copy_from_slice(&(p - shape[cap.m + j]).to_array());
         }
     }
-    let d = fair::biharmonic(cap.m, &cap.neighbours, &known, columns)?;
+    let d = fair::biharmonic(cap.m, &cap.rows, &known, columns)?;
     Ok((0..shaped.len())
         .map(|c| {
             (0..cap.m)
@@ -174,8 +181,8 @@ fn fill_errors(cap: &Cap, points: &[[f64; 3]], shaped: &[Vec<DVec3>]) -> Result<
 }
 
 /// Score every candidate on the synthetic holes (`caps`, each with its real hole; `holes`
-/// real holes in all); `samples` are the fit's (the caller's weights), `surface` evaluates a
-/// series at vertex indices.
+/// real holes in all); `samples` are the fit's (the caller's weights), with directions
+/// from `centre`.
 #[allow(clippy::too_many_arguments)]
 pub(crate) fn score(
     caps: &[(usize, Vec<u32>)],
@@ -186,7 +193,7 @@ pub(crate) fn score(
     lmaxes: &[usize],
     nus: &[f64],
     diagonal: f64,
-    surface: &dyn Fn(&[f64], usize, &[u32]) -> Result<Vec<DVec3>>,
+    centre: DVec3,
     interrupt: Interrupt<'_>,
 ) -> Result<Vec<Candidate>> {
     let mut weights = samples.weights.map_or_else(|| vec![1.0; samples.len()], <[f64]>::to_vec);
@@ -198,36 +205,57 @@ pub(crate) fn score(
     // The fairing fill (no series) first, then every fit of the grid; a fit that cannot be
     // solved scores infinity.
     let mut out = vec![Candidate { lmax: 0, nu: f64::NAN, shape: "fair", error: 0.0, per_hole: Vec::new() }];
-    let mut series: Vec<Option<Vec<f64>>> = vec![None];
-    for &lmax in lmaxes {
-        for &nu in nus {
-            if interrupt() {
-                return Err(ShrsError::Interrupted);
-            }
-            let options = FitOptions { lmax, nu: super::raw_nu(nu, weight_sum), regulariser: Regulariser::LaplaceBeltrami };
-            series.push(match system.solve_interruptible(&options, interrupt) {
-                Ok(solution) => Some(solution.coefficients),
-                Err(e) if e.kind() == crate::ErrorKind::Solve => None,
-                Err(e) => return Err(e),
-            });
-            out.push(Candidate { lmax, nu, shape: "sh", error: 0.0, per_hole: Vec::new() });
-        }
-    }
-    let mut errors = vec![vec![0.0; caps.len()]; out.len()];
-    for (k, (_, cap)) in caps.iter().enumerate() {
-        let cap = cap_system(cap, adjacency)?;
-        let shaped = out
-            .iter()
-            .zip(&series)
-            .map(|(c, s)| match s {
-                Some(coefficients) => surface(coefficients, c.lmax, &cap.order),
-                None => Ok(vec![DVec3::ZERO; cap.order.len()]),
+    let grid: Vec<(usize, f64)> = lmaxes.iter().flat_map(|&lmax| nus.iter().map(move |&nu| (lmax, nu))).collect();
+    // The fits are independent (one factorisation each, of a submatrix of one assembly).
+    let solved = crate::parallel::install(|| {
+        grid.par_iter()
+            .map(|&(lmax, nu)| {
+                if interrupt() {
+                    return Err(ShrsError::Interrupted);
+                }
+                let options = FitOptions { lmax, nu: super::raw_nu(nu, weight_sum), regulariser: Regulariser::LaplaceBeltrami };
+                match system.solve_interruptible(&options, interrupt) {
+                    Ok(solution) => Ok(Some(solution.coefficients)),
+                    Err(e) if e.kind() == crate::ErrorKind::Solve => Ok(None),
+                    Err(e) => Err(e),
+                }
             })
-            .collect::<Result<Vec<_>>>()?;
-        for (c, e) in fill_errors(&cap, points, &shaped)?.into_iter().enumerate() {
-            errors[c][k] = if c > 0 && series[c].is_none() { f64::INFINITY } else { e / diagonal };
-        }
-    }
+            .collect::<Result<Vec<_>>>()
+    })?;
+    let mut series: Vec<Option<Vec<f64>>> = vec![None];
+    series.extend(solved);
+    out.extend(grid.iter().map(|&(lmax, nu)| Candidate { lmax, nu, shape: "sh", error: 0.0, per_hole: Vec::new() }));
+    let width = crate::sh::num_coefficients(top);
+    // Every candidate's coefficients as the columns of one matrix (zero past its degree).
+    let coefficients = faer::Mat::<f64>::from_fn(width, out.len(), |j, c| match &series[c] {
+        Some(coefficients) if j < coefficients.len() => coefficients[j],
+        _ => 0.0,
+    });
+    let one = |cap: &[u32]| -> Result<Vec<f64>> {
+        let cap = cap_system(cap, adjacency)?;
+        // One basis matrix at the top degree serves every candidate: the coefficients are
+        // ordered by degree, so a lower degree's series is a prefix.
+        let units: Vec<DVec3> = cap.order.iter().map(|&v| (DVec3::from_array(points[v as usize]) - centre).normalize_or_zero()).collect();
+        let (theta, phi): (Vec<f64>, Vec<f64>) = units.iter().map(|u| (u.x.hypot(u.y).atan2(u.z), u.y.atan2(u.x))).unzip();
+        let basis = crate::fit::basis_matrix(&theta, &phi, top)?;
+        // Every candidate's radii at once, as one product with the basis.
+        let basis = faer::MatRef::from_row_major_slice(&basis, units.len(), width);
+        let mut radii = faer::Mat::<f64>::zeros(units.len(), out.len());
+        // Sequential, so the products' rounding cannot depend on the thread count.
+        faer::linalg::matmul::matmul(radii.as_mut(), faer::Accum::Replace, basis, coefficients.as_ref(), 1.0, faer::Par::Seq);
+        let shaped = (0..out.len())
+            .map(|c| match series[c] {
+                Some(_) => units.iter().enumerate().map(|(i, &u)| centre + u * radii[(i, c)]).collect(),
+                None => vec![DVec3::ZERO; cap.order.len()],
+            })
+            .collect::<Vec<_>>();
+        fill_errors(&cap, points, &shaped)
+    };
+    // The synthetic holes are independent, and each is computed the same way on any thread.
+    let per_cap = crate::parallel::install(|| caps.par_iter().map(|(_, cap)| one(cap)).collect::<Result<Vec<_>>>())?;
+    let errors: Vec<Vec<f64>> = (0..out.len())
+        .map(|c| per_cap.iter().map(|e| if c > 0 && series[c].is_none() { f64::INFINITY } else { e[c] / diagonal }).collect())
+        .collect();
     for (candidate, errors) in out.iter_mut().zip(&errors) {
         candidate.error = errors.iter().sum::<f64>() / caps.len() as f64;
         candidate.per_hole = (0..holes)
