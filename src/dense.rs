@@ -70,11 +70,26 @@ pub(crate) fn symmetric_norm1(matrix: MatRef<'_, f64>) -> f64 {
     let n = matrix.nrows();
     let mut sums = vec![0.0f64; n];
     for j in 0..n {
-        sums[j] += matrix[(j, j)].abs();
-        for i in j + 1..n {
-            let a = matrix[(i, j)].abs();
-            sums[j] += a;
-            sums[i] += a;
+        let column = matrix.col(j);
+        // A contiguous column (faer's own matrices) runs as slices the compiler vectorises;
+        // the order of every addition is the indexed loop's, so the bits are the same.
+        if let Some(column) = column.try_as_col_major() {
+            let column = column.as_slice();
+            let (head, below) = sums.split_at_mut(j + 1);
+            let mut own = head[j] + column[j].abs();
+            for (sum, &a) in below.iter_mut().zip(&column[j + 1..]) {
+                let a = a.abs();
+                own += a;
+                *sum += a;
+            }
+            head[j] = own;
+        } else {
+            sums[j] += matrix[(j, j)].abs();
+            for i in j + 1..n {
+                let a = matrix[(i, j)].abs();
+                sums[j] += a;
+                sums[i] += a;
+            }
         }
     }
     sums.into_iter().fold(0.0, f64::max)
@@ -252,6 +267,18 @@ mod cholesky_tests {
             }
         }
         assert!(worst < 1e-9, "largest difference {worst}");
+    }
+
+    #[test]
+    fn the_symmetric_norm_is_the_largest_column_sum_on_contiguous_and_strided_views() {
+        let n = 37;
+        let g = spd(n, 0.5);
+        let want = (0..n).map(|j| (0..n).map(|i| g[(i, j)].abs()).sum::<f64>()).fold(0.0, f64::max);
+        let contiguous = symmetric_norm1(g.as_ref());
+        // The transpose's columns are strided: the indexed path, reading the upper triangle.
+        let strided = symmetric_norm1(g.as_ref().transpose());
+        assert_eq!(contiguous.to_bits(), strided.to_bits());
+        assert!((contiguous - want).abs() <= 1e-12 * want, "{contiguous} vs {want}");
     }
 
     #[test]
