@@ -244,7 +244,7 @@ def test_batch_checks_what_needs_no_mesh_before_the_first_fit(tmp_path, capsys, 
     def never(*args, **kwargs):
         raise AssertionError("a mesh was fitted before the options were checked")
 
-    monkeypatch.setattr(batch, "fit", never)
+    monkeypatch.setattr(shrs._batch_stream, "fit", never)
     argv = ["batch", str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--lmax", "4", *flags]
     if "--nu" not in flags:
         argv += ["--nu", "0"]
@@ -268,3 +268,39 @@ def test_bad_inputs_and_dask_addresses_are_typed_errors_not_internal_ones(capsys
     err = capsys.readouterr().err
     assert code == 4 and "--dask 'bogus://x': cannot connect to a Dask scheduler there" in err
     assert "internal error" not in err
+
+
+def test_a_remesh_that_no_longer_matches_its_crc_is_made_again(tmp_path):
+    # Outputs of an in-process batch are not fsynced one by one, so after a power cut one can
+    # hold zeros at its recorded size: the sidecar's CRC-32 tells the rerun to redo it.
+    _cells(tmp_path / "in")
+    out = tmp_path / "out"
+    first = batch.run_batch([tmp_path / "in"], out, LMAX, NU, remesh=1, progress=False, table="csv")
+    assert first.fitted == 3
+    remesh = _record(out, "cell1", "meshes")
+    good = remesh.read_bytes()
+    remesh.write_bytes(good[:-64] + bytes(64))
+    again = batch.run_batch([tmp_path / "in"], out, LMAX, NU, remesh=1, progress=False, table="csv")
+    assert (again.fitted, again.resumed) == (1, 2)
+    warnings = batch.read_table(out / "results.csv")["warnings"]
+    assert "does not match its recorded CRC-32" in warnings[1] and "fitted again" in warnings[1]
+    assert remesh.read_bytes() == good
+
+
+def test_an_in_process_batch_fsyncs_per_barrier_not_per_file(tmp_path, monkeypatch):
+    import os as os_module
+
+    _cells(tmp_path / "in")
+    calls = []
+    real = os_module.fsync
+    monkeypatch.setattr(os_module, "fsync", lambda fd: (calls.append(fd), real(fd))[1])
+    barriers = []
+    real_sync = shrs._io.SyncBarrier.sync
+    monkeypatch.setattr(shrs._io.SyncBarrier, "sync", lambda self: (barriers.append(len(self.pending)),
+                                                                    real_sync(self))[1])
+    summary = batch.run_batch([tmp_path / "in"], tmp_path / "out", LMAX, NU, remesh=1, progress=False, table="csv")
+    assert summary.fitted == 3
+    # 3 inputs x (fit, remesh, sidecar) made durable by the final barrier, before the tables
+    assert barriers[-1] == 9 and sum(barriers) == 9
+    if shrs._io._syncfs_function() is not None:
+        assert len(calls) == 4  # the two tables: each file and its folder

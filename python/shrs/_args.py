@@ -182,12 +182,12 @@ def lengths(vectors: np.ndarray) -> np.ndarray:
 
 def _mesh_arrays(mesh: Any):
     """(vertices (n, 3) float64, faces (m, 3) int64 or None, source) from any accepted input."""
-    import trimesh
+    from ._plain_mesh import PlainMesh, is_trimesh
 
     source = mesh
     if isinstance(mesh, (str, os.PathLike)):
         mesh = load(mesh)
-    if isinstance(mesh, trimesh.Trimesh):
+    if isinstance(mesh, PlainMesh) or is_trimesh(mesh):
         vertices = np.ascontiguousarray(mesh.vertices, dtype=np.float64)
         faces = np.asarray(mesh.faces)
         if faces.size == 0:

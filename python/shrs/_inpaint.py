@@ -95,11 +95,12 @@ def inpaint(mesh: Any, lmax: Optional[int] = None, nu: Optional[float] = None, s
         if not out.is_watertight:
             raise SolveError("the inpainted mesh is not watertight; this should not happen, please report it")
         return out
-    return _patch(mesh, lmax, nu, subdivisions, nu_scaled, options)
+    return _patch(mesh, lmax, nu, subdivisions, nu_scaled, options).to_trimesh()
 
 
 def _patch(mesh: Any, lmax: Any, nu: Any, subdivisions: Any, nu_scaled: Any, options: dict):
-    import trimesh
+    """Patch mode, as a :class:`~shrs._plain_mesh.PlainMesh` (``shrs inpaint`` writes it without trimesh)."""
+    from ._plain_mesh import PlainMesh
 
     if subdivisions is not None:
         raise ParameterError("subdivisions applies to keep_input=False (the icosphere remesh); patch mode spaces "
@@ -133,7 +134,7 @@ def _patch(mesh: Any, lmax: Any, nu: Any, subdivisions: Any, nu_scaled: Any, opt
         scaled = None
     result = _core.inpaint_patches(vertices, faces, lmax, scaled)
     n_in, f_in = result["input_vertices"], result["input_faces"]
-    out = trimesh.Trimesh(result["vertices"], result["faces"], process=False, validate=False)
+    out = PlainMesh(result["vertices"], result["faces"])
     filled_v = np.zeros(len(out.vertices), dtype=np.uint8)
     filled_v[n_in:] = 1
     filled_f = np.zeros(len(out.faces), dtype=np.uint8)

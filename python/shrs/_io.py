@@ -9,6 +9,7 @@ import glob
 import os
 import signal
 import stat
+import sys
 import tempfile
 from pathlib import Path
 from typing import Iterator, List, Optional, Union
@@ -64,6 +65,38 @@ def load(path: PathLike, merge_vertices: bool = False):
     """
     import trimesh
 
+    p, suffix = _readable(path)
+    if suffix in RUST_SUFFIXES:
+        from . import _core
+
+        vertices, faces = _core.read_mesh(str(p))
+        loaded = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+    else:
+        loaded = _load_with_trimesh(trimesh, p, suffix)
+    if merge_vertices:
+        # Positions decide: a UV-mapped mesh read by trimesh repeats its seam vertices with
+        # other texture coordinates or normals, and merging only exact (position, UV, normal)
+        # copies would leave those seams open.
+        loaded.merge_vertices(merge_tex=True, merge_norm=True)
+    loaded.metadata["file_path"] = str(p.resolve())
+    return loaded
+
+
+def load_plain(path: PathLike, merge_vertices: bool = False):
+    """:func:`load` for the command line: a :class:`~shrs._plain_mesh.PlainMesh` where the Rust
+    readers take the file and nothing is merged (no trimesh import), else :func:`load`'s Trimesh."""
+    if merge_vertices or Path(path).suffix.lower() not in RUST_SUFFIXES:
+        return load(path, merge_vertices)
+    from . import _core
+    from ._plain_mesh import PlainMesh
+
+    p, _ = _readable(path)
+    vertices, faces = _core.read_mesh(str(p))
+    return PlainMesh(vertices, faces, {"file_path": str(p.resolve())})
+
+
+def _readable(path: PathLike):
+    """(the path, its lower-case suffix) of a mesh file that exists and can be read, or MeshFileError."""
     p = Path(path)
     suffix = p.suffix.lower()
     if p.is_dir():
@@ -84,20 +117,7 @@ def load(path: PathLike, merge_vertices: bool = False):
             handle.read(1)
     except OSError as exc:
         raise MeshFileError(f"{p}: cannot read it ({exc.strerror or exc})") from exc
-    if suffix in RUST_SUFFIXES:
-        from . import _core
-
-        vertices, faces = _core.read_mesh(str(p))
-        loaded = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
-    else:
-        loaded = _load_with_trimesh(trimesh, p, suffix)
-    if merge_vertices:
-        # Positions decide: a UV-mapped mesh read by trimesh repeats its seam vertices with
-        # other texture coordinates or normals, and merging only exact (position, UV, normal)
-        # copies would leave those seams open.
-        loaded.merge_vertices(merge_tex=True, merge_norm=True)
-    loaded.metadata["file_path"] = str(p.resolve())
-    return loaded
+    return p, suffix
 
 
 def _why_missing(p: Path) -> str:
@@ -238,7 +258,7 @@ def recording_outputs() -> Iterator[List[Path]]:
 
 
 @contextlib.contextmanager
-def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Iterator[Path]:
+def atomic_path(path: PathLike, force: bool = False, protect: tuple = (), durable: bool = True) -> Iterator[Path]:
     """Yield a temporary path beside ``path``; on success fsync it and rename it over ``path``.
 
     A run killed at any moment leaves either the old file or the complete new one. On an
@@ -253,6 +273,11 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
         Replace an existing file. Without it an existing output is refused.
     protect : tuple of paths
         Inputs that must never be overwritten, whatever ``force`` says.
+    durable : bool, default True
+        fsync the file before the rename and its folder after. ``False`` keeps the rename
+        atomic for a killed process (the kernel still holds the data) but not across a
+        power cut, until a :class:`SyncBarrier` (or the kernel) has flushed it: the batch
+        uses it with a barrier every few seconds and checksums verified on resume.
     """
     target = output_target(path, force=force, protect=protect)
     directory = check_output_folder(target)
@@ -267,10 +292,12 @@ def atomic_path(path: PathLike, force: bool = False, protect: tuple = ()) -> Ite
         yield tmp
         # mkstemp made the file 0600; give it the mode the target would have had.
         os.chmod(tmp, _output_mode(target))
-        with open(tmp, "rb+") as handle:
-            os.fsync(handle.fileno())
+        if durable:
+            with open(tmp, "rb+") as handle:
+                os.fsync(handle.fileno())
         os.replace(tmp, target)
-        _fsync_directory(directory)
+        if durable:
+            _fsync_directory(directory)
     except BaseException:
         if tmp is not None:
             with contextlib.suppress(FileNotFoundError):
@@ -350,6 +377,61 @@ def _fsync_directory(directory: Path) -> None:
             os.close(fd)
 
 
+class SyncBarrier:
+    """Makes the files written with ``atomic_path(..., durable=False)`` durable, in one go.
+
+    One ``syncfs`` of the output's file system (Linux) costs about what one ``fsync`` does,
+    where the batch used to pay six per mesh (three files and their three folders). Where
+    ``syncfs`` is missing, each recorded file and folder is fsynced instead.
+    """
+
+    def __init__(self, folder: PathLike):
+        self.folder = Path(folder)
+        self.pending: List[Path] = []
+        self._syncfs = _syncfs_function()
+
+    def written(self, path: PathLike) -> None:
+        """Record a file written without its fsync."""
+        self.pending.append(Path(path))
+
+    def sync(self) -> None:
+        """Flush every file recorded since the last call (and the folders naming them)."""
+        if not self.pending:
+            return
+        if self._syncfs is not None:
+            with contextlib.suppress(OSError):
+                fd = os.open(self.folder, os.O_RDONLY)
+                try:
+                    if self._syncfs(fd) == 0:
+                        self.pending = []
+                        return
+                finally:
+                    os.close(fd)
+        for path in self.pending:
+            with contextlib.suppress(OSError):
+                fd = os.open(path, os.O_RDONLY)
+                try:
+                    os.fsync(fd)
+                finally:
+                    os.close(fd)
+        for folder in {p.parent for p in self.pending}:
+            _fsync_directory(folder)
+        self.pending = []
+
+
+def _syncfs_function():
+    if not sys.platform.startswith("linux"):
+        return None
+    try:
+        import ctypes
+
+        function = ctypes.CDLL(None, use_errno=True).syncfs
+    except (OSError, AttributeError):
+        return None
+    function.argtypes = [ctypes.c_int]
+    return function
+
+
 def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) -> Path:
     """Write a mesh atomically; the extension picks the format (PLY, OBJ, OFF, STL, GLB, glTF).
 
@@ -371,6 +453,11 @@ def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) ->
     pathlib.Path
         The written path.
     """
+    return write_mesh_file(mesh, path, force, protect)
+
+
+def write_mesh_file(mesh, path: PathLike, force: bool = False, protect: tuple = (), durable: bool = True) -> Path:
+    """:func:`save_mesh`; ``durable=False`` leaves the fsync to a :class:`SyncBarrier`."""
     target = Path(path)
     suffix = target.suffix.lower()
     if suffix not in MESH_SUFFIXES:
@@ -379,6 +466,18 @@ def save_mesh(mesh, path: PathLike, force: bool = False, protect: tuple = ()) ->
     # beside it: every mesh of a batch would overwrite the last one's, outside any atomic or
     # no-overwrite rule. Embedded (base64) buffers keep the output one file.
     options = {"embed_buffers": True} if suffix == ".gltf" else {}
-    with atomic_path(target, force=force, protect=protect) as tmp:
+    from ._plain_mesh import PlainMesh
+
+    if isinstance(mesh, PlainMesh):
+        data = None
+        if suffix == ".ply":
+            with contextlib.suppress(ValueError):  # an attribute it cannot write: trimesh can
+                data = mesh.ply_bytes()
+        if data is not None:
+            with atomic_path(target, force=force, protect=protect, durable=durable) as tmp:
+                tmp.write_bytes(data)
+            return target
+        mesh = mesh.to_trimesh()
+    with atomic_path(target, force=force, protect=protect, durable=durable) as tmp:
         mesh.export(str(tmp), file_type=suffix[1:], **options)
     return target

@@ -275,12 +275,20 @@ class SHFit:
             for a spherical-map fit: vertices in capped holes). Radial fits of a mesh also carry
             ``"residual"``, the input's residual interpolated (NaN where filled).
         """
-        import trimesh
+        if self.is_cartesian:
+            import trimesh
+
+            directions, faces = sphere_mesh(sphere, subdivisions=subdivisions, n_lat=n_lat, n_lon=n_lon)
+            return self._cartesian_remesh(trimesh, self.surface_points(directions), directions, faces)
+        return self._plain_remesh(sphere, subdivisions, n_lat, n_lon, stacklevel=3).to_trimesh()
+
+    def _plain_remesh(self, sphere: str = "icosphere", subdivisions: Optional[int] = None,
+                      n_lat: Optional[int] = None, n_lon: Optional[int] = None, stacklevel: int = 2):
+        """:meth:`remesh` of a radial fit as a :class:`~shrs._plain_mesh.PlainMesh` (no trimesh import)."""
+        from ._plain_mesh import PlainMesh
 
         directions, faces = sphere_mesh(sphere, subdivisions=subdivisions, n_lat=n_lat, n_lon=n_lon)
         vertices = self.surface_points(directions)
-        if self.is_cartesian:
-            return self._cartesian_remesh(trimesh, vertices, directions, faces)
         radius = lengths(vertices - self.centre)
         signed = np.einsum("ij,ij->i", vertices - self.centre, directions)
         if np.any(signed <= 0):
@@ -288,9 +296,9 @@ class SHFit:
                 f"{int(np.sum(signed <= 0))} remeshed vertices have fitted radius <= 0: the surface folds "
                 "through the centre there; raise nu or lower lmax",
                 StarShapeWarning,
-                stacklevel=2,
+                stacklevel=stacklevel,
             )
-        mesh = trimesh.Trimesh(vertices=vertices, faces=faces, process=False)
+        mesh = PlainMesh(vertices, faces)
         mesh.vertex_attributes["radius"] = radius
         mesh.vertex_attributes["signed_radius"] = signed
         from .coverage import remesh_attributes
@@ -423,6 +431,10 @@ class SHFit:
         pathlib.Path
             The file written (with ``.npz``).
         """
+        return self._save(path, force, compress)
+
+    def _save(self, path: PathLike, force: bool = False, compress: bool = False, _durable: bool = True) -> Path:
+        """:meth:`save`; ``_durable=False`` leaves the fsync to a batch's :class:`~shrs._io.SyncBarrier`."""
         target = Path(path)
         if target.suffix != ".npz":
             target = target.with_name(target.name + ".npz")
@@ -439,7 +451,7 @@ class SHFit:
         payload["spherical_map_json"] = np.asarray(json.dumps(self.spherical_map))
         payload["solver_info_json"] = np.asarray(json.dumps(self.solver_info))
         payload["metadata_json"] = np.asarray(json.dumps(self.metadata, default=str))
-        with atomic_path(target, force=force) as tmp:
+        with atomic_path(target, force=force, durable=_durable) as tmp:
             with open(tmp, "wb") as handle:
                 (np.savez_compressed if compress else np.savez)(handle, **payload)
         return target

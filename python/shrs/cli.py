@@ -270,7 +270,13 @@ def _cmd_inpaint(args) -> int:
         if args.subdivisions is not None:
             raise ParameterError("--subdivisions applies to --remesh; patch mode spaces its vertices like each hole's boundary")
         kwargs = _fit_kwargs(args)
-        out = inpaint(_load(args), args.lmax, kwargs.pop("nu"), nu_scaled=args.nu_scaled, **kwargs)
+        # inpaint()'s patch mode without its Trimesh: read, patched and written as arrays,
+        # the process never imports trimesh (a second) for a PLY, OBJ, OFF or STL input.
+        from ._inpaint import _patch
+        from ._io import load_plain
+
+        mesh = load_plain(args.mesh, merge_vertices=args.merge_vertices)
+        out = _patch(mesh, args.lmax, kwargs.pop("nu"), None, args.nu_scaled, kwargs)
         print(describe(out))
     save_mesh(out, args.out, force=args.force, protect=_protect(args))
     print(f"wrote {args.out}: {len(out.vertices)} vertices, {len(out.faces)} faces, watertight={out.is_watertight}")
