@@ -75,3 +75,17 @@ def test_the_inpaint_command_does_not_import_trimesh(tmp_path):
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True)
     assert done.stdout.strip().splitlines()[-1] == "False"
     assert (tmp_path / "out.ply").read_bytes() == shrs.inpaint(shrs.load(tmp_path / "holed.ply")).export(file_type="ply")
+
+
+def test_a_batch_writes_the_remesh_and_the_inpainted_mesh_trimesh_would(tmp_path):
+    vertices, faces = _holed_sphere()
+    (tmp_path / "in").mkdir()
+    path = tmp_path / "in" / "holed.ply"
+    trimesh.Trimesh(vertices, faces, process=False).export(path)
+    for option, reference in (({"remesh": 3}, lambda mesh: shrs.fit(mesh, 6, 1e-3, star_check="ignore")
+                               .remesh("icosphere", subdivisions=3)),
+                              ({"inpaint": True}, lambda mesh: shrs.inpaint(mesh))):
+        out = tmp_path / f"out-{next(iter(option))}"
+        assert shrs.run_batch([tmp_path / "in"], out, 6, 1e-3, progress=False, table="csv", **option).fitted == 1
+        written = next((out / "meshes").iterdir()).read_bytes()
+        assert written == reference(shrs.load(path)).export(file_type="ply")

@@ -163,9 +163,9 @@ def _compute(index: int, item: Any, params: Dict[str, Any]) -> BatchResult:
                 # The same path as shrs.inpaint's default: the input kept, each hole patched
                 # with settings chosen for its holes (the batch's lmax and nu are the fit's,
                 # and a rule such as loo never sees a hole).
-                from ._inpaint import inpaint
+                from ._inpaint import _patch, inpaint
 
-                result.mesh = inpaint(mesh)
+                result.mesh = _patch(mesh, None, None, None, None, {}) if plain else inpaint(mesh)
             elif params["remesh"] is not None:
                 spec = dict(params["remesh"])
                 sphere = spec.pop("sphere")
