@@ -304,3 +304,40 @@ def test_an_in_process_batch_fsyncs_per_barrier_not_per_file(tmp_path, monkeypat
     assert barriers[-1] == 9 and sum(barriers) == 9
     if shrs._io._syncfs_function() is not None:
         assert len(calls) == 4  # the two tables: each file and its folder
+
+
+def test_an_in_process_batch_killed_midway_resumes_to_the_same_outputs(tmp_path):
+    # The in-process batch no longer fsyncs each file; a SIGKILL must still leave every
+    # output either absent or whole (atomic renames), and the rerun redo exactly the rest.
+    paths = _cells(tmp_path / "in", 40)
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "shrs.cli", "batch", str(tmp_path / "in"), "--out", str(out), "--lmax", "4",
+            "--nu", repr(NU), "--remesh", "icosphere:2", "--table", "csv"]
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for _ in range(4):  # progress lines: kill after a few inputs are done
+            assert process.stdout.readline().startswith("[")
+        process.kill()
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    done_before = len(list((out / ".shrs-batch").glob("*.json")))
+    assert done_before >= 4  # usually well short of 40; a fast machine may finish first
+    again = batch.run_batch([tmp_path / "in"], out, 4, NU, remesh="icosphere:2", progress=False, table="csv")
+    assert (again.fitted + again.resumed, again.failed) == (40, 0)
+    assert again.resumed >= done_before - 1  # the last sidecar may have missed its rename
+    reference = batch.run_batch([tmp_path / "in"], tmp_path / "ref", 4, NU, remesh="icosphere:2", progress=False,
+                                table="csv")
+    assert reference.fitted == 40
+    for kind in ("fits", "meshes"):
+        names = sorted(p.name for p in (out / kind).iterdir() if not p.name.startswith("."))
+        assert names == sorted(p.name for p in (tmp_path / "ref" / kind).iterdir())
+    for p in paths:
+        name = shrs._batch_files._output_name(p)
+        ours = shrs.SHFit.load(out / "fits" / f"{name}.npz")
+        np.testing.assert_array_equal(ours.coefficients, shrs.SHFit.load(tmp_path / "ref" / "fits" / f"{name}.npz").coefficients)
+        mesh = f"meshes/{name}.ply"
+        assert (out / mesh).read_bytes() == (tmp_path / "ref" / mesh).read_bytes()
+    results = batch.read_table(out / "results.csv")
+    assert list(results["status"]) == ["ok"] * 40
