@@ -244,7 +244,7 @@ def test_batch_checks_what_needs_no_mesh_before_the_first_fit(tmp_path, capsys, 
     def never(*args, **kwargs):
         raise AssertionError("a mesh was fitted before the options were checked")
 
-    monkeypatch.setattr(batch, "fit", never)
+    monkeypatch.setattr(shrs._batch_stream, "fit", never)
     argv = ["batch", str(tmp_path / "in"), "--out", str(tmp_path / "out"), "--lmax", "4", *flags]
     if "--nu" not in flags:
         argv += ["--nu", "0"]
@@ -268,3 +268,76 @@ def test_bad_inputs_and_dask_addresses_are_typed_errors_not_internal_ones(capsys
     err = capsys.readouterr().err
     assert code == 4 and "--dask 'bogus://x': cannot connect to a Dask scheduler there" in err
     assert "internal error" not in err
+
+
+def test_a_remesh_that_no_longer_matches_its_crc_is_made_again(tmp_path):
+    # Outputs of an in-process batch are not fsynced one by one, so after a power cut one can
+    # hold zeros at its recorded size: the sidecar's CRC-32 tells the rerun to redo it.
+    _cells(tmp_path / "in")
+    out = tmp_path / "out"
+    first = batch.run_batch([tmp_path / "in"], out, LMAX, NU, remesh=1, progress=False, table="csv")
+    assert first.fitted == 3
+    remesh = _record(out, "cell1", "meshes")
+    good = remesh.read_bytes()
+    remesh.write_bytes(good[:-64] + bytes(64))
+    again = batch.run_batch([tmp_path / "in"], out, LMAX, NU, remesh=1, progress=False, table="csv")
+    assert (again.fitted, again.resumed) == (1, 2)
+    warnings = batch.read_table(out / "results.csv")["warnings"]
+    assert "does not match its recorded CRC-32" in warnings[1] and "fitted again" in warnings[1]
+    assert remesh.read_bytes() == good
+
+
+def test_an_in_process_batch_fsyncs_per_barrier_not_per_file(tmp_path, monkeypatch):
+    import os as os_module
+
+    _cells(tmp_path / "in")
+    calls = []
+    real = os_module.fsync
+    monkeypatch.setattr(os_module, "fsync", lambda fd: (calls.append(fd), real(fd))[1])
+    barriers = []
+    real_sync = shrs._io.SyncBarrier.sync
+    monkeypatch.setattr(shrs._io.SyncBarrier, "sync", lambda self: (barriers.append(len(self.pending)),
+                                                                    real_sync(self))[1])
+    summary = batch.run_batch([tmp_path / "in"], tmp_path / "out", LMAX, NU, remesh=1, progress=False, table="csv")
+    assert summary.fitted == 3
+    # 3 inputs x (fit, remesh, sidecar) made durable by the final barrier, before the tables
+    assert barriers[-1] == 9 and sum(barriers) == 9
+    if shrs._io._syncfs_function() is not None:
+        assert len(calls) == 4  # the two tables: each file and its folder
+
+
+def test_an_in_process_batch_killed_midway_resumes_to_the_same_outputs(tmp_path):
+    # The in-process batch no longer fsyncs each file; a SIGKILL must still leave every
+    # output either absent or whole (atomic renames), and the rerun redo exactly the rest.
+    paths = _cells(tmp_path / "in", 40)
+    out = tmp_path / "out"
+    argv = [sys.executable, "-m", "shrs.cli", "batch", str(tmp_path / "in"), "--out", str(out), "--lmax", "4",
+            "--nu", repr(NU), "--remesh", "icosphere:2", "--table", "csv"]
+    process = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.DEVNULL, text=True)
+    try:
+        for _ in range(4):  # progress lines: kill after a few inputs are done
+            assert process.stdout.readline().startswith("[")
+        process.kill()
+        process.wait(timeout=30)
+    finally:
+        if process.poll() is None:
+            process.kill()
+    done_before = len(list((out / ".shrs-batch").glob("*.json")))
+    assert done_before >= 4  # usually well short of 40; a fast machine may finish first
+    again = batch.run_batch([tmp_path / "in"], out, 4, NU, remesh="icosphere:2", progress=False, table="csv")
+    assert (again.fitted + again.resumed, again.failed) == (40, 0)
+    assert again.resumed >= done_before - 1  # the last sidecar may have missed its rename
+    reference = batch.run_batch([tmp_path / "in"], tmp_path / "ref", 4, NU, remesh="icosphere:2", progress=False,
+                                table="csv")
+    assert reference.fitted == 40
+    for kind in ("fits", "meshes"):
+        names = sorted(p.name for p in (out / kind).iterdir() if not p.name.startswith("."))
+        assert names == sorted(p.name for p in (tmp_path / "ref" / kind).iterdir())
+    for p in paths:
+        name = shrs._batch_files._output_name(p)
+        ours = shrs.SHFit.load(out / "fits" / f"{name}.npz")
+        np.testing.assert_array_equal(ours.coefficients, shrs.SHFit.load(tmp_path / "ref" / "fits" / f"{name}.npz").coefficients)
+        mesh = f"meshes/{name}.ply"
+        assert (out / mesh).read_bytes() == (tmp_path / "ref" / mesh).read_bytes()
+    results = batch.read_table(out / "results.csv")
+    assert list(results["status"]) == ["ok"] * 40
