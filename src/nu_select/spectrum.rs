@@ -487,6 +487,9 @@ pub(super) const EIGEN_POLL: std::time::Duration = std::time::Duration::from_mil
 /// own with polls inside; a process that exits on the interrupt (the CLI) loses nothing.
 pub(super) fn eigen(matrix: Mat<f64>, interrupt: fit::Interrupt<'_>) -> Result<(Vec<f64>, Mat<f64>)> {
     use std::sync::mpsc;
+    if interrupt() {
+        return Err(ShrsError::Interrupted);
+    }
     let (sender, receiver) = mpsc::channel();
     let shared = std::sync::Arc::new(std::sync::Mutex::new(Some(matrix)));
     let handed = shared.clone();

@@ -3,7 +3,6 @@ use super::*;
 
 use crate::test_support::fibonacci as directions;
 
-/// The spectral scores must equal those of direct solves at the same ν.
 #[test]
 fn the_eigendecomposition_is_abandoned_at_once_when_interrupted() {
     let n = 700;
@@ -12,9 +11,17 @@ fn the_eigendecomposition_is_abandoned_at_once_when_interrupted() {
     let (want_values, want_vectors) = parallel::install(|| eigen_now(matrix.as_ref())).unwrap();
     assert_eq!(values, want_values);
     assert_eq!(vectors, want_vectors);
-    // The first poll comes after one EIGEN_POLL, long before a 700² solve ends on a
-    // loaded machine; how long it takes is measured in docs/reliability.md, not here.
+    // An interrupt already set stops it before the solve starts.
     assert_eq!(eigen(matrix, &|| true).unwrap_err(), ShrsError::Interrupted);
+    // One that comes during the solve is heard at the next poll, one EIGEN_POLL in: long
+    // before a 1,600² solve ends even on a fast idle machine (a 700² one took under 50 ms
+    // here). How long it takes is measured in docs/reliability.md, not here.
+    let n = 1600;
+    let big = Mat::<f64>::from_fn(n, n, |i, j| 1.0 / (1.0 + i.abs_diff(j) as f64) + if i == j { n as f64 } else { 0.0 });
+    let polls = std::sync::atomic::AtomicUsize::new(0);
+    let later = || polls.fetch_add(1, std::sync::atomic::Ordering::Relaxed) >= 1;
+    assert_eq!(eigen(big, &later).unwrap_err(), ShrsError::Interrupted);
+    assert_eq!(polls.load(std::sync::atomic::Ordering::Relaxed), 2);
 }
 
 #[test]
