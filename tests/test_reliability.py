@@ -865,8 +865,9 @@ LONG_PHASES = {
     "nu-loo": (64, ["--lmax", "60", "--nu", "loo"], 4.0),
     # 4,096 points at lmax 100: the moments in a moment, then the lmax⁵ Gram assembly
     "gram-moments": (64, ["--lmax", "100", "--nu", "1e-4", "--solver", "gram-moments"], 2.5),
-    # 16,384 points at lmax 250: conjugate-gradient iterations
-    "pcg": (128, ["--lmax", "250", "--nu", "1e-6", "--solver", "pcg"], 4.0),
+    # 16,384 points at lmax 250: conjugate-gradient iterations (the whole fit takes about
+    # 4 s in-process on an idle machine, so a signal at 4 s could come after it)
+    "pcg": (128, ["--lmax", "250", "--nu", "1e-6", "--solver", "pcg"], 2.0),
     # the armadillo subdivided once (173k vertices): the spherical map's relaxation, which
     # polls from inside the pool (the plain armadillo's map is over in about a second)
     "spherical-map": (("subdivided", "igltut__armadillo.obj"), ["--lmax", "10", "--method", "spherical-map"], 3.0),
