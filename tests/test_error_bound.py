@@ -21,8 +21,10 @@ import shrs
 from conftest import shared_mesh
 
 
-def penalty_diagonal(lmax, nu):
+def penalty_diagonal(lmax, nu, regulariser="laplace-beltrami"):
     degrees = np.concatenate([[l] * (2 * l + 1) for l in range(lmax + 1)]).astype(float)
+    if regulariser == "identity":
+        return nu * np.ones_like(degrees)
     return nu * (degrees * (degrees + 1)) ** 2  # Laplace–Beltrami, the default regulariser
 
 
@@ -140,8 +142,7 @@ def test_the_kernel_form_bounds_its_error_from_the_penalty(n, lmax, nu, regulari
     weights = np.random.default_rng(2).uniform(0.2, 2.0, n) if weighted else np.ones(n)
     fit = shrs._core.fit_directions(theta, phi, radii[:, None], lmax, nu, regulariser, weights, "kernel-form")
     a = shrs.real_sh(theta, phi, lmax)
-    degrees = np.concatenate([[l] * (2 * l + 1) for l in range(lmax + 1)]).astype(float)
-    p = nu * ((degrees * (degrees + 1)) ** 2 if regulariser == "laplace-beltrami" else np.ones_like(degrees))
+    p = penalty_diagonal(lmax, nu, regulariser)
     rows = np.vstack([np.sqrt(weights)[:, None] * a, np.diag(np.sqrt(p))])
     rhs = np.concatenate([np.sqrt(weights) * radii, np.zeros(len(p))])
     want = np.linalg.lstsq(rows, rhs, rcond=None)[0][:, None]
